@@ -1,0 +1,29 @@
+"""Optional ahead-of-use compilation of the numerical kernels with numba.
+
+The kernels are written in a plain, numba-compatible subset of Python/numpy. With numba installed
+(the default) they compile on first use and are cached on disk; set ``HELIFORM_NO_JIT=1`` to run them as
+ordinary Python (slow, but identical results; useful for debugging and on targets without LLVM).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+JIT_ENABLED = os.environ.get("HELIFORM_NO_JIT", "") in ("", "0")
+
+if JIT_ENABLED:
+    try:
+        from numba import njit as _njit
+    except ImportError:  # pragma: no cover - numba is a declared dependency
+        JIT_ENABLED = False
+
+
+def njit(func: F) -> F:
+    """Compile ``func`` with numba (nopython, cached) when available, else return it unchanged."""
+    if JIT_ENABLED:
+        return _njit(cache=True, nogil=True)(func)  # type: ignore[no-any-return]
+    return func
