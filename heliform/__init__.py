@@ -1,0 +1,1 @@
+"""heliform command-line front end (``heliform <command> ...``)."""

@@ -1,0 +1,5 @@
+import sys
+
+from heliform.cli import main
+
+sys.exit(main())
