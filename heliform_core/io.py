@@ -223,24 +223,24 @@ def ll_outputs_jet(J1: np.ndarray, J2: np.ndarray, J3: np.ndarray) -> tuple[np.n
     k0 = np.array([0.0, 0.0, 1.0])
     for o in range(3):
         E[o] = cross(L12[o], k0)
-    ec = _jdot(E, C)
     ee = _jdot(E, E)
     cc = _jdot(C, C)
+    l12 = math.sqrt(np.sum(L12[0] * L12[0]))
+    l13 = out[0, 0]
+    if l12 * l13 <= 0.0 or math.sqrt(cc[0]) < LL_SINGULAR_EPS * l12 * l13:
+        raise ValueError("l-l: follower collinear with its two leaders (gamma = 0); use two l-alpha links")
+    if math.sqrt(ee[0]) < LL_SINGULAR_EPS * l12:
+        raise ValueError("l-l: the leaders' baseline l12 is vertical: the reference n_r is undefined")
+    sin_gamma = math.sqrt(cc[0]) / (l12 * l13)
+    ec = _jdot(E, C)
     # |E||C| as a jet: sqrt(ee * cc) with the product rule
     prod = np.array(
         [ee[0] * cc[0], ee[1] * cc[0] + ee[0] * cc[1], ee[2] * cc[0] + 2.0 * ee[1] * cc[1] + ee[0] * cc[2]]
     )
-    nn = _jsqrt(prod)
-    cb = _jdiv(ec, nn)
-    l12 = math.sqrt(np.sum(L12[0] * L12[0]))
-    sin_gamma = math.sqrt(cc[0]) / (l12 * out[0, 0])
+    cb = _jdiv(ec, _jsqrt(prod))
     c0 = min(1.0, max(-1.0, cb[0]))
     sb = math.sqrt(max(0.0, 1.0 - c0 * c0))
     geom = np.array([sin_gamma, sb])
-    if sin_gamma < LL_SINGULAR_EPS:
-        raise ValueError("l-l: follower collinear with its two leaders (gamma = 0); use two l-alpha links")
-    if math.sqrt(ee[0]) < LL_SINGULAR_EPS * l12:
-        raise ValueError("l-l: the leaders' baseline l12 is vertical: the reference n_r is undefined")
     if sb < LL_SINGULAR_EPS:
         raise ValueError("l-l: beta123 is 0 or pi (follower straight above/below the leaders' line)")
     d1 = -1.0 / sb

@@ -27,3 +27,16 @@ def njit(func: F) -> F:
     if JIT_ENABLED:
         return _njit(cache=True, nogil=True)(func)  # type: ignore[no-any-return]
     return func
+
+
+def njit_parallel(func: F) -> F:
+    """Like :func:`njit` with ``parallel=True`` (``prange`` loops run on numba's thread pool)."""
+    if JIT_ENABLED:
+        return _njit(cache=True, nogil=True, parallel=True)(func)  # type: ignore[no-any-return]
+    return func
+
+
+if JIT_ENABLED:
+    from numba import prange
+else:  # pragma: no cover - plain-Python fallback
+    prange = range

@@ -47,17 +47,26 @@ class Gains:
         return min(2.0 * d / k for d, k in zip(self.delta, self.k, strict=True))
 
     def check_rate(self, rate_hz: float, outputs: tuple[str, ...] = ("y1", "y2", "y3", "y4")) -> None:
-        """Raise :class:`GainBoundError` naming the first output whose gains the rate cannot support."""
+        """Raise :class:`GainBoundError` naming the outputs whose gains the rate cannot support.
+
+        The most demanding output is named first, with the rate it would need.
+        """
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise GainBoundError(f"control rate must be positive, got {rate_hz!r} Hz")
         tc = 1.0 / rate_hz
-        for i, (d, k) in enumerate(zip(self.delta, self.k, strict=True)):
-            if tc >= 2.0 * d / k:
-                raise GainBoundError(
-                    f"gains for output {outputs[i]} (k={k:g}, delta={d:g}) need a control period below "
-                    f"2*delta/k = {2.0 * d / k * 1e3:.3g} ms (>= {k / (2.0 * d):.0f} Hz), "
-                    f"but the rate {rate_hz:g} Hz gives {tc * 1e3:.3g} ms"
-                )
+        bad = sorted(
+            (i for i, (d, k) in enumerate(zip(self.delta, self.k, strict=True)) if tc >= 2.0 * d / k),
+            key=lambda i: 2.0 * self.delta[i] / self.k[i],
+        )
+        if bad:
+            i = bad[0]
+            d, k = self.delta[i], self.k[i]
+            others = f"; also output(s) {', '.join(outputs[j] for j in bad[1:])}" if len(bad) > 1 else ""
+            raise GainBoundError(
+                f"gains for output {outputs[i]} (k={k:g}, delta={d:g}) need a control period below "
+                f"2*delta/k = {2.0 * d / k * 1e3:.3g} ms (>= {k / (2.0 * d):.0f} Hz), "
+                f"but the rate {rate_hz:g} Hz gives {tc * 1e3:.3g} ms{others}"
+            )
 
 
 def gain_condition(
