@@ -17,8 +17,12 @@ log = logging.getLogger("heliform.demo")
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="heliform demo", description=__doc__.splitlines()[0] if __doc__ else None)
-    p.add_argument("--run-dir", type=Path, default=Path("runs/demo"), help="where results go (default runs/demo)")
+    p = argparse.ArgumentParser(
+        prog="heliform demo", description=__doc__.splitlines()[0] if __doc__ else None
+    )
+    p.add_argument(
+        "--run-dir", type=Path, default=Path("runs/demo"), help="where results go (default runs/demo)"
+    )
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     for name, extra in (("l-alpha", ["--compare-wind"]), ("l-l", ["--compare-wind"]), ("cube", ["--wind"])):

@@ -76,14 +76,19 @@ def plot_scenario(results: Sequence[SimResult], out_dir: Path) -> list[Path]:
     grid_plot(
         "angles.png",
         "follower attitude",
-        [(lab, (lambda r, i, j=j: np.degrees(r.X[:, i, 6 + j]))) for j, lab in enumerate(("roll [deg]", "pitch [deg]", "yaw [deg]"))],
+        [
+            (lab, (lambda r, i, j=j: np.degrees(r.X[:, i, 6 + j])))
+            for j, lab in enumerate(("roll [deg]", "pitch [deg]", "yaw [deg]"))
+        ],
     )
     grid_plot(
         "outputs.png" if len(followers) == 1 else "errors.png",
         "formation outputs" if len(followers) == 1 else "formation errors (actual - desired)",
         [
-            (f"y{k + 1}" if len(followers) > 1 else first.names[first.index(followers[0])][k],
-             (lambda r, i, k=k: r.Y[:, i, k] if len(followers) == 1 else r.E[:, i, k]))
+            (
+                f"y{k + 1}" if len(followers) > 1 else first.names[first.index(followers[0])][k],
+                (lambda r, i, k=k: r.Y[:, i, k] if len(followers) == 1 else r.E[:, i, k]),
+            )
             for k in range(4)
         ],
     )

@@ -31,7 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     wind = p.add_mutually_exclusive_group()
     wind.add_argument("--wind", action="store_true", help="the paper's 10 m/s lateral wind (cube: ramped)")
     wind.add_argument("--compare-wind", action="store_true", help="run without and with wind; overlay plots")
-    p.add_argument("--mass-scale", type=float, default=1.0, help="plant mass/inertia scale (controller nominal)")
+    p.add_argument(
+        "--mass-scale", type=float, default=1.0, help="plant mass/inertia scale (controller nominal)"
+    )
     p.add_argument("--duration", type=float, default=None, help="seconds (default: 30, cube 35)")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
     p.add_argument(
@@ -48,9 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def make_scenario(args: argparse.Namespace, wind: bool) -> Scenario:
-    gains = dict(PAPER_PRESET) if args.gains == "paper" else {
-        s: preset_for_rate(args.rate, s) for s in PRESET_100HZ
-    }
+    gains = (
+        dict(PAPER_PRESET)
+        if args.gains == "paper"
+        else {s: preset_for_rate(args.rate, s) for s in PRESET_100HZ}
+    )
     kw: dict[str, object] = dict(wind=wind, mass_scale=args.mass_scale, rate_hz=args.rate, gains=gains)
     if args.duration is not None:
         kw["duration_s"] = args.duration
@@ -85,9 +89,7 @@ def report(res: SimResult, doc: dict, elapsed_s: float) -> str:
             angle = name.startswith(("alpha", "beta", "psi"))
             tol = 0.01 if angle else 0.02
             st = settling_time(res.t, res.E[:, i, k], tol)
-            head = (
-                f"{hid:<5}{v['scheme']:<9}" if first else " " * 14
-            )
+            head = f"{hid:<5}{v['scheme']:<9}" if first else " " * 14
             tail = (
                 f"{v['steady_roll_deg']:>9.2f}°{v['roll_pp_last10s_deg']:>8.2f}°"
                 f"{v['max_thrust_N']:>7.1f}N{v['saturation_time_s']:>6.2f}s"

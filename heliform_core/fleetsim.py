@@ -53,7 +53,9 @@ def follower_ref(
         if t >= tr_t0[i, m]:
             m_act = m
     for j in range(4):
-        v, dv, ddv = smooth_blend(tr_from[i, m_act, j], tr_to[i, m_act, j], t, tr_t0[i, m_act], tr_dur[i, m_act])
+        v, dv, ddv = smooth_blend(
+            tr_from[i, m_act, j], tr_to[i, m_act, j], t, tr_t0[i, m_act], tr_dur[i, m_act]
+        )
         ref[0, j] = v
         ref[1, j] = dv
         ref[2, j] = ddv

@@ -157,7 +157,8 @@ def lalpha_io(
     yd = np.array([ld, ad, rd[2], euler_rates(x[6], x[7], x[9:12])[2]])
     f = np.empty(4)
     b = np.empty((4, 4))
-    # Polar form of Eq. (22)-(23): l_dd = c r_dd_x + s r_dd_y + l a_d^2, a_dd = (-s r_dd_x + c r_dd_y - 2 l_d a_d)/l
+    # Polar form of Eqs. (22)-(23): l_dd = c r_dd_x + s r_dd_y + l a_d^2,
+    # a_dd = (-s r_dd_x + c r_dd_y - 2 l_d a_d) / l
     f[0] = ca * q0[0] + sa * q0[1] + l * ad * ad
     f[1] = (-sa * q0[0] + ca * q0[1] - 2.0 * ld * ad) / l
     f[2] = q0[2]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -25,18 +25,18 @@ if JIT_ENABLED:
 def njit(func: F) -> F:
     """Compile ``func`` with numba (nopython, cached) when available, else return it unchanged."""
     if JIT_ENABLED:
-        return _njit(cache=True, nogil=True)(func)  # type: ignore[no-any-return]
+        return cast(F, _njit(cache=True, nogil=True)(func))
     return func
 
 
 def njit_parallel(func: F) -> F:
     """Like :func:`njit` with ``parallel=True`` (``prange`` loops run on numba's thread pool)."""
     if JIT_ENABLED:
-        return _njit(cache=True, nogil=True, parallel=True)(func)  # type: ignore[no-any-return]
+        return cast(F, _njit(cache=True, nogil=True, parallel=True)(func))
     return func
 
 
 if JIT_ENABLED:
     from numba import prange
 else:  # pragma: no cover - plain-Python fallback
-    prange = range
+    prange = range  # type: ignore[misc]

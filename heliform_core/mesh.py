@@ -79,7 +79,7 @@ def topological_order(formation: Formation) -> list[str]:
         if st == 2:
             return
         if st == 1:
-            cyc = path[path.index(hid):] + [hid]
+            cyc = path[path.index(hid) :] + [hid]
             raise FormationError(hid, "acyclic", "follows itself through the cycle " + " -> ".join(cyc))
         state[hid] = 1
         for lead in by_id[hid].leaders:
@@ -121,9 +121,7 @@ def ll_slot_position(pa: np.ndarray, pb: np.ndarray, l1: float, l2: float, beta:
     return pa + x1 * n1 + math.sqrt(rho2) * n2
 
 
-def formation_shape(
-    formation: Formation, virtual_leader_yaw_rad: float = 0.0
-) -> dict[str, np.ndarray]:
+def formation_shape(formation: Formation, virtual_leader_yaw_rad: float = 0.0) -> dict[str, np.ndarray]:
     """Desired control-point position [m; {0}] of every helicopter, relative to the virtual leader.
 
     Leaders are assumed level at their desired yaw (the shape of a steady, unaccelerated formation).
@@ -169,13 +167,17 @@ def validate(formation: Formation, fleet: Iterable[str] | None = None) -> dict[s
         raise FormationError(None, "one leader", "no helicopter tracks the virtual leader (scheme 'leader')")
     for s in formation.slots:
         if s.scheme not in SCHEMES:
-            raise FormationError(s.helicopter, "scheme", f"unknown scheme {s.scheme!r} (use one of {SCHEMES})")
+            raise FormationError(
+                s.helicopter, "scheme", f"unknown scheme {s.scheme!r} (use one of {SCHEMES})"
+            )
         need = N_LEADERS[s.scheme]
         if len(s.leaders) > 2:
             raise FormationError(s.helicopter, "at most two leaders", f"has {len(s.leaders)} leaders")
         if len(s.leaders) != need:
             raise FormationError(
-                s.helicopter, "leader count", f"scheme {s.scheme} needs {need} leader(s), got {len(s.leaders)}"
+                s.helicopter,
+                "leader count",
+                f"scheme {s.scheme} needs {need} leader(s), got {len(s.leaders)}",
             )
         for lead in s.leaders:
             if lead == s.helicopter:
@@ -191,7 +193,9 @@ def validate(formation: Formation, fleet: Iterable[str] | None = None) -> dict[s
         if s.scheme == "l-l":
             l1, l2, beta, _ = s.params
             if l1 <= 0.0 or l2 <= 0.0:
-                raise FormationError(s.helicopter, "l > 0", f"l1 = {l1:g} m and l2 = {l2:g} m must be positive")
+                raise FormationError(
+                    s.helicopter, "l > 0", f"l1 = {l1:g} m and l2 = {l2:g} m must be positive"
+                )
             if math.sin(beta) < MIN_SINE or not (0.0 < beta < math.pi):
                 raise FormationError(
                     s.helicopter, "beta in (0, pi)", f"beta = {beta:g} rad is at or beyond 0/pi (singular)"
@@ -200,7 +204,7 @@ def validate(formation: Formation, fleet: Iterable[str] | None = None) -> dict[s
     shape = formation_shape(formation)
     ids = formation.ids
     for i, a in enumerate(ids):
-        for b in ids[i + 1:]:
+        for b in ids[i + 1 :]:
             dist = float(np.linalg.norm(shape[a] - shape[b]))
             if dist < formation.min_separation_m:
                 raise FormationError(

@@ -21,7 +21,7 @@ FORWARD_MPS = (1.0, 0.0, 0.0)
 def _flying(params: HelicopterParams, com: tuple[float, float, float], hid: str, **kw: float) -> Vehicle:
     x, u = trim(params, FORWARD_MPS)
     x[0:3] = com
-    return Vehicle(hid, tuple(x), tuple(u), **kw)  # type: ignore[arg-type]
+    return Vehicle(hid, tuple(x), (float(u[0]), float(u[1]), float(u[2]), float(u[3])), **kw)
 
 
 def _at_rest(params: HelicopterParams, com: tuple[float, float, float], hid: str, **kw: float) -> Vehicle:
@@ -29,7 +29,7 @@ def _at_rest(params: HelicopterParams, com: tuple[float, float, float], hid: str
     x[0:3] = com
     w = params.mass_kg * params.g_mps2
     u = (w, 0.0, -w * params.l_r_m, -params.k_m_m * w / params.l_t_m)
-    return Vehicle(hid, tuple(x), u, **kw)  # type: ignore[arg-type]
+    return Vehicle(hid, tuple(x), u, **kw)
 
 
 def _cp(v: Vehicle, params: HelicopterParams) -> np.ndarray:
@@ -113,7 +113,16 @@ CUBE_TOPOLOGY: dict[str, tuple[str, tuple[str, ...]]] = {
     "8": ("l-alpha", ("3",)),
 }
 #: Planar 5 m grid relative to helicopter 1 (x forward, y right) [m].
-CUBE_GRID = {"7": (5, 0), "8": (5, 5), "1": (0, 0), "2": (0, 5), "4": (-5, 0), "3": (-5, 5), "5": (-10, 0), "6": (-10, 5)}
+CUBE_GRID = {
+    "7": (5, 0),
+    "8": (5, 5),
+    "1": (0, 0),
+    "2": (0, 5),
+    "4": (-5, 0),
+    "3": (-5, 5),
+    "5": (-10, 0),
+    "6": (-10, 5),
+}
 #: The cube: 5-8 rise 5 m above 4, 3, 1, 2 (z is down).
 CUBE_TOP = {"5": "4", "6": "3", "7": "1", "8": "2"}
 
@@ -152,7 +161,9 @@ def cube(
     )
     vehicles = tuple(sorted(vehicles, key=lambda v: int(v.helicopter)))
     start = _cp(vehicles[0], params)
-    knots = ((0.0, 0.0, 0.0, 0.0), (17.5, 0.0, -10.0, 0.0), (35.0, 0.0, 0.0, 0.0)) if wind else ((0.0, 0, 0, 0),)
+    knots = (
+        ((0.0, 0.0, 0.0, 0.0), (17.5, 0.0, -10.0, 0.0), (35.0, 0.0, 0.0, 0.0)) if wind else ((0.0, 0, 0, 0),)
+    )
     return Scenario(
         name="cube",
         vehicles=vehicles,
@@ -161,7 +172,7 @@ def cube(
         path=StraightPath((float(start[0]), float(start[1]), float(start[2])), FORWARD_MPS),
         duration_s=duration_s,
         rate_hz=rate_hz,
-        wind=WindProfile(knots),  # type: ignore[arg-type]
+        wind=WindProfile(knots),
         gains=gains or dict(PAPER_PRESET),
         params=params,
     )

@@ -124,15 +124,11 @@ class ActuatorLimits:
         )
 
     def upper(self) -> np.ndarray:
-        return np.array(
-            [self.thrust_max_n, self.m_phi_max_nm, self.m_theta_max_nm, self.tail_thrust_max_n]
-        )
+        return np.array([self.thrust_max_n, self.m_phi_max_nm, self.m_theta_max_nm, self.tail_thrust_max_n])
 
     def full_scale(self) -> np.ndarray:
         """Full-scale values used to normalise u to [-1, 1] on the wire (|u_i| / full_scale_i <= 1)."""
-        return np.array(
-            [self.thrust_max_n, self.m_phi_max_nm, self.m_theta_max_nm, self.tail_thrust_max_n]
-        )
+        return np.array([self.thrust_max_n, self.m_phi_max_nm, self.m_theta_max_nm, self.tail_thrust_max_n])
 
 
 NOMINAL = HelicopterParams()

@@ -172,9 +172,30 @@ def run(sc: Scenario) -> SimResult:
     Ptrue = np.stack([sc.params.scaled(v.mass_scale).packed() for v in sc.vehicles])
     wind_gain = np.array([v.wind_gain for v in sc.vehicles], dtype=float)
     X_log, U_log, Y_log, E_log, sat, maxT, min_sep = fleetsim.simulate_kernel(
-        X0, U0, Ptrue, sc.params.packed(), scheme_code, leaders, order, gains, amask, vl, lead_offset,
-        tr_t0, tr_dur, tr_from, tr_to, wind, wind_gain, sc.limits.lower(), sc.limits.upper(), dt,
-        sc.substeps, log_every, sc.delay_ticks, _pairs(n),
+        X0,
+        U0,
+        Ptrue,
+        sc.params.packed(),
+        scheme_code,
+        leaders,
+        order,
+        gains,
+        amask,
+        vl,
+        lead_offset,
+        tr_t0,
+        tr_dur,
+        tr_from,
+        tr_to,
+        wind,
+        wind_gain,
+        sc.limits.lower(),
+        sc.limits.upper(),
+        dt,
+        sc.substeps,
+        log_every,
+        sc.delay_ticks,
+        _pairs(n),
     )
     t = np.arange(X_log.shape[0]) * dt * log_every
     return SimResult(

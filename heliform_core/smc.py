@@ -23,7 +23,10 @@ class GainBoundError(ValueError):
 
 @dataclass(frozen=True)
 class Gains:
-    """Per-output sliding-mode gains: surface slope lambda [1/s], gain k [output/s^2], layer delta [output/s]."""
+    """Per-output sliding-mode gains.
+
+    Surface slope lambda [1/s], gain k [output unit/s^2], boundary layer delta [output unit/s].
+    """
 
     lam: tuple[float, float, float, float]
     k: tuple[float, float, float, float]
@@ -69,9 +72,7 @@ class Gains:
             )
 
 
-def gain_condition(
-    k_hat_terms: np.ndarray, F: np.ndarray, eta: np.ndarray, Delta: np.ndarray
-) -> np.ndarray:
+def gain_condition(k_hat_terms: np.ndarray, F: np.ndarray, eta: np.ndarray, Delta: np.ndarray) -> np.ndarray:
     """Smallest gains k satisfying paper Eq. (77).
 
     Solves ``(1 - Delta_ii) k_i - sum_{j != i} Delta_ij k_j = F_i + eta_i + sum_j Delta_ij |-f_j + s_rj|``

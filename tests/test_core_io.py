@@ -40,7 +40,9 @@ def _second_derivative(outputs, states, inputs, wind, mask) -> tuple[np.ndarray,
     """Richardson-extrapolated central differences of y along the simulated dynamics."""
 
     def y_at(h: float) -> np.ndarray:
-        xs = [model.rk4_step(x, u, h, P, wind) if h != 0.0 else x for x, u in zip(states, inputs, strict=True)]
+        xs = [
+            model.rk4_step(x, u, h, P, wind) if h != 0.0 else x for x, u in zip(states, inputs, strict=True)
+        ]
         return outputs(*xs)[0]
 
     y0 = y_at(0.0)

@@ -61,6 +61,13 @@ def test_angle_errors_wrap() -> None:
     b = np.eye(4)
     ref = np.zeros((3, 4))
     ref[0, 3] = np.pi - 0.01
-    _u, _s, e = smc_law(np.array([0, 0, 0, -np.pi + 0.01]), np.zeros(4), np.zeros(4), b, ref,
-                        PAPER_LALPHA.packed(), np.array([0.0, 0, 0, 1]))
+    _u, _s, e = smc_law(
+        np.array([0, 0, 0, -np.pi + 0.01]),
+        np.zeros(4),
+        np.zeros(4),
+        b,
+        ref,
+        PAPER_LALPHA.packed(),
+        np.array([0.0, 0, 0, 1]),
+    )
     assert e[3] == pytest.approx(0.02)

@@ -12,7 +12,9 @@ from heliform.cli import main
 
 def test_sim_l_alpha_writes_json_and_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "la.json"
-    rc = main(["sim", "l-alpha", "--compare-wind", "--duration", "12", "--json", str(out), "--plot", str(tmp_path)])
+    rc = main(
+        ["sim", "l-alpha", "--compare-wind", "--duration", "12", "--json", str(out), "--plot", str(tmp_path)]
+    )
     assert rc == 0
     table = capsys.readouterr().out
     assert "l12" in table and "alpha12" in table and "wind=on" in table and "wind=off" in table
@@ -34,7 +36,9 @@ def test_sim_rejects_gains_the_rate_cannot_support(capsys: pytest.CaptureFixture
 
 def test_sim_at_100hz_with_rate_gains(tmp_path: Path) -> None:
     out = tmp_path / "ll.json"
-    assert main(["sim", "l-l", "--rate", "100", "--gains", "rate", "--duration", "30", "--json", str(out)]) == 0
+    assert (
+        main(["sim", "l-l", "--rate", "100", "--gains", "rate", "--duration", "30", "--json", str(out)]) == 0
+    )
     doc = json.loads(out.read_text())
     assert all(abs(v) < 0.02 for v in doc["vehicles"]["3"]["final_error"].values())
 
