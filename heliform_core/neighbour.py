@@ -1,0 +1,156 @@
+"""The neighbour-state record agents exchange, its binary codec, a newest-sample table, extrapolation.
+
+Wire format, version 1 (little-endian, 164 bytes; ``struct`` format ``<2sBBHHIq18d``):
+
+====== ======= ==========================================================================
+offset type    field
+====== ======= ==========================================================================
+0      2s      magic ``b"HF"``
+2      u8      version (1)
+3      u8      flags (bit 0: the sender is in failsafe; others 0)
+4      u16     sysid of the sender (MAVLink system id)
+6      u16     reserved (0)
+8      u32     sequence number (increments per record, wraps)
+12     i64     fleet timestamp [ns]: sender's clock at the instant the state describes
+20     18 f64  control-point position [m; {0}], velocity [m/s; {0}], acceleration [m/s^2; {0}],
+               Euler angles phi, theta, psi [rad], body rates [rad/s; {B}],
+               body angular acceleration [rad/s^2; {B}]
+====== ======= ==========================================================================
+
+A record that has the wrong length, magic or version, or any non-finite value, is refused with
+:class:`NeighbourDecodeError`; never partially used.
+
+Delay compensation (:func:`extrapolate`) moves a record from its timestamp to the follower's control
+instant with the record's own rates and accelerations. It assumes the two clocks agree: an offset ε
+between them becomes a position error of about ``v ε`` (1 mm at 1 m/s per ms of offset), the same order
+as the delay it removes. Hosts on one machine share a clock; across hosts keep them within ~1 ms (NTP on
+a LAN, PTP better) or estimate the offset (see the multi-host notes in the README).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MAGIC = b"HF"
+VERSION = 1
+_FMT = struct.Struct("<2sBBHHIq18d")
+RECORD_SIZE = _FMT.size
+FLAG_FAILSAFE = 0x01
+#: Never extrapolate further than this [s]: older records are stale, not predictable.
+MAX_EXTRAPOLATION_S = 0.5
+
+
+class NeighbourDecodeError(ValueError):
+    """A neighbour-state payload that must not be used; ``reason`` is a short machine-readable tag."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        self.reason = reason
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class NeighbourState:
+    """One helicopter's state as its followers need it (see the module doc for units and frames)."""
+
+    sysid: int
+    seq: int
+    stamp_ns: int
+    state: tuple[float, ...]
+    """The 18 floats of :func:`heliform_core.model.kinematics`."""
+    flags: int = 0
+
+    def vector(self) -> np.ndarray:
+        return np.array(self.state, dtype=np.float64)
+
+
+def encode(rec: NeighbourState) -> bytes:
+    if len(rec.state) != 18:
+        raise ValueError(f"a neighbour state has 18 values, got {len(rec.state)}")
+    if not all(math.isfinite(v) for v in rec.state):
+        raise ValueError("refusing to encode a non-finite neighbour state")
+    return _FMT.pack(MAGIC, VERSION, rec.flags, rec.sysid, 0, rec.seq & 0xFFFFFFFF, rec.stamp_ns, *rec.state)
+
+
+def decode(payload: bytes | bytearray | memoryview) -> NeighbourState:
+    data = bytes(payload)
+    if len(data) != RECORD_SIZE:
+        raise NeighbourDecodeError("length", f"neighbour record is {len(data)} bytes, expected {RECORD_SIZE}")
+    magic, version, flags, sysid, _res, seq, stamp_ns, *vals = _FMT.unpack(data)
+    if magic != MAGIC:
+        raise NeighbourDecodeError("magic", f"bad magic {magic!r} (expected {MAGIC!r})")
+    if version != VERSION:
+        raise NeighbourDecodeError("version", f"unsupported neighbour record version {version}")
+    if not all(math.isfinite(v) for v in vals):
+        raise NeighbourDecodeError("non-finite", f"record from sysid {sysid} holds non-finite values")
+    return NeighbourState(sysid=sysid, seq=seq, stamp_ns=stamp_ns, state=tuple(vals), flags=flags)
+
+
+def _seq_newer(a: int, b: int) -> bool:
+    """True if sequence number a is newer than b (32-bit serial-number arithmetic)."""
+    return a != b and ((a - b) & 0xFFFFFFFF) < 0x80000000
+
+
+@dataclass
+class NeighbourTable:
+    """Newest sample per sender; out-of-order, undecodable and non-finite records are counted, not kept."""
+
+    newest: dict[int, NeighbourState] = field(default_factory=dict)
+    received_at_ns: dict[int, int] = field(default_factory=dict)
+    accepted: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def _drop(self, reason: str) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+
+    def receive(self, payload: bytes | bytearray | memoryview, now_ns: int) -> NeighbourState | None:
+        """Decode and offer a payload; returns the record if it became the newest of its sender."""
+        try:
+            rec = decode(payload)
+        except NeighbourDecodeError as exc:
+            self._drop(exc.reason)
+            return None
+        return rec if self.offer(rec, now_ns) else None
+
+    def offer(self, rec: NeighbourState, now_ns: int) -> bool:
+        old = self.newest.get(rec.sysid)
+        if old is not None and not (_seq_newer(rec.seq, old.seq) and rec.stamp_ns >= old.stamp_ns):
+            self._drop("out-of-order")
+            return False
+        self.newest[rec.sysid] = rec
+        self.received_at_ns[rec.sysid] = now_ns
+        self.accepted += 1
+        return True
+
+    def get(self, sysid: int) -> NeighbourState | None:
+        return self.newest.get(sysid)
+
+    def age_s(self, sysid: int, now_ns: int) -> float:
+        """Age of the newest sample's timestamp at ``now_ns`` [s] (inf if none)."""
+        rec = self.newest.get(sysid)
+        return math.inf if rec is None else (now_ns - rec.stamp_ns) * 1e-9
+
+
+def extrapolate(rec: NeighbourState, t_ns: int, max_s: float = MAX_EXTRAPOLATION_S) -> np.ndarray:
+    """The record's state vector moved from its timestamp to ``t_ns`` (constant accelerations).
+
+    The horizon is clipped to ``[0, max_s]``: a record from the future (clock offset) is used as is.
+    """
+    tau = min(max(0.0, (t_ns - rec.stamp_ns) * 1e-9), max_s)
+    s = rec.vector()
+    if tau == 0.0:
+        return s
+    out = s.copy()
+    out[0:3] = s[0:3] + s[3:6] * tau + 0.5 * s[6:9] * tau * tau
+    out[3:6] = s[3:6] + s[6:9] * tau
+    w_mid = s[12:15] + 0.5 * s[15:18] * tau
+    phi, theta = s[9], s[10]
+    cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta)
+    out[9] = phi + (w_mid[0] + sf * tt * w_mid[1] + cf * tt * w_mid[2]) * tau
+    out[10] = theta + (cf * w_mid[1] - sf * w_mid[2]) * tau
+    out[11] = s[11] + (sf * w_mid[1] + cf * w_mid[2]) / ct * tau
+    out[12:15] = s[12:15] + s[15:18] * tau
+    return out
