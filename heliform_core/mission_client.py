@@ -1,0 +1,204 @@
+"""Client side of the MAVLink mission protocol (download and upload), sans-IO.
+
+Each transfer is a small state machine: ``start(now_s)`` and ``handle(msg, now_s)`` return the messages
+to send; ``poll(now_s)`` re-sends the last request after ``timeout_s`` and gives up after ``retries``.
+``done`` / ``error`` tell how it ended. Items are plain :class:`Item` tuples with MISSION_ITEM_INT's
+fields, so the same code serves the onboard agent and the ground station.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+
+class Item(NamedTuple):
+    """One mission item (MISSION_ITEM_INT fields, SI-free: exactly what is on the wire)."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    mission_type: int = 0
+
+    @staticmethod
+    def from_msg(msg: Any) -> Item:
+        return Item(
+            msg.seq,
+            msg.frame,
+            msg.command,
+            msg.current,
+            msg.autocontinue,
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            msg.x,
+            msg.y,
+            msg.z,
+            msg.mission_type,
+        )
+
+    def to_msg(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
+        return mavlink2.MAVLink_mission_item_int_message(
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            self.mission_type,
+        )
+
+
+MISSION_RESULT_NAMES = {
+    v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_MISSION_") and isinstance(v, int) and v < 32
+}
+
+
+@dataclass
+class _Transfer:
+    target_system: int
+    target_component: int = 1
+    mission_type: int = 0
+    timeout_s: float = 0.5
+    retries: int = 5
+    done: bool = False
+    error: str | None = None
+    _last: mavlink2.MAVLink_message | None = field(default=None, repr=False)
+    _sent_at: float = 0.0
+    _tries: int = 0
+
+    @property
+    def finished(self) -> bool:
+        return self.done or self.error is not None
+
+    def _send(self, msg: mavlink2.MAVLink_message, now_s: float, fresh: bool = True) -> list[Any]:
+        self._last = msg
+        self._sent_at = now_s
+        if fresh:
+            self._tries = 0
+        return [msg]
+
+    def _mine(self, msg: Any) -> bool:
+        src = msg.get_srcSystem() if hasattr(msg, "get_srcSystem") else self.target_system
+        return src == self.target_system and getattr(msg, "mission_type", 0) == self.mission_type
+
+    def poll(self, now_s: float) -> list[Any]:
+        """Re-send the last request on timeout; fail after ``retries`` re-sends."""
+        if self.finished or self._last is None or now_s - self._sent_at < self.timeout_s:
+            return []
+        if self._tries >= self.retries:
+            self.error = f"timed out after {self.retries} retries waiting for sysid {self.target_system}"
+            return []
+        self._tries += 1
+        self._sent_at = now_s
+        return [self._last]
+
+
+@dataclass
+class MissionDownload(_Transfer):
+    """MISSION_REQUEST_LIST -> COUNT -> REQUEST_INT/ITEM_INT ... -> ACK."""
+
+    items: list[Item] = field(default_factory=list)
+    count: int | None = None
+    opaque_id: int = 0
+
+    def start(self, now_s: float) -> list[Any]:
+        req = mavlink2.MAVLink_mission_request_list_message(
+            self.target_system, self.target_component, self.mission_type
+        )
+        return self._send(req, now_s)
+
+    def _request(self, seq: int, now_s: float) -> list[Any]:
+        msg = mavlink2.MAVLink_mission_request_int_message(
+            self.target_system, self.target_component, seq, self.mission_type
+        )
+        return self._send(msg, now_s)
+
+    def _ack(self, result: int) -> mavlink2.MAVLink_message:
+        return mavlink2.MAVLink_mission_ack_message(
+            self.target_system, self.target_component, result, self.mission_type
+        )
+
+    def handle(self, msg: Any, now_s: float) -> list[Any]:
+        if self.finished or not self._mine(msg):
+            return []
+        kind = msg.get_type()
+        if kind == "MISSION_COUNT" and self.count is None:
+            self.count = int(msg.count)
+            self.opaque_id = int(getattr(msg, "opaque_id", 0))
+            if self.count == 0:
+                self.done = True
+                self._last = None
+                return [self._ack(mavlink2.MAV_MISSION_ACCEPTED)]
+            return self._request(0, now_s)
+        if kind == "MISSION_ITEM_INT" and self.count is not None:
+            if msg.seq != len(self.items):
+                return self._request(len(self.items), now_s)  # out of order: ask again for the one we need
+            self.items.append(Item.from_msg(msg))
+            if len(self.items) == self.count:
+                self.done = True
+                self._last = None
+                return [self._ack(mavlink2.MAV_MISSION_ACCEPTED)]
+            return self._request(len(self.items), now_s)
+        if kind == "MISSION_ACK" and msg.type != mavlink2.MAV_MISSION_ACCEPTED:
+            self.error = f"vehicle refused the download: {MISSION_RESULT_NAMES.get(msg.type, msg.type)}"
+        return []
+
+
+@dataclass
+class MissionUpload(_Transfer):
+    """MISSION_COUNT -> (REQUEST_INT -> ITEM_INT)* -> ACK. The vehicle drives the item order."""
+
+    items: list[Item] = field(default_factory=list)
+    result: int | None = None
+
+    def start(self, now_s: float) -> list[Any]:
+        if not self.items:
+            raise ValueError("an empty upload is not a mission: clear the vehicle's mission instead")
+        for i, it in enumerate(self.items):
+            if it.seq != i:
+                raise ValueError(f"item {i} has seq {it.seq}: sequence numbers must be 0..n-1")
+        msg = mavlink2.MAVLink_mission_count_message(
+            self.target_system, self.target_component, len(self.items), self.mission_type
+        )
+        return self._send(msg, now_s)
+
+    def handle(self, msg: Any, now_s: float) -> list[Any]:
+        if self.finished or not self._mine(msg):
+            return []
+        kind = msg.get_type()
+        if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            seq = int(msg.seq)
+            if not 0 <= seq < len(self.items):
+                self.error = f"vehicle asked for item {seq} of {len(self.items)}"
+                return []
+            # Re-sent on our timeout too, so a silent vehicle ends the transfer with an error.
+            return self._send(self.items[seq].to_msg(self.target_system, self.target_component), now_s)
+        if kind == "MISSION_ACK":
+            self.result = int(msg.type)
+            self._last = None
+            if msg.type == mavlink2.MAV_MISSION_ACCEPTED:
+                self.done = True
+            else:
+                self.error = f"vehicle refused the upload: {MISSION_RESULT_NAMES.get(msg.type, msg.type)}"
+        return []

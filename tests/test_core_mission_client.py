@@ -1,0 +1,109 @@
+"""The sans-IO mission client against the vehicle's mission server, over real MAVLink 2 bytes."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from heliform_core.mission_client import Item, MissionDownload, MissionUpload
+from vehicle_sim.mission_server import MissionServer
+
+GCS_SYSID = 255
+
+
+class Wire:
+    """Packs every message to bytes and parses it back, as a UDP link would."""
+
+    def __init__(self) -> None:
+        self.gcs = mavlink2.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=190)
+        self.veh = mavlink2.MAVLink(None, srcSystem=7, srcComponent=1)
+        self.rx_gcs = mavlink2.MAVLink(None)
+        self.rx_veh = mavlink2.MAVLink(None)
+        self.dropped_to_vehicle = 0
+
+    def to_vehicle(self, msg: mavlink2.MAVLink_message) -> mavlink2.MAVLink_message:
+        return self.rx_veh.parse_buffer(msg.pack(self.gcs))[0]
+
+    def to_gcs(self, msg: mavlink2.MAVLink_message) -> mavlink2.MAVLink_message:
+        return self.rx_gcs.parse_buffer(msg.pack(self.veh))[0]
+
+
+def _items(n: int) -> list[Item]:
+    return [
+        Item(i, mavlink2.MAV_FRAME_MISSION, 31010 + i % 5, 0, 1, float(i), math.nan, -2.5, 1e6, i * 7, -i, 0.5)
+        for i in range(n)
+    ]
+
+
+def run_transfer(xfer, server: MissionServer, wire: Wire, drop_every: int = 0, t_end: float = 30.0):
+    now = 0.0
+    outbox = list(xfer.start(now))
+    sent = 0
+    while not xfer.finished and now < t_end:
+        replies = []
+        for m in outbox:
+            sent += 1
+            if drop_every and sent % drop_every == 0:
+                continue  # lost on the way to the vehicle
+            for _origin, r in server.handle(wire.to_vehicle(m), "gcs", now):
+                replies.append(wire.to_gcs(r))
+        outbox = []
+        for r in replies:
+            outbox += xfer.handle(r, now)
+        now += 0.05
+        for _origin, r in server.tick(now):
+            outbox += xfer.handle(wire.to_gcs(r), now)
+        outbox += xfer.poll(now)
+    return now
+
+
+def test_upload_then_download_round_trips_exactly() -> None:
+    server, wire = MissionServer(7), Wire()
+    items = _items(12)
+    up = MissionUpload(target_system=7, items=items)
+    run_transfer(up, server, wire)
+    assert up.done and up.error is None
+    down = MissionDownload(target_system=7)
+    run_transfer(down, server, wire)
+    assert down.done and down.count == 12
+    for a, b in zip(items, down.items, strict=True):
+        assert a[:5] == b[:5] and a[9:] == b[9:]
+        assert a.param1 == b.param1 and a.param3 == b.param3 and a.param4 == b.param4
+        assert math.isnan(b.param2)
+
+
+def test_transfers_survive_lost_messages() -> None:
+    server, wire = MissionServer(7), Wire()
+    up = MissionUpload(target_system=7, items=_items(9))
+    run_transfer(up, server, wire, drop_every=3)
+    assert up.done, up.error
+    down = MissionDownload(target_system=7)
+    run_transfer(down, server, wire, drop_every=4)
+    assert down.done and len(down.items) == 9
+
+
+def test_silent_vehicle_ends_in_a_timeout_error() -> None:
+    down = MissionDownload(target_system=9, timeout_s=0.5, retries=3)
+    assert len(down.start(0.0)) == 1
+    resent = sum(len(down.poll(t / 10)) for t in range(1, 40))
+    assert resent == 3 and down.error is not None and "sysid 9" in down.error
+
+
+def test_empty_and_misnumbered_uploads_are_refused() -> None:
+    with pytest.raises(ValueError, match="empty upload"):
+        MissionUpload(target_system=1, items=[]).start(0.0)
+    bad = _items(3)
+    bad[1] = bad[1]._replace(seq=5)
+    with pytest.raises(ValueError, match="item 1 has seq 5"):
+        MissionUpload(target_system=1, items=bad).start(0.0)
+
+
+def test_messages_from_other_systems_are_ignored() -> None:
+    down = MissionDownload(target_system=7)
+    down.start(0.0)
+    other = mavlink2.MAVLink(None, srcSystem=8, srcComponent=1)
+    count = mavlink2.MAVLink_mission_count_message(255, 190, 4, 0)
+    parsed = mavlink2.MAVLink(None).parse_buffer(count.pack(other))[0]
+    assert down.handle(parsed, 0.1) == [] and down.count is None
