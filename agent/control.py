@@ -1,0 +1,243 @@
+"""The onboard formation controller: one helicopter's control law, pure (no I/O, time passed in).
+
+It imports only heliform_core, so it runs unchanged against a real autopilot that speaks the same
+MAVLink. Every control instant the caller hands in the helicopter's own state and the newest neighbour
+records; the controller extrapolates each leader's record to the control instant (delay
+compensation), evaluates its scheme's input-output description, applies Eq. (74) with the plan's
+gains, saturates to the actuator limits and returns the input plus its own neighbour record (computed
+from the *applied* input and the nominal model, as followers need it).
+
+Formation changes never step the references: the desired outputs blend (quintic, minimum jerk) from
+wherever they are at the switch instant to the new formation's values over the change's duration. When
+a change alters this helicopter's scheme or leaders, the blend starts from the outputs measured under
+the new scheme at the switch instant.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from heliform_core.fleetsim import smooth_blend
+from heliform_core.io import lalpha_io, ll_io, tracker_io
+from heliform_core.mesh import Formation, Slot
+from heliform_core.model import kinematics, saturate
+from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, extrapolate
+from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
+from heliform_core.smc import ANGLE_MASK, Gains, smc_law
+
+_ZERO3 = np.zeros(3)
+
+
+class Path(Protocol):
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """(n, 3, 4) [value; rate; acceleration] of the virtual leader's [x, y, z, psi] at times t [s]."""
+        ...
+
+
+@dataclass(frozen=True)
+class TimelineEntry:
+    """Switch to ``formation`` at mission time ``t_s`` (None: on command) over ``duration_s``."""
+
+    formation: str
+    t_s: float | None
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What the fleet flies: formations, timeline, virtual-leader path, gains and control rate."""
+
+    formations: Mapping[str, Formation]
+    initial: str
+    path: Path
+    gains: Mapping[str, Gains]
+    rate_hz: float = 100.0
+    timeline: tuple[TimelineEntry, ...] = ()
+    stale_after_s: float = 0.5
+    """A leader record older than this is stale (the follower reports it and holds its last command)."""
+
+    def __post_init__(self) -> None:
+        if self.initial not in self.formations:
+            raise ValueError(f"initial formation {self.initial!r} is not among {sorted(self.formations)}")
+        for e in self.timeline:
+            if e.formation not in self.formations:
+                raise ValueError(f"timeline names unknown formation {e.formation!r}")
+        for scheme, g in self.gains.items():
+            g.check_rate(self.rate_hz, tuple(f"{scheme}[{i}]" for i in range(4)))
+
+
+@dataclass
+class Step:
+    """The result of one control instant."""
+
+    u: np.ndarray | None
+    """Applied (saturated) input [T, M_phi, M_theta, T_T], or None when no command can be computed."""
+    status: str
+    u_cmd: np.ndarray | None = None
+    saturated: bool = False
+    y: np.ndarray | None = None
+    error: np.ndarray | None = None
+    record: NeighbourState | None = None
+    stale_leaders: tuple[int, ...] = ()
+
+
+@dataclass
+class _Blend:
+    t0_s: float
+    duration_s: float
+    start: np.ndarray
+    target: np.ndarray
+
+    def ref(self, t_s: float) -> np.ndarray:
+        out = np.zeros((3, 4))
+        for j in range(4):
+            out[:, j] = smooth_blend(
+                float(self.start[j]), float(self.target[j]), t_s, self.t0_s, self.duration_s
+            )
+        return out
+
+
+@dataclass
+class FormationController:
+    sysid: int
+    plan: Plan
+    params: HelicopterParams = NOMINAL
+    limits: ActuatorLimits = DEFAULT_LIMITS
+    t0_ns: int | None = None
+    formation: str = ""
+    seq: int = 0
+    _slot: Slot | None = field(default=None, repr=False)
+    _blend: _Blend | None = field(default=None, repr=False)
+    _measure_start: bool = False
+    _next_timeline: int = 0
+    _P: np.ndarray = field(default_factory=lambda: NOMINAL.packed(), repr=False)
+
+    def __post_init__(self) -> None:
+        self._P = self.params.packed()
+        self._lo, self._hi = self.limits.lower(), self.limits.upper()
+        self.formation = self.plan.initial
+        self._slot = self._slot_in(self.plan.initial)
+        p = np.array(self._slot.params, dtype=float)
+        self._blend = _Blend(-math.inf, 0.0, p, p)
+
+    def _slot_in(self, name: str) -> Slot:
+        f = self.plan.formations[name]
+        hid = str(self.sysid)
+        if hid not in f.ids:
+            raise ValueError(f"helicopter {hid} has no slot in formation {name!r}")
+        return f.slot(hid)
+
+    @property
+    def slot(self) -> Slot:
+        assert self._slot is not None
+        return self._slot
+
+    @property
+    def leaders(self) -> tuple[int, ...]:
+        return tuple(int(h) for h in self.slot.leaders)
+
+    def mission_time_s(self, t_ns: int) -> float:
+        return math.nan if self.t0_ns is None else (t_ns - self.t0_ns) * 1e-9
+
+    def start(self, t0_ns: int) -> None:
+        """Mission time 0 is fleet-clock ``t0_ns`` (the same instant for every agent)."""
+        self.t0_ns = t0_ns
+        self._next_timeline = 0
+
+    def switch(self, name: str, t_ns: int, duration_s: float) -> None:
+        """Change to formation ``name`` at ``t_ns``, blending the references over ``duration_s``."""
+        new = self._slot_in(name)
+        t_s = self.mission_time_s(t_ns) if self.t0_ns is not None else 0.0
+        assert self._blend is not None
+        same_topology = (new.scheme, new.leaders) == (self.slot.scheme, self.slot.leaders)
+        start = self._blend.ref(t_s)[0] if same_topology else np.array(new.params, dtype=float)
+        self._blend = _Blend(t_s, max(0.0, duration_s), start, np.array(new.params, dtype=float))
+        self._measure_start = not same_topology
+        self._slot = new
+        self.formation = name
+
+    def _run_timeline(self, t_ns: int) -> None:
+        t_s = self.mission_time_s(t_ns)
+        tl = self.plan.timeline
+        while self._next_timeline < len(tl):
+            e = tl[self._next_timeline]
+            if e.t_s is None or e.t_s > t_s:
+                break
+            self._next_timeline += 1
+            self.switch(e.formation, self.t0_ns + int(e.t_s * 1e9), e.duration_s)  # type: ignore[operator]
+
+    def step(self, t_ns: int, x: np.ndarray, neighbours: Mapping[int, NeighbourState]) -> Step:
+        """One control instant at fleet time ``t_ns`` with own state ``x`` (12,)."""
+        if self.t0_ns is None:
+            return Step(None, "waiting for the mission start")
+        self._run_timeline(t_ns)
+        t_s = self.mission_time_s(t_ns)
+        slot = self.slot
+        recs: list[np.ndarray] = []
+        stale: list[int] = []
+        for lead in self.leaders:
+            rec = neighbours.get(lead)
+            if (
+                rec is None
+                or (t_ns - rec.stamp_ns) * 1e-9 > self.plan.stale_after_s
+                or rec.flags & FLAG_FAILSAFE
+            ):
+                stale.append(lead)
+            else:
+                recs.append(extrapolate(rec, t_ns))
+        if stale:
+            return Step(
+                None,
+                "leader(s) " + ", ".join(map(str, stale)) + " stale or missing",
+                stale_leaders=tuple(stale),
+            )
+        try:
+            if slot.scheme == "leader":
+                y, yd, f, b = tracker_io(x, self._P, _ZERO3)
+            elif slot.scheme == "l-alpha":
+                y, yd, f, b = lalpha_io(x, recs[0], self._P, _ZERO3)
+            else:
+                y, yd, f, b = ll_io(x, recs[0], recs[1], self._P, _ZERO3)
+        except ValueError as exc:
+            return Step(None, f"singular geometry: {exc}")
+        assert self._blend is not None
+        if self._measure_start:
+            self._blend = _Blend(t_s, self._blend.duration_s, np.array(y, dtype=float), self._blend.target)
+            self._measure_start = False
+        if slot.scheme == "leader":
+            ref = self.plan.path.sample(np.array([t_s]))[0]
+            ref[0] += self._blend.ref(t_s)[0]
+        else:
+            ref = self._blend.ref(t_s)
+        u_cmd, _s, e = smc_law(
+            y, yd, f, b, ref, self.plan.gains[slot.scheme].packed(), ANGLE_MASK[slot.scheme]
+        )
+        if not np.all(np.isfinite(u_cmd)):
+            return Step(None, "non-finite command refused")
+        u = saturate(u_cmd, self._lo, self._hi)
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        rec_vec = kinematics(x, u, self._P, _ZERO3)
+        record = NeighbourState(self.sysid, self.seq, t_ns, tuple(float(v) for v in rec_vec))
+        return Step(
+            u=u,
+            status="ok",
+            u_cmd=u_cmd,
+            saturated=bool(np.any(u != u_cmd)),
+            y=y,
+            error=e,
+            record=record,
+        )
+
+
+def leaders_of(plan: Plan, sysid: int) -> set[int]:
+    """Every helicopter ``sysid`` follows in any of the plan's formations (what to subscribe to)."""
+    out: set[int] = set()
+    for f in plan.formations.values():
+        if str(sysid) in f.ids:
+            out.update(int(h) for h in f.slot(str(sysid)).leaders)
+    return out
