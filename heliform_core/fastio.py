@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from .io import LL_SINGULAR_EPS
-from .jit import njit
+from .jit import njit_ieee as njit
 
 OK = 0
 SINGULAR_GEOMETRY = 1
@@ -257,10 +257,8 @@ def lalpha_into(
     w1d = (leader[15], leader[16], leader[17])
     r = mtv(R1, sub(p2, (leader[0], leader[1], leader[2])))
     rd = sub(mtv(R1, sub(v2, (leader[3], leader[4], leader[5]))), cross(w1, r))
-    q0 = sub(
-        sub(sub(mtv(R1, sub(ap0, (leader[6], leader[7], leader[8]))), cross(w1d, r)), scale(2.0, cross(w1, rd))),
-        cross(w1, cross(w1, r)),
-    )
+    rel_acc = mtv(R1, sub(ap0, (leader[6], leader[7], leader[8])))
+    q0 = sub(sub(sub(rel_acc, cross(w1d, r)), scale(2.0, cross(w1, rd))), cross(w1, cross(w1, r)))
     Q0, Q1, Q2, Q3 = mtv(R1, Bp0), mtv(R1, Bp1), mtv(R1, Bp2), mtv(R1, Bp3)
     l = math.sqrt(r[0] * r[0] + r[1] * r[1])
     if not (l >= 1e-9):
@@ -393,9 +391,12 @@ def ll_into(
         yd[k] = base[k][1]
         f[k] = base[k][2]
     # Output accelerations are affine in p3_ddot: gradient from unit perturbations (as in io.ll_io).
-    g0 = ll_outputs_jet_t(J1, J2, (p3, v3, (ap0[0] + 1.0, ap0[1], ap0[2])))
-    g1 = ll_outputs_jet_t(J1, J2, (p3, v3, (ap0[0], ap0[1] + 1.0, ap0[2])))
-    g2 = ll_outputs_jet_t(J1, J2, (p3, v3, (ap0[0], ap0[1], ap0[2] + 1.0)))
+    r0 = ll_outputs_jet_t(J1, J2, (p3, v3, (ap0[0] + 1.0, ap0[1], ap0[2])))
+    r1 = ll_outputs_jet_t(J1, J2, (p3, v3, (ap0[0], ap0[1] + 1.0, ap0[2])))
+    r2 = ll_outputs_jet_t(J1, J2, (p3, v3, (ap0[0], ap0[1], ap0[2] + 1.0)))
+    g0 = (r0[0], r0[1], r0[2])
+    g1 = (r1[0], r1[1], r1[2])
+    g2 = (r2[0], r2[1], r2[2])
     cols = (Bp0, Bp1, Bp2, Bp3)
     for k in range(3):
         gk0 = g0[k][2] - base[k][2]

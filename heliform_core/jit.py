@@ -29,10 +29,21 @@ def njit(func: F) -> F:
     return func
 
 
-def njit_parallel(func: F) -> F:
-    """Like :func:`njit` with ``parallel=True`` (``prange`` loops run on numba's thread pool)."""
+def njit_ieee(func: F) -> F:
+    """Like :func:`njit`, but float division by zero gives inf/nan (IEEE) instead of raising.
+
+    For kernels that must never raise (the batch simulator): a diverged sample turns non-finite and is
+    caught by a status check instead of aborting the whole batch with ZeroDivisionError.
+    """
     if JIT_ENABLED:
-        return cast(F, _njit(cache=True, nogil=True, parallel=True)(func))
+        return cast(F, _njit(cache=True, nogil=True, error_model="numpy")(func))
+    return func
+
+
+def njit_parallel(func: F) -> F:
+    """Like :func:`njit_ieee` with ``parallel=True`` (``prange`` loops run on numba's thread pool)."""
+    if JIT_ENABLED:
+        return cast(F, _njit(cache=True, nogil=True, parallel=True, error_model="numpy")(func))
     return func
 
 

@@ -1,0 +1,93 @@
+"""``heliform formation show`` called in-process."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from heliform.formation_cli import main
+
+PNG = b"\x89PNG\r\n\x1a\n"
+DOC = {
+    "name": "vee",
+    "slots": [
+        {"helicopter": "1", "scheme": "leader"},
+        {"helicopter": "2", "scheme": "l-alpha", "leaders": ["1"], "l": 5, "alpha": 1.5708, "z": 0, "psi": 0},
+        {
+            "helicopter": "3",
+            "scheme": "l-l",
+            "leaders": ["2", "1"],
+            "l1": 5,
+            "l2": 7.07,
+            "beta": 1.5708,
+            "psi": 0,
+        },
+    ],
+}
+
+
+@pytest.mark.parametrize("which", ["grid", "cube"])
+def test_paper_formations(which: str, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / f"{which}.png"
+    assert main(["show", "--paper", which, "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == PNG
+    text = capsys.readouterr().out
+    assert f"formation {which}" in text
+    assert all(f"\n{h} " in text for h in "12345678")
+
+
+def test_json_and_yaml_files(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    f = tmp_path / "vee.json"
+    f.write_text(json.dumps(DOC))
+    out = tmp_path / "vee.png"
+    assert main(["show", "--file", str(f), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == PNG
+    text = capsys.readouterr().out
+    assert "-5.00" in text  # helicopter 3 is 5 m behind helicopter 2
+    y = tmp_path / "vee.yaml"
+    import yaml
+
+    y.write_text(yaml.safe_dump(DOC))
+    assert main(["show", "--file", str(y)]) == 0
+
+
+def _bad(tmp_path: Path, doc: object, capsys) -> str:  # type: ignore[no-untyped-def]
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(doc))
+    assert main(["show", "--file", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    return err
+
+
+def test_unknown_key_named(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    doc = json.loads(json.dumps(DOC))
+    doc["slots"][1]["lenght"] = 5
+    assert "slots[1].lenght" in _bad(tmp_path, doc, capsys)
+
+
+def test_missing_key_named(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    doc = json.loads(json.dumps(DOC))
+    del doc["slots"][2]["l2"]
+    assert "slots[2].l2" in _bad(tmp_path, doc, capsys)
+
+
+def test_mesh_rule_violation_names_helicopter_and_rule(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    doc = json.loads(json.dumps(DOC))
+    doc["slots"] = doc["slots"][:2]
+    doc["slots"][1]["l"] = 1.0  # closer than the 2.5 m minimum separation
+    err = _bad(tmp_path, doc, capsys)
+    assert "helicopter 2" in err and "minimum separation" in err
+    doc = json.loads(json.dumps(DOC))
+    doc["slots"][2]["beta"] = 0.0
+    err = _bad(tmp_path, doc, capsys)
+    assert "helicopter 3" in err and "beta" in err
+
+
+def test_mission_hook_and_unreadable_file(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    assert main(["show", "--mission", str(tmp_path / "m.yaml"), "--formation", "x"]) == 2
+    assert "mission files are not supported yet" in capsys.readouterr().err
+    assert main(["show", "--file", str(tmp_path / "missing.json")]) == 2
+    assert "missing.json" in capsys.readouterr().err
