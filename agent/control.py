@@ -114,6 +114,9 @@ class FormationController:
     _slot: Slot | None = field(default=None, repr=False)
     _blend: _Blend | None = field(default=None, repr=False)
     _measure_start: bool = False
+    anchor_path: bool = True
+    """A lead re-anchors the virtual-leader path on its own position at the first step after the start."""
+    _path_offset: np.ndarray | None = field(default=None, repr=False)
     _next_timeline: int = 0
     _P: np.ndarray = field(default_factory=lambda: NOMINAL.packed(), repr=False)
 
@@ -148,6 +151,7 @@ class FormationController:
         """Mission time 0 is fleet-clock ``t0_ns`` (the same instant for every agent)."""
         self.t0_ns = t0_ns
         self._next_timeline = 0
+        self._path_offset = None
 
     def switch(self, name: str, t_ns: int, duration_s: float) -> None:
         """Change to formation ``name`` at ``t_ns``, blending the references over ``duration_s``."""
@@ -212,6 +216,12 @@ class FormationController:
         if slot.scheme == "leader":
             ref = self.plan.path.sample(np.array([t_s]))[0]
             ref[0] += self._blend.ref(t_s)[0]
+            if self._path_offset is None:
+                # The fleet has flown on since the mission was planned: start the path where the lead is.
+                self._path_offset = np.zeros(4)
+                if self.anchor_path:
+                    self._path_offset[0:3] = y[0:3] - ref[0, 0:3]
+            ref[0] += self._path_offset
         else:
             ref = self._blend.ref(t_s)
         u_cmd, _s, e = smc_law(

@@ -1,0 +1,78 @@
+"""``heliform agent --sysid N``: the onboard formation-control agent of one helicopter."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from pathlib import Path
+
+from .zenoh_link import ZenohConfig
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="heliform agent",
+        description="Onboard controller: reads its vehicle over MAVLink, exchanges neighbour states over "
+        "Zenoh, runs the formation law and streams SET_ACTUATOR_CONTROL_TARGET.",
+    )
+    p.add_argument("--sysid", type=int, required=True, help="MAVLink system id of this helicopter (1..254)")
+    p.add_argument("--fleet", default="default", help="fleet name: the Zenoh key space heliform/<fleet>/...")
+    p.add_argument(
+        "--vehicle", default="", help="vehicle onboard link (default udpout:127.0.0.1:<14540+sysid>)"
+    )
+    p.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer", help="default peer")
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=[],
+        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)",
+    )
+    p.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        help="Zenoh endpoint (peer or router) to connect to (repeatable)",
+    )
+    p.add_argument("--stats-file", type=Path, help="write loop and formation figures here as JSON on exit")
+    p.add_argument("--no-offboard", action="store_true", help="never ask the vehicle for offboard mode")
+    p.add_argument("--duration", type=float, help="exit after this many seconds")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format=f"%(asctime)s agent{args.sysid} %(levelname)s %(message)s",
+    )
+    if not 1 <= args.sysid <= 254:
+        print(f"heliform agent: --sysid must be 1..254, got {args.sysid}", file=sys.stderr)
+        return 2
+    from .plan import plan_from_items
+    from .runner import Agent, AgentConfig
+
+    cfg = AgentConfig(
+        sysid=args.sysid,
+        fleet=args.fleet,
+        vehicle=args.vehicle,
+        zenoh=ZenohConfig(args.zenoh_mode, tuple(args.zenoh_listen), tuple(args.zenoh_connect)),
+        stats_file=args.stats_file,
+        auto_offboard=not args.no_offboard,
+    )
+    logging.getLogger("heliform.agent").info("agent %d starting: vehicle %s", args.sysid, cfg.vehicle or "default")
+    try:
+        agent = Agent(cfg, plan_from_items)
+    except (ValueError, OSError) as exc:
+        print(f"heliform agent: {exc}", file=sys.stderr)
+        return 2
+
+    def stop(_sig: int, _frm: object) -> None:
+        agent.running = False
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    agent.run(args.duration)
+    return 0

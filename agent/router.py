@@ -1,0 +1,32 @@
+"""``heliform router``: a Zenoh router from the Python bindings (no zenohd binary is packaged)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+
+import zenoh
+
+from .zenoh_link import ZenohConfig
+
+log = logging.getLogger("heliform.router")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="heliform router", description=__doc__)
+    p.add_argument(
+        "--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)"
+    )
+    p.add_argument("--connect", action="append", default=[], help="other routers to join (repeatable)")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(message)s")
+    cfg = ZenohConfig("router", tuple(args.listen or ["tcp/127.0.0.1:7447"]), tuple(args.connect))
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with zenoh.open(cfg.build()) as session:
+        log.info("zenoh router %s listening on %s", session.zid(), ", ".join(cfg.listen))
+        stop.wait()
+    return 0

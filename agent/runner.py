@@ -1,0 +1,412 @@
+"""The agent's real-time loop: MAVLink to its vehicle, Zenoh to its neighbours, the law in between.
+
+One thread runs everything (a selector on the vehicle socket with the next control instant as
+timeout); Zenoh callbacks only queue bytes. Time is the host's wall clock (``time.time_ns``) for
+fleet timestamps and ``time.monotonic`` for the loop's schedule.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import resource
+import selectors
+import socket
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from heliform_core import fleet_commands as fc
+from heliform_core.mesh import output_names
+from heliform_core.mission_client import Item, MissionDownload
+from heliform_core.neighbour import NeighbourTable, encode
+
+from .control import FormationController, Plan, leaders_of
+from .mavio import BadOdometry, odometry_to_state, param_int, setpoint
+from .zenoh_link import NeighbourLink, ZenohConfig
+
+log = logging.getLogger("heliform.agent")
+
+MODE_ARMED_IDLE = 1
+MODE_OFFBOARD = 2
+MODE_FAILSAFE = 3
+MODE_TAKEOFF = 5
+#: ODOMETRY older than this is not controlled on [s].
+STATE_MAX_AGE_S = 0.1
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    sysid: int
+    fleet: str = "default"
+    vehicle: str = ""
+    """pymavlink-style URL of the vehicle's onboard link; default ``udpout:127.0.0.1:<14540+sysid>``."""
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    stats_file: Path | None = None
+    auto_offboard: bool = True
+    """Ask the vehicle for OFFBOARD_FORMATION once the mission starts and setpoints flow."""
+
+    def vehicle_address(self) -> tuple[str, int, bool]:
+        url = self.vehicle or f"udpout:127.0.0.1:{14540 + self.sysid}"
+        kind, _, rest = url.partition(":")
+        host, _, port = rest.rpartition(":")
+        if kind not in ("udpout", "udpin") or not host or not port.isdigit():
+            raise ValueError(f"vehicle link {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+        return host, int(port), kind == "udpin"
+
+
+@dataclass
+class LoopStats:
+    ticks: int = 0
+    commands: int = 0
+    misses: int = 0
+    # Bounded: the figures describe the most recent ~15 minutes at 100 Hz.
+    lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+    compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+    neighbour_age_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+    bad_frames: int = 0
+    bad_odometry: int = 0
+    started_wall: float = field(default_factory=time.monotonic)
+
+    def summary(self, rate_hz: float) -> dict[str, Any]:
+        def pct(xs: deque[float], q: float) -> float:
+            return float(np.percentile(xs, q)) if xs else math.nan
+
+        elapsed = max(1e-9, time.monotonic() - self.started_wall)
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        return {
+            "control_rate_hz": rate_hz,
+            "ticks": self.ticks,
+            "commands": self.commands,
+            "achieved_rate_hz": self.ticks / elapsed,
+            "jitter_p50_ms": pct(self.lateness_s, 50) * 1e3,
+            "jitter_p99_ms": pct(self.lateness_s, 99) * 1e3,
+            "deadline_misses": self.misses,
+            "deadline_miss_fraction": self.misses / max(1, self.ticks),
+            "compute_p99_ms": pct(self.compute_s, 99) * 1e3,
+            "neighbour_age_p50_ms": pct(self.neighbour_age_s, 50) * 1e3,
+            "neighbour_age_p99_ms": pct(self.neighbour_age_s, 99) * 1e3,
+            "bad_frames": self.bad_frames,
+            "bad_odometry": self.bad_odometry,
+            "cpu_s": ru.ru_utime + ru.ru_stime,
+            "rss_mb": ru.ru_maxrss / 1024.0,
+        }
+
+
+PlanSource = Callable[[list[Item]], Plan]
+
+
+class Agent:
+    """One helicopter's agent. ``plan_source`` turns the vehicle's mission items into a :class:`Plan`."""
+
+    def __init__(self, cfg: AgentConfig, plan_source: PlanSource) -> None:
+        self.cfg = cfg
+        self.plan_source = plan_source
+        host, port, listen = cfg.vehicle_address()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if listen:
+            self.sock.bind((host, port))
+            self.peer: tuple[str, int] | None = None
+        else:
+            self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+            self.peer = (host, port)
+        self.sock.setblocking(False)
+        self.mav = mavlink2.MAVLink(None, srcSystem=cfg.sysid, srcComponent=fc.AGENT_COMPONENT)
+        self.rx = mavlink2.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.table = NeighbourTable()
+        self.link = NeighbourLink(cfg.zenoh, cfg.fleet, cfg.sysid, [])
+        self.stats = LoopStats()
+        self.controller: FormationController | None = None
+        self.mission_id: int | None = None
+        self.download: MissionDownload | None = None
+        self._pending_mission_id: int | None = None
+        self.vehicle_mode: int | None = None
+        self.state: np.ndarray | None = None
+        self.state_at = -math.inf
+        self.last_error: np.ndarray | None = None
+        self.status = "waiting for the vehicle"
+        self._offboard_requested = False
+        self._pending: list[fc.FleetCommand] = []
+        self._next_hb = 0.0
+        self._next_param = 0.0
+        self._next_status = 0.0
+        self.running = True
+
+    # --- I/O edges -----------------------------------------------------------------------------
+    def send(self, msg: mavlink2.MAVLink_message) -> None:
+        if self.peer is None:
+            return
+        try:
+            self.sock.sendto(msg.pack(self.mav), self.peer)
+        except OSError as exc:  # the vehicle may not be up yet
+            log.debug("send failed: %s", exc)
+
+    def _read(self, now: float) -> None:
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            if self.peer is None:
+                self.peer = addr
+            try:
+                msgs = self.rx.parse_buffer(data) or []
+            except Exception:  # noqa: BLE001 - a malformed datagram must never stop the loop
+                self.stats.bad_frames += 1
+                continue
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.stats.bad_frames += 1
+                    continue
+                if m.get_srcSystem() == self.cfg.sysid or m.get_type() == "COMMAND_INT":
+                    self._handle(m, now)  # own vehicle's messages, and commands routed to us
+
+    # --- protocol -------------------------------------------------------------------------------
+    def _handle(self, m: mavlink2.MAVLink_message, now: float) -> None:
+        kind = m.get_type()
+        if kind == "COMMAND_INT":
+            log.debug("COMMAND_INT %s from %s/%s", m.command, m.get_srcSystem(), m.get_srcComponent())
+        if kind == "ODOMETRY":
+            try:
+                self.state = odometry_to_state(m)
+                self.state_at = now
+            except BadOdometry:
+                self.stats.bad_odometry += 1
+        elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+            self.vehicle_mode = int(m.custom_mode)
+        elif kind == "PARAM_VALUE" and m.param_id == "HF_MIS_ID":
+            mid = param_int(m.param_value)
+            if mid != self.mission_id and self.download is None:
+                log.info("vehicle mission id %s -> %s: downloading", self.mission_id, mid)
+                self.download = MissionDownload(target_system=self.cfg.sysid)
+                self._pending_mission_id = mid
+                for out in self.download.start(now):
+                    self.send(out)
+        elif kind.startswith("MISSION_") and self.download is not None:
+            for out in self.download.handle(m, now):
+                self.send(out)
+            self._finish_download()
+        elif (
+            kind == "COMMAND_INT"
+            and m.command == fc.HELIFORM_CMD
+            and m.target_system == self.cfg.sysid
+            and m.target_component == fc.AGENT_COMPONENT
+        ):
+            self._on_fleet_command(m)
+
+    def _finish_download(self) -> None:
+        d = self.download
+        if d is None or not d.finished:
+            return
+        self.download = None
+        if d.error:
+            log.warning("mission download failed: %s", d.error)
+            return
+        self.mission_id = self._pending_mission_id
+        if not d.items:
+            self.controller = None
+            self.status = "no mission on the vehicle"
+            return
+        try:
+            plan = self.plan_source(d.items)
+            ctl = FormationController(self.cfg.sysid, plan)
+        except (ValueError, KeyError) as exc:
+            log.error("mission %s unusable: %s", self.mission_id, exc)
+            self.status = f"mission unusable: {exc}"
+            return
+        if self.controller is not None and self.controller.t0_ns is not None:
+            ctl.start(self.controller.t0_ns)  # a new mission mid-flight keeps the fleet's clock
+        self.controller = ctl
+        self.link.follow(sorted(leaders_of(plan, self.cfg.sysid)))
+        self.status = "mission loaded"
+        log.info("mission %s loaded: formations %s", self.mission_id, list(plan.formations))
+
+    def _on_fleet_command(self, m: mavlink2.MAVLink_message) -> None:
+        try:
+            cmd = fc.from_msg(m)
+        except fc.FleetCommandError as exc:
+            log.warning("refused fleet command from %s: %s", m.get_srcSystem(), exc)
+            self._ack(m, mavlink2.MAV_RESULT_DENIED)
+            return
+        if self.controller is None:
+            self._ack(m, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
+        names = list(self.controller.plan.formations)
+        if cmd.action == fc.ACTION_FORMATION and cmd.formation_index >= len(names):
+            self._ack(m, mavlink2.MAV_RESULT_DENIED)
+            return
+        if cmd.action == fc.ACTION_FORMATION and self.controller.t0_ns is None:
+            self._ack(m, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
+        # A newer start replaces a pending one (the GCS re-times the start until every agent is ready).
+        same = (lambda c: c.action == fc.ACTION_START) if cmd.action == fc.ACTION_START else (lambda c: c == cmd)
+        self._pending = [c for c in self._pending if not same(c)] + [cmd]
+        self._ack(m, mavlink2.MAV_RESULT_ACCEPTED)
+
+    def _ack(self, m: mavlink2.MAVLink_message, result: int) -> None:
+        self.send(
+            mavlink2.MAVLink_command_ack_message(
+                m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+            )
+        )
+
+    def _apply_pending(self, t_ns: int) -> None:
+        ctl = self.controller
+        if ctl is None:
+            return
+        due = [c for c in self._pending if c.at_ns <= t_ns]
+        self._pending = [c for c in self._pending if c.at_ns > t_ns]
+        for c in due:
+            if c.action == fc.ACTION_START and ctl.t0_ns is None:
+                ctl.start(c.at_ns)
+                self._offboard_requested = False
+                log.info("mission started at fleet time %d", c.at_ns)
+            elif c.action == fc.ACTION_FORMATION:
+                name = list(ctl.plan.formations)[c.formation_index]
+                dur = c.duration_s if math.isfinite(c.duration_s) else 5.0
+                ctl.switch(name, c.at_ns, dur)
+                log.info("formation change to %s over %.1f s", name, dur)
+
+    # --- the loop -------------------------------------------------------------------------------
+    def _periodic(self, now: float) -> None:
+        if now >= self._next_hb:
+            self._next_hb = now + 1.0
+            self.send(
+                mavlink2.MAVLink_heartbeat_message(
+                    mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink2.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink2.MAV_STATE_ACTIVE,
+                    3,
+                )
+            )
+        if now >= self._next_param:
+            self._next_param = now + 1.0
+            self.send(mavlink2.MAVLink_param_request_read_message(self.cfg.sysid, 1, b"HF_MIS_ID", -1))
+        if self.download is not None:
+            for out in self.download.poll(now):
+                self.send(out)
+            self._finish_download()
+        while self.link.inbox:
+            self.table.receive(self.link.inbox.popleft(), time.time_ns())
+        if now >= self._next_status:
+            self._next_status = now + 0.5
+            self.link.publish_status(self.status_doc())
+
+    def status_doc(self) -> dict[str, Any]:
+        ctl = self.controller
+        doc: dict[str, Any] = {
+            "sysid": self.cfg.sysid,
+            "status": self.status,
+            "vehicle_mode": self.vehicle_mode,
+            "mission_id": self.mission_id,
+            "formation": ctl.formation if ctl else None,
+            "started": bool(ctl and ctl.t0_ns is not None),
+        }
+        if ctl is not None:
+            doc["role"] = ctl.slot.scheme
+            doc["leaders"] = list(ctl.leaders)
+            if self.last_error is not None:
+                doc["error"] = dict(zip(output_names(ctl.slot), map(float, self.last_error), strict=True))
+        return doc
+
+    def _control(self, now: float) -> None:
+        ctl = self.controller
+        t_ns = time.time_ns()
+        self._apply_pending(t_ns)
+        if ctl is None or self.state is None or now - self.state_at > STATE_MAX_AGE_S:
+            return
+        t0 = time.perf_counter()
+        step = ctl.step(t_ns, self.state, self.table.newest)
+        self.stats.compute_s.append(time.perf_counter() - t0)
+        self.status = step.status
+        for lead in ctl.leaders:
+            rec = self.table.get(lead)
+            if rec is not None and step.u is not None:
+                self.stats.neighbour_age_s.append((t_ns - rec.stamp_ns) * 1e-9)
+        if step.u is None or step.record is None:
+            return
+        self.last_error = step.error
+        self.send(setpoint(step.u, t_ns // 1000, self.cfg.sysid))
+        self.link.publish(encode(step.record))
+        self.stats.commands += 1
+        if self.cfg.auto_offboard and not self._offboard_requested and self.stats.commands > 20:
+            if self.vehicle_mode in (MODE_ARMED_IDLE, MODE_TAKEOFF, MODE_FAILSAFE):
+                self._request_offboard()
+            elif self.vehicle_mode == MODE_OFFBOARD:
+                self._offboard_requested = True
+
+    def _request_offboard(self) -> None:
+        self._offboard_requested = True
+        self.send(
+            mavlink2.MAVLink_command_long_message(
+                self.cfg.sysid,
+                1,
+                mavlink2.MAV_CMD_DO_SET_MODE,
+                0,
+                float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                float(MODE_OFFBOARD),
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+
+    def run(self, duration_s: float | None = None) -> None:
+        rate = self.controller.plan.rate_hz if self.controller else 100.0
+        period = 1.0 / rate
+        sel = selectors.DefaultSelector()
+        sel.register(self.sock, selectors.EVENT_READ)
+        start = time.monotonic()
+        next_tick = start
+        try:
+            while self.running:
+                now = time.monotonic()
+                if duration_s is not None and now - start > duration_s:
+                    break
+                if now >= next_tick:
+                    late = now - next_tick
+                    self.stats.ticks += 1
+                    self.stats.lateness_s.append(late)
+                    if late > period:
+                        self.stats.misses += 1
+                        next_tick = now  # do not try to catch up missed ticks
+                    self._read(now)
+                    self._periodic(now)
+                    self._control(now)
+                    if self.controller is not None and self.controller.plan.rate_hz != rate:
+                        rate = self.controller.plan.rate_hz
+                        period = 1.0 / rate
+                    next_tick += period
+                for _key, _ev in sel.select(max(0.0, min(next_tick - time.monotonic(), period))):
+                    self._read(time.monotonic())
+        finally:
+            sel.close()
+            self.close(rate)
+
+    def close(self, rate_hz: float = 100.0) -> None:
+        if self.cfg.stats_file is not None:
+            doc = self.stats.summary(rate_hz)
+            doc.update(self.status_doc())
+            doc["pid"] = os.getpid()
+            doc["dropped_neighbour_records"] = dict(self.table.dropped)
+            self.cfg.stats_file.parent.mkdir(parents=True, exist_ok=True)
+            self.cfg.stats_file.write_text(json.dumps(doc, indent=1))
+        try:
+            self.link.close()
+        finally:
+            self.sock.close()

@@ -1,0 +1,204 @@
+"""Async ground-station API over :class:`gcs.link.GcsLink`: wait, upload, command — per vehicle, concurrently.
+
+Meant for tools and for protocol-level integration tests::
+
+    async with await FleetClient.open(port=14550) as fleet:
+        await fleet.wait_for_vehicles([1, 2, 3], timeout_s=30)
+        results = await fleet.upload_all(items)            # {sysid: None or error text}
+        await fleet.command_all(MAV_CMD_COMPONENT_ARM_DISARM, [1])
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from heliform_core import fleet_commands as fc
+from heliform_core.mission_client import Item, MissionDownload, MissionUpload
+
+from .link import GcsLink
+
+RESULT_NAMES = {v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
+
+
+class FleetError(RuntimeError):
+    """A fleet operation failed for some vehicles; ``failed`` maps sysid to the reason."""
+
+    def __init__(self, what: str, failed: dict[int, str]) -> None:
+        self.failed = failed
+        detail = "; ".join(f"vehicle {s}: {r}" for s, r in sorted(failed.items()))
+        super().__init__(f"{what} failed for {len(failed)} vehicle(s): {detail}")
+
+
+class FleetClient:
+    def __init__(self, link: GcsLink) -> None:
+        self.link = link
+
+    @classmethod
+    async def open(cls, host: str = "127.0.0.1", port: int = 14550, tlog: Path | None = None) -> FleetClient:
+        return cls(await GcsLink.open(host, port, tlog))
+
+    async def __aenter__(self) -> FleetClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.link.close()
+
+    @property
+    def vehicles(self) -> dict[int, Any]:
+        return self.link.view.vehicles
+
+    async def wait_for_vehicles(self, sysids: Iterable[int], timeout_s: float = 30.0) -> None:
+        want = set(sysids)
+        deadline = time.monotonic() + timeout_s
+        while not want <= {s for s, v in self.vehicles.items() if v.last_heartbeat_s >= 0}:
+            if time.monotonic() > deadline:
+                missing = sorted(want - set(self.vehicles))
+                raise FleetError("waiting for heartbeats", {s: "no heartbeat" for s in missing})
+            await asyncio.sleep(0.05)
+
+    async def wait_for(self, predicate: Any, timeout_s: float, what: str) -> Any:
+        """Poll ``predicate()`` until truthy (returned) or raise TimeoutError naming ``what``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            v = predicate()
+            if v:
+                return v
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
+            await asyncio.sleep(0.05)
+
+    async def _transfer(self, xfer: Any, sysid: int) -> None:
+        loop = asyncio.get_running_loop()
+        inbox: asyncio.Queue[Any] = asyncio.Queue()
+
+        def on_msg(m: Any, _addr: tuple[str, int]) -> None:
+            if m.get_srcSystem() == sysid and m.get_type().startswith("MISSION_"):
+                inbox.put_nowait(m)
+
+        self.link.listeners.append(on_msg)
+        try:
+            for out in xfer.start(loop.time()):
+                self.link.send(out, sysid)
+            while not xfer.finished:
+                try:
+                    m = await asyncio.wait_for(inbox.get(), 0.05)
+                    outs = xfer.handle(m, loop.time())
+                except TimeoutError:
+                    outs = xfer.poll(loop.time())
+                for out in outs:
+                    self.link.send(out, sysid)
+        finally:
+            self.link.listeners.remove(on_msg)
+
+    async def upload(self, sysid: int, items: Sequence[Item]) -> None:
+        up = MissionUpload(target_system=sysid, items=list(items), timeout_s=0.5, retries=6)
+        await self._transfer(up, sysid)
+        if up.error:
+            raise FleetError("mission upload", {sysid: up.error})
+
+    async def download(self, sysid: int) -> list[Item]:
+        down = MissionDownload(target_system=sysid, timeout_s=0.5, retries=6)
+        await self._transfer(down, sysid)
+        if down.error:
+            raise FleetError("mission download", {sysid: down.error})
+        return down.items
+
+    async def upload_all(self, items: Sequence[Item], sysids: Iterable[int], verify: bool = True) -> dict[int, str]:
+        """Upload to every vehicle concurrently (and verify by download); returns failures by sysid."""
+
+        async def one(s: int) -> tuple[int, str | None]:
+            try:
+                await self.upload(s, items)
+                if verify:
+                    got = await self.download(s)
+                    if [_key(i) for i in got] != [_key(i) for i in items]:
+                        return s, "downloaded mission differs from the uploaded one"
+                return s, None
+            except (FleetError, KeyError) as exc:
+                return s, str(exc)
+
+        results = await asyncio.gather(*(one(s) for s in sysids))
+        return {s: err for s, err in results if err}
+
+    async def command(
+        self,
+        sysid: int,
+        command: int,
+        params: Sequence[float] = (),
+        component: int = 1,
+        retries: int = 3,
+        timeout_s: float = 1.0,
+        msg: Any = None,
+    ) -> int:
+        """Send COMMAND_LONG (or ``msg``) and wait for its COMMAND_ACK; returns the MAV_RESULT."""
+        p = list(params) + [0.0] * (7 - len(params))
+        out = msg or mavlink2.MAVLink_command_long_message(sysid, component, command, 0, *p)
+        fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+
+        def on_msg(m: Any, _addr: tuple[str, int]) -> None:
+            if (
+                m.get_type() == "COMMAND_ACK"
+                and m.get_srcSystem() == sysid
+                and m.get_srcComponent() == component
+                and m.command == command
+                and m.result != mavlink2.MAV_RESULT_IN_PROGRESS
+                and not fut.done()
+            ):
+                fut.set_result(int(m.result))
+
+        self.link.listeners.append(on_msg)
+        try:
+            for attempt in range(retries + 1):
+                if attempt and hasattr(out, "confirmation"):
+                    out.confirmation = attempt
+                self.link.send(out, sysid)
+                try:
+                    return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
+                except TimeoutError:
+                    continue
+            raise FleetError("command", {sysid: f"no COMMAND_ACK for command {command} after {retries} retries"})
+        finally:
+            self.link.listeners.remove(on_msg)
+
+    async def command_all(
+        self, command: int, params: Sequence[float], sysids: Iterable[int], component: int = 1
+    ) -> dict[int, str]:
+        """The same command to every vehicle; returns {sysid: reason} for those that did not accept."""
+
+        async def one(s: int) -> tuple[int, str | None]:
+            try:
+                r = await self.command(s, command, params, component)
+            except (FleetError, KeyError) as exc:
+                return s, str(exc)
+            return s, None if r == mavlink2.MAV_RESULT_ACCEPTED else RESULT_NAMES.get(r, str(r))
+
+        results = await asyncio.gather(*(one(s) for s in sysids))
+        return {s: e for s, e in results if e}
+
+    async def fleet_command_all(self, cmd: fc.FleetCommand, sysids: Iterable[int]) -> dict[int, str]:
+        """A heliform fleet command (start / formation change) to every agent, acknowledged per agent."""
+
+        async def one(s: int) -> tuple[int, str | None]:
+            try:
+                r = await self.command(s, fc.HELIFORM_CMD, component=fc.AGENT_COMPONENT, msg=cmd.to_msg(s))
+            except (FleetError, KeyError) as exc:
+                return s, str(exc)
+            return s, None if r == mavlink2.MAV_RESULT_ACCEPTED else RESULT_NAMES.get(r, str(r))
+
+        results = await asyncio.gather(*(one(s) for s in sysids))
+        return {s: e for s, e in results if e}
+
+
+def _key(i: Item) -> tuple[Any, ...]:
+    # NaN != NaN: compare params by their bits so NaN-carrying items verify.
+    def f(v: float) -> Any:
+        return "nan" if isinstance(v, float) and math.isnan(v) else v
+
+    return (i.seq, i.frame, i.command, f(i.param1), f(i.param2), f(i.param3), f(i.param4), i.x, i.y, f(i.z))

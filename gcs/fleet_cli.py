@@ -1,0 +1,66 @@
+"""``heliform fleet up MISSION``: bring a SITL fleet up, fly the mission, tear everything down."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import shutil
+import sys
+import time
+from pathlib import Path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="heliform fleet", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    up = sub.add_parser("up", help="start one vehicle and one agent per helicopter and fly the mission")
+    up.add_argument("mission", type=Path, help="formation mission file (YAML)")
+    up.add_argument("--duration", type=float, help="seconds of flight after the start (default: the "
+                    "mission's simulation duration, else 30)")
+    up.add_argument("--speed", type=float, default=1.0, help="simulation speed factor (default 1; the agents "
+                    "run on the wall clock, so only 1 is supported for now)")
+    up.add_argument("--run-dir", type=Path, help="run directory (default runs/fleet-<time>)")
+    up.add_argument("--json", type=Path, help="copy summary.json here")
+    up.add_argument("--quiet", action="store_true", help="no live status line")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    from mission.load import load_file
+    from mission.model import MissionError
+
+    try:
+        mission = load_file(args.mission)
+    except MissionError as exc:
+        for prob in exc.problems:
+            print(str(prob), file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"heliform fleet: {exc}", file=sys.stderr)
+        return 2
+    if args.speed != 1.0:
+        print("heliform fleet: --speed other than 1 is not supported yet (agents use the wall clock)",
+              file=sys.stderr)
+        return 2
+    sim = mission.simulation
+    duration = args.duration or (sim.duration_s if sim and sim.duration_s else 30.0)
+    run_dir = args.run_dir or Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")
+    from .fleet_run import fleet_up
+
+    try:
+        doc = asyncio.run(fleet_up(mission, run_dir, duration, args.speed, status=not args.quiet))
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"heliform fleet: {exc} (logs in {run_dir})", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("heliform fleet: interrupted; every process stopped", file=sys.stderr)
+        return 130
+    print(json.dumps({h: v["final_error"] for h, v in doc["vehicles"].items()}, indent=1))
+    print(f"min separation {doc['min_separation_m']:.2f} m; run directory {run_dir}")
+    if args.json:
+        shutil.copy(run_dir / "summary.json", args.json)
+    return 0

@@ -1,0 +1,320 @@
+"""``heliform fleet up``: a SITL fleet — one vehicle and one agent process per helicopter — flying a mission.
+
+The ground-station side uploads the mission to every vehicle over the MAVLink mission protocol, waits
+for every agent to have downloaded it, sends a fleet-wide start for one instant, relays on-command
+timeline entries the mission's simulation section schedules, shows a live status line, and stops
+every process it started at the end, on Ctrl-C and on failure.
+
+Run directory: ``fleet.json`` (per helicopter: sysid, role, leaders, pids, every MAVLink URL and Zenoh
+endpoint), ``vehicle-<N>.log`` / ``agent-<N>.log``, ``agent-<N>.json`` (loop figures), ``gcs.tlog``
+and ``summary.json`` (layout of ``heliform sim --json``: ``vehicles -> <id> -> final_error``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from heliform_core import fleet_commands as fc
+from heliform_core.mission_client import Item
+from mission import items as mitems
+from mission.model import Mission
+from mission.scenario import initial_velocity_mps
+
+from .fleet import FleetClient
+
+log = logging.getLogger("heliform.fleet")
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Member:
+    sysid: int
+    role: str
+    leaders: list[int]
+    vehicle: subprocess.Popen[bytes] | None = None
+    agent: subprocess.Popen[bytes] | None = None
+    onboard_url: str = ""
+    zenoh_listen: str = ""
+    ready: dict[str, Any] = field(default_factory=dict)
+
+
+def _proc_figures(pid: int) -> dict[str, float]:
+    """CPU seconds and RSS of a live process from /proc (Linux)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        tck = os.sysconf("SC_CLK_TCK")
+        cpu = (int(stat[11]) + int(stat[12])) / tck
+        rss_kb = next(
+            int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+            if line.startswith("VmRSS")
+        )
+        return {"cpu_s": cpu, "rss_mb": rss_kb / 1024.0}
+    except (OSError, StopIteration, IndexError, ValueError):
+        return {}
+
+
+class FleetRun:
+    def __init__(self, mission: Mission, run_dir: Path, fleet_name: str = "sitl", speed: float = 1.0) -> None:
+        self.mission = mission
+        self.run_dir = run_dir
+        self.fleet_name = fleet_name
+        self.speed = speed
+        init = mission.formation(mission.initial_formation)
+        topo = {t.sysid: t for t in mission.topology}
+        self.members = {
+            f.sysid: Member(f.sysid, topo[f.sysid].scheme, list(init.slot(f.sysid).leaders)) for f in mission.fleet
+        }
+        self.client: FleetClient | None = None
+        self.min_separation_m = math.inf
+        self.started_at_ns: int | None = None
+
+    # --- processes -----------------------------------------------------------------------------
+    def _spawn(self, args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
+        with log_path.open("wb") as out:
+            return subprocess.Popen(
+                [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+            )
+
+    def start_vehicles(self, gcs_port: int) -> None:
+        sim = self.mission.simulation
+        v0 = initial_velocity_mps(self.mission)
+        for f in self.mission.fleet:
+            m = self.members[f.sysid]
+            ready = self.run_dir / f"vehicle-{f.sysid}.ready.json"
+            ready.unlink(missing_ok=True)  # a stale file from an earlier run would name dead ports
+            args = [
+                "-m", "vehicle_sim", "--sysid", str(f.sysid),
+                f"--gcs=udpout:127.0.0.1:{gcs_port}", "--onboard=udpin:127.0.0.1:0",
+                f"--ready-file={ready}", f"--init-pos={','.join(map(str, f.start_m))}",
+                f"--init-vel={','.join(map(str, v0))}", f"--init-yaw={math.radians(f.psi_deg)}",
+                f"--speed={self.speed}",
+            ]
+            if sim is not None:
+                cond = {v.sysid: v for v in sim.vehicles}.get(f.sysid)
+                ms = cond.mass_scale if cond is not None and cond.mass_scale is not None else sim.mass_scale
+                args.append(f"--mass-scale={ms}")
+                if sim.wind:
+                    cfg = self.run_dir / f"vehicle-{f.sysid}.config.json"
+                    cfg.write_text(json.dumps({"wind": _vehicle_wind(sim.wind)}))
+                    args.append(f"--config={cfg}")
+            m.vehicle = self._spawn(args, self.run_dir / f"vehicle-{f.sysid}.log")
+            m.ready_path = ready  # type: ignore[attr-defined]
+
+    async def wait_ready(self, timeout_s: float = 90.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        for m in self.members.values():
+            path: Path = m.ready_path  # type: ignore[attr-defined]
+            while True:
+                if m.vehicle is not None and m.vehicle.poll() is not None:
+                    raise RuntimeError(f"vehicle {m.sysid} exited with {m.vehicle.returncode}; see its log")
+                if path.exists():
+                    try:
+                        m.ready = json.loads(path.read_text())
+                        m.onboard_url = m.ready["onboard"]
+                        break
+                    except (json.JSONDecodeError, KeyError):
+                        pass
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"vehicle {m.sysid} not ready after {timeout_s:g} s")
+                await asyncio.sleep(0.05)
+
+    def start_agents(self) -> None:
+        for m in self.members.values():
+            m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+        for m in self.members.values():
+            url = m.onboard_url.replace("udpin:", "udpout:", 1)
+            args = ["-m", "agent", "--sysid", str(m.sysid), "--fleet", self.fleet_name, "--vehicle", url,
+                    "--zenoh-listen", m.zenoh_listen, "--stats-file", str(self.run_dir / f"agent-{m.sysid}.json")]
+            for other in self.members.values():
+                if other.sysid != m.sysid:
+                    args += ["--zenoh-connect", other.zenoh_listen]
+            m.agent = self._spawn(args, self.run_dir / f"agent-{m.sysid}.log")
+
+    def write_fleet_json(self, gcs_port: int) -> None:
+        doc = {
+            "fleet": self.fleet_name,
+            "gcs": {"pid": os.getpid(), "url": f"udpin:127.0.0.1:{gcs_port}"},
+            "helicopters": [
+                {
+                    "sysid": m.sysid,
+                    "role": m.role,
+                    "leaders": m.leaders,
+                    "vehicle": {"pid": m.vehicle.pid if m.vehicle else None, "gcs": m.ready.get("gcs"),
+                                "onboard": m.onboard_url},
+                    "agent": {"pid": m.agent.pid if m.agent else None, "vehicle": m.onboard_url.replace(
+                        "udpin:", "udpout:", 1), "zenoh_listen": m.zenoh_listen},
+                }
+                for m in self.members.values()
+            ],
+        }
+        (self.run_dir / "fleet.json").write_text(json.dumps(doc, indent=1))
+
+    def stop_all(self) -> dict[int, dict[str, dict[str, float]]]:
+        """SIGINT agents then vehicles (so they write their figures), kill what does not exit."""
+        figures: dict[int, dict[str, dict[str, float]]] = {}
+        for m in self.members.values():
+            figures[m.sysid] = {
+                "vehicle": _proc_figures(m.vehicle.pid) if m.vehicle else {},
+                "agent": _proc_figures(m.agent.pid) if m.agent else {},
+            }
+        for kind in ("agent", "vehicle"):
+            procs = [getattr(m, kind) for m in self.members.values() if getattr(m, kind) is not None]
+            for p in procs:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            deadline = time.monotonic() + 10.0
+            for p in procs:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(timeout=5)
+        return figures
+
+    # --- the ground-station side ---------------------------------------------------------------
+    def _track_separation(self) -> None:
+        assert self.client is not None
+        pos = [v.position_ned_m for v in self.client.vehicles.values() if v.position_ned_m is not None]
+        for i in range(len(pos)):
+            for j in range(i + 1, len(pos)):
+                d = math.dist(pos[i], pos[j])
+                self.min_separation_m = min(self.min_separation_m, d)
+
+    async def fly(self, duration_s: float, status: bool = True) -> None:
+        client = self.client
+        assert client is not None
+        ids = sorted(self.members)
+        await client.wait_for_vehicles(ids, timeout_s=60)
+        items = [Item(*[getattr(i, k) for k in Item._fields]) for i in mitems.encode(self.mission.proper())]
+        failed = await client.upload_all(items, ids)
+        if failed:
+            raise RuntimeError("mission upload failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
+        log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))
+        # Agents accept the start only once they hold the mission. Until all of them accept in one round,
+        # re-time the start for everyone (a newer start replaces a pending one in each agent).
+        deadline = time.monotonic() + 60.0
+        while True:
+            start = fc.FleetCommand(fc.ACTION_START, time.time_ns() + 3_000_000_000)
+            failed = await client.fleet_command_all(start, ids)
+            if not failed and time.time_ns() < start.at_ns - 500_000_000:
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"agents did not accept the start: {failed}")
+            await asyncio.sleep(0.5)
+        self.started_at_ns = start.at_ns
+        log.info("fleet start at %.3f", start.at_ns * 1e-9)
+        sim = self.mission.simulation
+        commands = sorted(((t, name) for name, t in ((c.command, c.t_s) for c in sim.commands)), key=lambda x: x[0]) if sim else []
+        names = [f.name for f in self.mission.formations]
+        t_end = start.at_ns * 1e-9 + duration_s
+        next_status = 0.0
+        while time.time() < t_end:
+            now_mission = time.time() - start.at_ns * 1e-9
+            while commands and commands[0][0] <= now_mission:
+                _t, label = commands.pop(0)
+                entry = next((e for e in self.mission.timeline if e.on_command == label), None)
+                if entry is not None:
+                    cmd = fc.FleetCommand(fc.ACTION_FORMATION, time.time_ns() + 500_000_000,
+                                          names.index(entry.formation), entry.transition_s)
+                    failed = await client.fleet_command_all(cmd, ids)
+                    log.info("command %s (formation %s) sent%s", label, entry.formation,
+                             f"; not acknowledged by {sorted(failed)}" if failed else "")
+            self._track_separation()
+            if status and time.monotonic() >= next_status:
+                next_status = time.monotonic() + 1.0
+                print(self.status_line(now_mission), flush=True)
+            await asyncio.sleep(0.05)
+
+    def status_line(self, t_s: float) -> str:
+        assert self.client is not None
+        parts = []
+        for s in sorted(self.members):
+            v = self.client.vehicles.get(s)
+            if v is None:
+                parts.append(f"{s}:-")
+                continue
+            mode = {0: "STBY", 1: "HOLD", 2: "OFFB", 3: "FS", 4: "LAND", 5: "TKO", 6: "LND"}.get(v.mode or -1, "?")
+            parts.append(f"{s}:{mode}")
+        return f"t={t_s:6.1f}s  " + " ".join(parts) + f"  min sep {self.min_separation_m:.2f} m"
+
+    def summary(self, figures: dict[int, dict[str, dict[str, float]]]) -> dict[str, Any]:
+        vehicles: dict[str, Any] = {}
+        for s, m in self.members.items():
+            stats_path = self.run_dir / f"agent-{s}.json"
+            stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+            err = stats.get("error", {}) if m.role != "leader" else {}
+            vehicles[str(s)] = {
+                "scheme": m.role,
+                "leaders": m.leaders,
+                "final_error": err,
+                "tracking_error": stats.get("error", {}) if m.role == "leader" else {},
+                "status": stats.get("status"),
+                "control_rate_hz": stats.get("achieved_rate_hz"),
+                "deadline_misses": stats.get("deadline_misses"),
+                "deadline_miss_fraction": stats.get("deadline_miss_fraction"),
+                "neighbour_age_p50_ms": stats.get("neighbour_age_p50_ms"),
+                "neighbour_age_p99_ms": stats.get("neighbour_age_p99_ms"),
+                "processes": {
+                    "vehicle": figures.get(s, {}).get("vehicle", {}),
+                    "agent": {"cpu_s": stats.get("cpu_s"), "rss_mb": stats.get("rss_mb"),
+                              **figures.get(s, {}).get("agent", {})},
+                },
+            }
+        return {
+            "scenario": self.mission.name or "mission",
+            "mode": "sitl",
+            "duration_s": None,
+            "min_separation_m": self.min_separation_m,
+            "vehicles": vehicles,
+        }
+
+
+def _vehicle_wind(knots: Any) -> dict[str, Any]:
+    """The vehicle's wind (base + one ramp) closest to the mission's first two knots."""
+    k = sorted(knots, key=lambda w: w.t_s)
+    base = list(k[0].velocity_mps)
+    if len(k) < 2 or k[1].t_s <= k[0].t_s:
+        return {"base": base}
+    dt = k[1].t_s - k[0].t_s
+    ramp = [(b - a) / dt for a, b in zip(k[0].velocity_mps, k[1].velocity_mps, strict=True)]
+    return {"base": base, "ramp": ramp, "ramp_start_s": k[0].t_s, "ramp_stop_s": k[1].t_s}
+
+
+async def fleet_up(mission: Mission, run_dir: Path, duration_s: float, speed: float = 1.0,
+                   status: bool = True) -> dict[str, Any]:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    run = FleetRun(mission, run_dir, speed=speed)
+    run.client = await FleetClient.open("127.0.0.1", 0, tlog=run_dir / "gcs.tlog")
+    gcs_port = run.client.link.port
+    figures: dict[int, dict[str, dict[str, float]]] = {}
+    try:
+        run.start_vehicles(gcs_port)
+        await run.wait_ready()
+        run.start_agents()
+        run.write_fleet_json(gcs_port)
+        await run.fly(duration_s, status)
+    finally:
+        figures = run.stop_all()
+        run.client.link.close()
+    doc = run.summary(figures)
+    doc["duration_s"] = duration_s
+    (run_dir / "summary.json").write_text(json.dumps(doc, indent=1, default=str))
+    return doc
