@@ -62,7 +62,9 @@ def main(argv: list[str] | None = None) -> int:
         stats_file=args.stats_file,
         auto_offboard=not args.no_offboard,
     )
-    logging.getLogger("heliform.agent").info("agent %d starting: vehicle %s", args.sysid, cfg.vehicle or "default")
+    logging.getLogger("heliform.agent").info(
+        "agent %d starting: vehicle %s", args.sysid, cfg.vehicle or "default"
+    )
     try:
         agent = Agent(cfg, plan_from_items)
     except (ValueError, OSError) as exc:

@@ -24,7 +24,7 @@ import numpy as np
 
 from heliform_core.fleetsim import smooth_blend
 from heliform_core.io import lalpha_io, ll_io, tracker_io
-from heliform_core.mesh import Formation, Slot
+from heliform_core.mesh import Formation, Slot, topological_order
 from heliform_core.model import kinematics, saturate
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, extrapolate
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
@@ -143,6 +143,16 @@ class FormationController:
     @property
     def leaders(self) -> tuple[int, ...]:
         return tuple(int(h) for h in self.slot.leaders)
+
+    @property
+    def depth(self) -> int:
+        """Mesh level of this helicopter in its current formation (0 for a lead)."""
+        f = self.plan.formations[self.formation]
+        level: dict[str, int] = {}
+        for hid in topological_order(f):
+            sl = f.slot(hid)
+            level[hid] = 1 + max((level[x] for x in sl.leaders), default=-1)
+        return level[str(self.sysid)]
 
     def mission_time_s(self, t_ns: int) -> float:
         return math.nan if self.t0_ns is None else (t_ns - self.t0_ns) * 1e-9

@@ -72,6 +72,7 @@ class LoopStats:
     lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     neighbour_age_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+    latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     bad_frames: int = 0
     bad_odometry: int = 0
     started_wall: float = field(default_factory=time.monotonic)
@@ -94,6 +95,8 @@ class LoopStats:
             "compute_p99_ms": pct(self.compute_s, 99) * 1e3,
             "neighbour_age_p50_ms": pct(self.neighbour_age_s, 50) * 1e3,
             "neighbour_age_p99_ms": pct(self.neighbour_age_s, 99) * 1e3,
+            "neighbour_latency_p50_ms": pct(self.latency_s, 50) * 1e3,
+            "neighbour_latency_p99_ms": pct(self.latency_s, 99) * 1e3,
             "bad_frames": self.bad_frames,
             "bad_odometry": self.bad_odometry,
             "cpu_s": ru.ru_utime + ru.ru_stime,
@@ -136,6 +139,9 @@ class Agent:
         self.status = "waiting for the vehicle"
         self._offboard_requested = False
         self._pending: list[fc.FleetCommand] = []
+        self.series: deque[tuple[float, ...]] = deque(maxlen=36_000)
+        """(mission time [s], output errors...) at 10 Hz: the formation errors over the flight."""
+        self._next_series_s = -math.inf
         self._next_hb = 0.0
         self._next_param = 0.0
         self._next_status = 0.0
@@ -250,7 +256,9 @@ class Agent:
             self._ack(m, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)
             return
         # A newer start replaces a pending one (the GCS re-times the start until every agent is ready).
-        same = (lambda c: c.action == fc.ACTION_START) if cmd.action == fc.ACTION_START else (lambda c: c == cmd)
+        same = (
+            (lambda c: c.action == fc.ACTION_START) if cmd.action == fc.ACTION_START else (lambda c: c == cmd)
+        )
         self._pending = [c for c in self._pending if not same(c)] + [cmd]
         self._ack(m, mavlink2.MAV_RESULT_ACCEPTED)
 
@@ -300,7 +308,10 @@ class Agent:
                 self.send(out)
             self._finish_download()
         while self.link.inbox:
-            self.table.receive(self.link.inbox.popleft(), time.time_ns())
+            payload, rx_ns = self.link.inbox.popleft()
+            rec = self.table.receive(payload, rx_ns)
+            if rec is not None:
+                self.stats.latency_s.append((rx_ns - rec.stamp_ns) * 1e-9)
         if now >= self._next_status:
             self._next_status = now + 0.5
             self.link.publish_status(self.status_doc())
@@ -339,6 +350,10 @@ class Agent:
         if step.u is None or step.record is None:
             return
         self.last_error = step.error
+        t_mission = ctl.mission_time_s(t_ns)
+        if step.error is not None and t_mission >= self._next_series_s:
+            self._next_series_s = math.floor(t_mission * 10.0 + 1.0) / 10.0
+            self.series.append((round(t_mission, 3), *(float(v) for v in step.error)))
         self.send(setpoint(step.u, t_ns // 1000, self.cfg.sysid))
         self.link.publish(encode(step.record))
         self.stats.commands += 1
@@ -366,13 +381,26 @@ class Agent:
             )
         )
 
+    def _aligned(self, mono: float, period: float) -> float:
+        """The first instant after ``mono`` on this agent's slot of the fleet-clock tick grid.
+
+        Every agent ticks on multiples of the period of the wall clock, a lead at the grid and each
+        follower 1 ms per mesh level later, so a leader's record is fresh when its follower uses it.
+        """
+        depth = self.controller.depth if self.controller is not None else 0
+        phase = (3e-3 * depth) % period
+        wall = time.time() - time.monotonic() + mono
+        k = math.ceil((wall - phase) / period)
+        return mono + (k * period + phase - wall)
+
     def run(self, duration_s: float | None = None) -> None:
         rate = self.controller.plan.rate_hz if self.controller else 100.0
         period = 1.0 / rate
         sel = selectors.DefaultSelector()
         sel.register(self.sock, selectors.EVENT_READ)
         start = time.monotonic()
-        next_tick = start
+        self.stats.started_wall = start
+        next_tick = self._aligned(start, period)
         try:
             while self.running:
                 now = time.monotonic()
@@ -392,6 +420,8 @@ class Agent:
                         rate = self.controller.plan.rate_hz
                         period = 1.0 / rate
                     next_tick += period
+                    if self.controller is not None and self.stats.ticks % 100 == 0:
+                        next_tick = self._aligned(next_tick - period / 2, period)
                 for _key, _ev in sel.select(max(0.0, min(next_tick - time.monotonic(), period))):
                     self._read(time.monotonic())
         finally:
@@ -404,6 +434,9 @@ class Agent:
             doc.update(self.status_doc())
             doc["pid"] = os.getpid()
             doc["dropped_neighbour_records"] = dict(self.table.dropped)
+            if self.controller is not None:
+                names = ("t", *output_names(self.controller.slot))
+                doc["series"] = {n: [row[i] for row in self.series] for i, n in enumerate(names)}
             self.cfg.stats_file.parent.mkdir(parents=True, exist_ok=True)
             self.cfg.stats_file.write_text(json.dumps(doc, indent=1))
         try:

@@ -13,6 +13,7 @@ Subscriber callbacks run on Zenoh's threads: they only append bytes to a deque t
 from __future__ import annotations
 
 import json
+import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -66,7 +67,8 @@ class NeighbourLink:
     def __init__(self, cfg: ZenohConfig, fleet: str, sysid: int, leaders: Sequence[int]) -> None:
         self.fleet = fleet
         self.sysid = sysid
-        self.inbox: deque[bytes] = deque(maxlen=1024)
+        self.inbox: deque[tuple[bytes, int]] = deque(maxlen=1024)
+        """(payload, fleet-clock receive time [ns]) pairs, stamped on Zenoh's thread at arrival."""
         self.liveliness: deque[tuple[int, bool]] = deque(maxlen=1024)
         self.session = zenoh.open(cfg.build())
         self._pub = self.session.declare_publisher(state_key(fleet, sysid))
@@ -88,7 +90,7 @@ class NeighbourLink:
         ]
 
     def _on_state(self, sample: Any) -> None:
-        self.inbox.append(bytes(sample.payload.to_bytes()))
+        self.inbox.append((bytes(sample.payload.to_bytes()), time.time_ns()))
 
     def _on_alive(self, sample: Any) -> None:
         try:

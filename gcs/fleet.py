@@ -110,7 +110,9 @@ class FleetClient:
             raise FleetError("mission download", {sysid: down.error})
         return down.items
 
-    async def upload_all(self, items: Sequence[Item], sysids: Iterable[int], verify: bool = True) -> dict[int, str]:
+    async def upload_all(
+        self, items: Sequence[Item], sysids: Iterable[int], verify: bool = True
+    ) -> dict[int, str]:
         """Upload to every vehicle concurrently (and verify by download); returns failures by sysid."""
 
         async def one(s: int) -> tuple[int, str | None]:
@@ -163,7 +165,9 @@ class FleetClient:
                     return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
                 except TimeoutError:
                     continue
-            raise FleetError("command", {sysid: f"no COMMAND_ACK for command {command} after {retries} retries"})
+            raise FleetError(
+                "command", {sysid: f"no COMMAND_ACK for command {command} after {retries} retries"}
+            )
         finally:
             self.link.listeners.remove(on_msg)
 

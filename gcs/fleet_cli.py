@@ -17,10 +17,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     up = sub.add_parser("up", help="start one vehicle and one agent per helicopter and fly the mission")
     up.add_argument("mission", type=Path, help="formation mission file (YAML)")
-    up.add_argument("--duration", type=float, help="seconds of flight after the start (default: the "
-                    "mission's simulation duration, else 30)")
-    up.add_argument("--speed", type=float, default=1.0, help="simulation speed factor (default 1; the agents "
-                    "run on the wall clock, so only 1 is supported for now)")
+    up.add_argument(
+        "--duration",
+        type=float,
+        help="seconds of flight after the start (default: the mission's simulation duration, else 30)",
+    )
+    up.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="simulation speed factor (default 1; the agents "
+        "run on the wall clock, so only 1 is supported for now)",
+    )
     up.add_argument("--run-dir", type=Path, help="run directory (default runs/fleet-<time>)")
     up.add_argument("--json", type=Path, help="copy summary.json here")
     up.add_argument("--quiet", action="store_true", help="no live status line")
@@ -43,8 +51,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"heliform fleet: {exc}", file=sys.stderr)
         return 2
     if args.speed != 1.0:
-        print("heliform fleet: --speed other than 1 is not supported yet (agents use the wall clock)",
-              file=sys.stderr)
+        print(
+            "heliform fleet: --speed other than 1 is not supported yet (agents use the wall clock)",
+            file=sys.stderr,
+        )
         return 2
     sim = mission.simulation
     duration = args.duration or (sim.duration_s if sim and sim.duration_s else 30.0)

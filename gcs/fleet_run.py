@@ -63,7 +63,8 @@ def _proc_figures(pid: int) -> dict[str, float]:
         tck = os.sysconf("SC_CLK_TCK")
         cpu = (int(stat[11]) + int(stat[12])) / tck
         rss_kb = next(
-            int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+            int(line.split()[1])
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines()
             if line.startswith("VmRSS")
         )
         return {"cpu_s": cpu, "rss_mb": rss_kb / 1024.0}
@@ -80,11 +81,13 @@ class FleetRun:
         init = mission.formation(mission.initial_formation)
         topo = {t.sysid: t for t in mission.topology}
         self.members = {
-            f.sysid: Member(f.sysid, topo[f.sysid].scheme, list(init.slot(f.sysid).leaders)) for f in mission.fleet
+            f.sysid: Member(f.sysid, topo[f.sysid].scheme, list(init.slot(f.sysid).leaders))
+            for f in mission.fleet
         }
         self.client: FleetClient | None = None
         self.min_separation_m = math.inf
         self.started_at_ns: int | None = None
+        self.duration_s = math.inf
 
     # --- processes -----------------------------------------------------------------------------
     def _spawn(self, args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
@@ -101,10 +104,16 @@ class FleetRun:
             ready = self.run_dir / f"vehicle-{f.sysid}.ready.json"
             ready.unlink(missing_ok=True)  # a stale file from an earlier run would name dead ports
             args = [
-                "-m", "vehicle_sim", "--sysid", str(f.sysid),
-                f"--gcs=udpout:127.0.0.1:{gcs_port}", "--onboard=udpin:127.0.0.1:0",
-                f"--ready-file={ready}", f"--init-pos={','.join(map(str, f.start_m))}",
-                f"--init-vel={','.join(map(str, v0))}", f"--init-yaw={math.radians(f.psi_deg)}",
+                "-m",
+                "vehicle_sim",
+                "--sysid",
+                str(f.sysid),
+                f"--gcs=udpout:127.0.0.1:{gcs_port}",
+                "--onboard=udpin:127.0.0.1:0",
+                f"--ready-file={ready}",
+                f"--init-pos={','.join(map(str, f.start_m))}",
+                f"--init-vel={','.join(map(str, v0))}",
+                f"--init-yaw={math.radians(f.psi_deg)}",
                 f"--speed={self.speed}",
             ]
             if sim is not None:
@@ -141,8 +150,20 @@ class FleetRun:
             m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
         for m in self.members.values():
             url = m.onboard_url.replace("udpin:", "udpout:", 1)
-            args = ["-m", "agent", "--sysid", str(m.sysid), "--fleet", self.fleet_name, "--vehicle", url,
-                    "--zenoh-listen", m.zenoh_listen, "--stats-file", str(self.run_dir / f"agent-{m.sysid}.json")]
+            args = [
+                "-m",
+                "agent",
+                "--sysid",
+                str(m.sysid),
+                "--fleet",
+                self.fleet_name,
+                "--vehicle",
+                url,
+                "--zenoh-listen",
+                m.zenoh_listen,
+                "--stats-file",
+                str(self.run_dir / f"agent-{m.sysid}.json"),
+            ]
             for other in self.members.values():
                 if other.sysid != m.sysid:
                     args += ["--zenoh-connect", other.zenoh_listen]
@@ -157,10 +178,16 @@ class FleetRun:
                     "sysid": m.sysid,
                     "role": m.role,
                     "leaders": m.leaders,
-                    "vehicle": {"pid": m.vehicle.pid if m.vehicle else None, "gcs": m.ready.get("gcs"),
-                                "onboard": m.onboard_url},
-                    "agent": {"pid": m.agent.pid if m.agent else None, "vehicle": m.onboard_url.replace(
-                        "udpin:", "udpout:", 1), "zenoh_listen": m.zenoh_listen},
+                    "vehicle": {
+                        "pid": m.vehicle.pid if m.vehicle else None,
+                        "gcs": m.ready.get("gcs"),
+                        "onboard": m.onboard_url,
+                    },
+                    "agent": {
+                        "pid": m.agent.pid if m.agent else None,
+                        "vehicle": m.onboard_url.replace("udpin:", "udpout:", 1),
+                        "zenoh_listen": m.zenoh_listen,
+                    },
                 }
                 for m in self.members.values()
             ],
@@ -199,6 +226,7 @@ class FleetRun:
                 self.min_separation_m = min(self.min_separation_m, d)
 
     async def fly(self, duration_s: float, status: bool = True) -> None:
+        self.duration_s = duration_s
         client = self.client
         assert client is not None
         ids = sorted(self.members)
@@ -222,7 +250,11 @@ class FleetRun:
         self.started_at_ns = start.at_ns
         log.info("fleet start at %.3f", start.at_ns * 1e-9)
         sim = self.mission.simulation
-        commands = sorted(((t, name) for name, t in ((c.command, c.t_s) for c in sim.commands)), key=lambda x: x[0]) if sim else []
+        commands = (
+            sorted(((t, name) for name, t in ((c.command, c.t_s) for c in sim.commands)), key=lambda x: x[0])
+            if sim
+            else []
+        )
         names = [f.name for f in self.mission.formations]
         t_end = start.at_ns * 1e-9 + duration_s
         next_status = 0.0
@@ -232,11 +264,19 @@ class FleetRun:
                 _t, label = commands.pop(0)
                 entry = next((e for e in self.mission.timeline if e.on_command == label), None)
                 if entry is not None:
-                    cmd = fc.FleetCommand(fc.ACTION_FORMATION, time.time_ns() + 500_000_000,
-                                          names.index(entry.formation), entry.transition_s)
+                    cmd = fc.FleetCommand(
+                        fc.ACTION_FORMATION,
+                        time.time_ns() + 500_000_000,
+                        names.index(entry.formation),
+                        entry.transition_s,
+                    )
                     failed = await client.fleet_command_all(cmd, ids)
-                    log.info("command %s (formation %s) sent%s", label, entry.formation,
-                             f"; not acknowledged by {sorted(failed)}" if failed else "")
+                    log.info(
+                        "command %s (formation %s) sent%s",
+                        label,
+                        entry.formation,
+                        f"; not acknowledged by {sorted(failed)}" if failed else "",
+                    )
             self._track_separation()
             if status and time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
@@ -251,7 +291,9 @@ class FleetRun:
             if v is None:
                 parts.append(f"{s}:-")
                 continue
-            mode = {0: "STBY", 1: "HOLD", 2: "OFFB", 3: "FS", 4: "LAND", 5: "TKO", 6: "LND"}.get(v.mode or -1, "?")
+            mode = {0: "STBY", 1: "HOLD", 2: "OFFB", 3: "FS", 4: "LAND", 5: "TKO", 6: "LND"}.get(
+                v.mode or -1, "?"
+            )
             parts.append(f"{s}:{mode}")
         return f"t={t_s:6.1f}s  " + " ".join(parts) + f"  min sep {self.min_separation_m:.2f} m"
 
@@ -260,12 +302,12 @@ class FleetRun:
         for s, m in self.members.items():
             stats_path = self.run_dir / f"agent-{s}.json"
             stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
-            err = stats.get("error", {}) if m.role != "leader" else {}
+            err = _error_at(stats, self.duration_s) if m.role != "leader" else {}
             vehicles[str(s)] = {
                 "scheme": m.role,
                 "leaders": m.leaders,
                 "final_error": err,
-                "tracking_error": stats.get("error", {}) if m.role == "leader" else {},
+                "tracking_error": _error_at(stats, self.duration_s) if m.role == "leader" else {},
                 "status": stats.get("status"),
                 "control_rate_hz": stats.get("achieved_rate_hz"),
                 "deadline_misses": stats.get("deadline_misses"),
@@ -274,17 +316,31 @@ class FleetRun:
                 "neighbour_age_p99_ms": stats.get("neighbour_age_p99_ms"),
                 "processes": {
                     "vehicle": figures.get(s, {}).get("vehicle", {}),
-                    "agent": {"cpu_s": stats.get("cpu_s"), "rss_mb": stats.get("rss_mb"),
-                              **figures.get(s, {}).get("agent", {})},
+                    "agent": {
+                        "cpu_s": stats.get("cpu_s"),
+                        "rss_mb": stats.get("rss_mb"),
+                        **figures.get(s, {}).get("agent", {}),
+                    },
                 },
             }
         return {
             "scenario": self.mission.name or "mission",
             "mode": "sitl",
             "duration_s": None,
+            "start_ns": self.started_at_ns,
             "min_separation_m": self.min_separation_m,
             "vehicles": vehicles,
         }
+
+
+def _error_at(stats: dict[str, Any], t_s: float) -> dict[str, float]:
+    """The formation errors of an agent's 10 Hz series at mission time t_s (the end of the flight)."""
+    series = stats.get("series") or {}
+    ts = series.get("t") or []
+    k = max((i for i, t in enumerate(ts) if t <= t_s + 1e-9), default=None)
+    if k is None:
+        return dict(stats.get("error", {}))
+    return {name: float(vals[k]) for name, vals in series.items() if name != "t"}
 
 
 def _vehicle_wind(knots: Any) -> dict[str, Any]:
@@ -298,8 +354,9 @@ def _vehicle_wind(knots: Any) -> dict[str, Any]:
     return {"base": base, "ramp": ramp, "ramp_start_s": k[0].t_s, "ramp_stop_s": k[1].t_s}
 
 
-async def fleet_up(mission: Mission, run_dir: Path, duration_s: float, speed: float = 1.0,
-                   status: bool = True) -> dict[str, Any]:
+async def fleet_up(
+    mission: Mission, run_dir: Path, duration_s: float, speed: float = 1.0, status: bool = True
+) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     run = FleetRun(mission, run_dir, speed=speed)
     run.client = await FleetClient.open("127.0.0.1", 0, tlog=run_dir / "gcs.tlog")

@@ -1,0 +1,134 @@
+"""A real SITL fleet: vehicle and agent processes, MAVLink over UDP, Zenoh peers — against heliform sim."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from heliform_core.scenario import run as run_sim
+from mission.load import load_file
+from mission.scenario import to_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSION = ROOT / "examples" / "line-4.yaml"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is gone for our purposes
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.fixture(scope="module")
+def fleet_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run_dir = tmp_path_factory.mktemp("fleet")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "heliform",
+            "fleet",
+            "up",
+            str(MISSION),
+            "--run-dir",
+            str(run_dir),
+            "--json",
+            str(run_dir / "copy.json"),
+            "--quiet",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        out, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    (run_dir / "fleet-up.out").write_bytes(out)
+    assert proc.returncode == 0, out.decode(errors="replace")[-3000:]
+    return run_dir
+
+
+def test_every_follower_reaches_its_formation(fleet_run: Path) -> None:
+    doc = json.loads((fleet_run / "summary.json").read_text())
+    assert json.loads((fleet_run / "copy.json").read_text()) == doc
+    assert set(doc["vehicles"]) == {"1", "2", "3", "4"}
+    for hid, v in doc["vehicles"].items():
+        assert v["control_rate_hz"] > 90, (hid, v["control_rate_hz"])
+        if v["scheme"] == "leader":
+            continue
+        assert len(v["final_error"]) == 4
+        for name, err in v["final_error"].items():
+            tol = 0.05 if name.startswith(("alpha", "psi")) else 0.10
+            assert abs(err) < tol, (hid, name, err)
+    assert doc["min_separation_m"] > 2.5
+
+
+def test_every_process_is_gone_and_recorded(fleet_run: Path) -> None:
+    fleet = json.loads((fleet_run / "fleet.json").read_text())
+    pids = []
+    for h in fleet["helicopters"]:
+        assert h["vehicle"]["onboard"].startswith("udpin:127.0.0.1:")
+        assert h["agent"]["vehicle"].startswith("udpout:127.0.0.1:")
+        assert h["agent"]["zenoh_listen"].startswith("tcp/127.0.0.1:")
+        pids += [h["vehicle"]["pid"], h["agent"]["pid"]]
+    assert len(set(pids)) == 8
+    assert not [p for p in pids if _alive(p)]
+    for n in range(1, 5):
+        assert (fleet_run / f"vehicle-{n}.log").exists() and (fleet_run / f"agent-{n}.log").exists()
+
+
+def test_tlog_is_readable_by_pymavlink(fleet_run: Path) -> None:
+    log = mavutil.mavlink_connection(str(fleet_run / "gcs.tlog"))
+    seen = set()
+    while (msg := log.recv_match()) is not None:
+        seen.add((msg.get_srcSystem(), msg.get_type()))
+    for n in range(1, 5):
+        assert (n, "HEARTBEAT") in seen and (n, "LOCAL_POSITION_NED") in seen
+
+
+def test_sitl_agrees_with_the_in_process_simulator(fleet_run: Path) -> None:
+    doc = json.loads((fleet_run / "summary.json").read_text())
+    sim = run_sim(to_scenario(load_file(MISSION)))
+    # Formation errors over the flight: RMS difference of the 10 Hz agent series and the simulation.
+    for hid in ("2", "3", "4"):
+        series = json.loads((fleet_run / f"agent-{hid}.json").read_text())["series"]
+        t = np.array(series["t"])
+        names = [n for n in series if n != "t"]
+        i = sim.index(hid)
+        for k, name in enumerate(names):
+            e_sim = np.interp(t, sim.t, sim.E[:, i, k])
+            rms = math.sqrt(float(np.mean((np.array(series[name]) - e_sim) ** 2)))
+            assert rms < (0.02 if name.startswith(("alpha", "psi")) else 0.05), (hid, name, rms)
+        assert abs(doc["vehicles"][hid]["final_error"][names[0]] - sim.E[-1, i, 0]) < 0.10
+    # Paths relative to the lead (the SITL lead starts its path where it is at the start).
+    start_s = doc["start_ns"] * 1e-9
+    log = mavutil.mavlink_connection(str(fleet_run / "gcs.tlog"))
+    last: dict[int, np.ndarray] = {}
+    diffs = []
+    while (msg := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        s = msg.get_srcSystem()
+        last[s] = np.array([msg.x, msg.y, msg.z])
+        t = msg._timestamp - start_s
+        if s == 1 or 1 not in last or not 0.0 <= t <= sim.t[-1]:
+            continue
+        k = min(int(round(t / (sim.t[1] - sim.t[0]))), len(sim.t) - 1)
+        rel_sim = sim.X[k, sim.index(str(s)), 0:3] - sim.X[k, sim.index("1"), 0:3]
+        diffs.append(float(np.linalg.norm((last[s] - last[1]) - rel_sim)))
+    assert len(diffs) > 100
+    assert math.sqrt(float(np.mean(np.square(diffs)))) < 0.3
