@@ -56,9 +56,9 @@ path:                         # virtual leader; start_m omitted: it starts at he
   velocity_mps: [1, 0, 0]
   psi_deg: 0
 
-control:
-  rate_hz: 1000               # the paper's gains (k = 100, delta = 0.1 m / pi/40 rad) need >= 640 Hz
-  gains: paper
+control:                      # what onboard agents run: 100 Hz, k scaled so that Tc k / delta = 1
+  rate_hz: 100                # (the paper's k = 100, delta = 0.1 m / pi/40 rad need >= 640 Hz: see
+  gains: rate                 #  `heliform sim cube`, which reproduces the paper at 1 kHz in-process)
 
 min_separation_m: 2.5
 

@@ -31,7 +31,7 @@ def test_cube_mission_matches_the_papers_scenario() -> None:
         for s in b.slots:
             np.testing.assert_allclose(a.slot(s.helicopter).params, s.params, atol=1e-5)
     assert sc.changes[0].t_s == 0.0 and sc.changes[0].duration_s == 8.0
-    assert sc.wind.knots == ref.wind.knots and sc.rate_hz == 1000.0 and sc.duration_s == 35.0
+    assert sc.wind.knots == ref.wind.knots and sc.rate_hz == 100.0 and sc.duration_s == 35.0
     assert isinstance(sc.path, StraightPath)
     np.testing.assert_allclose(np.array(sc.path.start_m) - ref.path.start_m, [0.0, 0.0, -15.0], atol=1e-9)
 

@@ -67,7 +67,7 @@ class VehicleConfig:
     """Link to the onboard agent; empty means ``udpin:127.0.0.1:<14540 + sysid>``."""
     physics_hz: float = 1000.0
     """Fixed physics step rate [Hz] (>= 500)."""
-    wake_hz: float = 250.0
+    wake_hz: float = 200.0
     """Rate the real-time loop wakes at to run a batch of physics steps [Hz]."""
     speed: float = 1.0
     """Simulated seconds per wall-clock second."""
@@ -148,12 +148,16 @@ def _vec3(key: str, value: Any) -> Vec3:
     return out  # type: ignore[return-value]
 
 
-_WIND_KEYS = {"base": "base_mps", "ramp": "ramp_mps_per_s", "ramp_start_s": "ramp_start_s",
-              "ramp_stop_s": "ramp_stop_s"}
+_WIND_KEYS = {
+    "base": "base_mps",
+    "ramp": "ramp_mps_per_s",
+    "ramp_start_s": "ramp_start_s",
+    "ramp_stop_s": "ramp_stop_s",
+}
 
 
 def parse_wind(value: Any) -> WindProfile:
-    """A wind profile from ``"vx,vy,vz"``, a 3-list, or a mapping with keys base/ramp/ramp_start_s/ramp_stop_s."""
+    """A wind profile from ``"vx,vy,vz"``, a 3-list, or a mapping (base, ramp, ramp_start_s, ramp_stop_s)."""
     if isinstance(value, WindProfile):
         return value
     if isinstance(value, Mapping):

@@ -14,7 +14,7 @@ EARTH_RADIUS_M = 6378137.0
 def ned_to_geodetic(
     north_m: float, east_m: float, down_m: float, lat0_deg: float, lon0_deg: float, alt0_m: float
 ) -> tuple[float, float, float]:
-    """(lat [deg], lon [deg], alt AMSL [m]) of a point given in the NED frame anchored at (lat0, lon0, alt0)."""
+    """(lat [deg], lon [deg], alt AMSL [m]) of a point in the NED frame anchored at (lat0, lon0, alt0)."""
     lat = lat0_deg + math.degrees(north_m / EARTH_RADIUS_M)
     lon = lon0_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
     return lat, lon, alt0_m - down_m

@@ -44,33 +44,56 @@ def reference_at(ref: np.ndarray, t: float) -> np.ndarray:
     return out
 
 
+#: Layout of the packed context array of :func:`advance` (one float64 array keeps numba's per-call
+#: argument dispatch cheap): plant and controller parameters, wind, saturation, reference, gains.
+N_P = 15
+CTX_P_PLANT = 0
+CTX_P_CTRL = CTX_P_PLANT + N_P
+CTX_WIND = CTX_P_CTRL + N_P
+CTX_LO = CTX_WIND + 3
+CTX_HI = CTX_LO + 4
+CTX_REF = CTX_HI + 4
+CTX_GAINS = CTX_REF + REF_SIZE
+CTX_MASK = CTX_GAINS + 12
+CTX_GROUND_Z = CTX_MASK + 4
+CTX_SIZE = CTX_GROUND_Z + 1
+
+#: Return codes of :func:`advance`.
+AIRBORNE, LANDED, CRASHED = 0, 1, 2
+CRASH_ANGLE_RAD = math.radians(80.0)
+
+
 @njit
 def advance(
     x: np.ndarray,
     u: np.ndarray,
     u_ext: np.ndarray,
+    ctx: np.ndarray,
     n_steps: int,
     h: float,
     t0: float,
-    P_plant: np.ndarray,
-    P_ctrl: np.ndarray,
-    wind: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
     source: int,
-    ref: np.ndarray,
-    gains: np.ndarray,
-    mask: np.ndarray,
-    ground_z: float,
 ) -> int:
     """Advance ``x`` (12,) in place by ``n_steps`` RK4 steps of ``h`` [s] starting at time ``t0``.
 
     ``u`` (4,) receives the input actually applied (after saturation). ``source`` selects it: motors
-    off (zero), ``u_ext`` saturated, or the built-in controller tracking ``ref``. Returns 1 if the
-    vehicle rests on the ground after the last step, else 0.
+    off (zero), ``u_ext`` saturated, or the built-in controller tracking the reference in ``ctx``.
+    Returns :data:`LANDED` if the vehicle rests on the ground after the last step, :data:`AIRBORNE`
+    otherwise, or :data:`CRASHED` (state restored to the start of the batch) if the state became
+    non-finite or |roll| or |pitch| exceeded 80 degrees.
     """
+    P_plant = ctx[CTX_P_PLANT : CTX_P_PLANT + N_P]
+    P_ctrl = ctx[CTX_P_CTRL : CTX_P_CTRL + N_P]
+    wind = ctx[CTX_WIND : CTX_WIND + 3]
+    lo = ctx[CTX_LO : CTX_LO + 4]
+    hi = ctx[CTX_HI : CTX_HI + 4]
+    ref = ctx[CTX_REF : CTX_REF + REF_SIZE]
+    gains = ctx[CTX_GAINS : CTX_GAINS + 12].copy().reshape((3, 4))
+    mask = ctx[CTX_MASK : CTX_MASK + 4]
+    ground_z = ctx[CTX_GROUND_Z]
+    x_start = x.copy()
     zero_wind = np.zeros(3)
-    landed = 0
+    status = AIRBORNE
     for k in range(n_steps):
         if source == SOURCE_OFF:
             for i in range(4):
@@ -87,6 +110,14 @@ def advance(
             for i in range(4):
                 u[i] = us[i]
         xn = rk4_step(x, u, h, P_plant, wind)
+        ok = abs(xn[6]) <= CRASH_ANGLE_RAD and abs(xn[7]) <= CRASH_ANGLE_RAD
+        for i in range(12):
+            if not math.isfinite(xn[i]):
+                ok = False
+        if not ok:
+            for i in range(12):
+                x[i] = x_start[i]
+            return CRASHED
         for i in range(12):
             x[i] = xn[i]
         if x[2] >= ground_z and x[5] >= 0.0:
@@ -100,7 +131,7 @@ def advance(
             x[9] = 0.0
             x[10] = 0.0
             x[11] = 0.0
-            landed = 1
+            status = LANDED
         else:
-            landed = 0
-    return landed
+            status = AIRBORNE
+    return status

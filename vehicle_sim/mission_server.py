@@ -17,7 +17,8 @@ answered MAV_MISSION_UNSUPPORTED and a clear is accepted (nothing stored). Behav
   MISSION_ITEM_INT or MISSION_ITEM; the client ends with MISSION_ACK) serves a snapshot taken at the
   request, so an upload finishing meanwhile cannot mix two missions.
 * A new upload from the partner of a running one restarts it; from anyone else it is DENIED while
-  the upload runs (a clear too). Downloads do not block uploads. MISSION_WRITE_PARTIAL_LIST is refused with MAV_MISSION_UNSUPPORTED.
+  the upload runs (a clear too). Downloads do not block uploads.
+* MISSION_WRITE_PARTIAL_LIST is refused with MAV_MISSION_UNSUPPORTED.
 * :attr:`MissionServer.mission_id` is a CRC-32 of the stored items (31 bits); MISSION_CURRENT carries
   it in ``mission_id`` and MISSION_ACK/MISSION_COUNT in ``opaque_id`` where the installed pymavlink
   knows those fields (2.4.50 does not: then the HF_MIS_ID parameter is the way to see a change).
@@ -92,22 +93,56 @@ class MissionItem:
         else:
             x, y = int(msg.x), int(msg.y)
         return cls(
-            msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
-            msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, msg.mission_type,
+            msg.seq,
+            msg.frame,
+            msg.command,
+            msg.current,
+            msg.autocontinue,
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            x,
+            y,
+            msg.z,
+            msg.mission_type,
         )
 
     def to_int_msg(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
         return mavlink2.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y, self.z,
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
             self.mission_type,
         )
 
     def to_float_msg(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
         return mavlink2.MAVLink_mission_item_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            _int_xy_to_float(self.frame, self.x), _int_xy_to_float(self.frame, self.y), self.z,
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            _int_xy_to_float(self.frame, self.x),
+            _int_xy_to_float(self.frame, self.y),
+            self.z,
             self.mission_type,
         )
 
@@ -118,9 +153,19 @@ class MissionItem:
             return math.nan if math.isnan(v) else v
 
         return struct.pack(
-            "<HBHBBffffiif", self.seq & 0xFFFF, self.frame & 0xFF, self.command & 0xFFFF, self.current & 0xFF,
-            self.autocontinue & 0xFF, f(self.param1), f(self.param2), f(self.param3), f(self.param4),
-            self.x, self.y, f(self.z),
+            "<HBHBBffffiif",
+            self.seq & 0xFFFF,
+            self.frame & 0xFF,
+            self.command & 0xFFFF,
+            self.current & 0xFF,
+            self.autocontinue & 0xFF,
+            f(self.param1),
+            f(self.param2),
+            f(self.param3),
+            f(self.param4),
+            self.x,
+            self.y,
+            f(self.z),
         )
 
 
@@ -193,7 +238,8 @@ class MissionServer:
     # --- messages out -----------------------------------------------------------------------------
     def _ack(self, to: tuple[int, int], result: int, mission_type: int = MISSION) -> mavlink2.MAVLink_message:
         return _with_optional(
-            mavlink2.MAVLink_mission_ack_message, (to[0], to[1], result, mission_type),
+            mavlink2.MAVLink_mission_ack_message,
+            (to[0], to[1], result, mission_type),
             opaque_id=self.mission_id,
         )
 
@@ -239,7 +285,9 @@ class MissionServer:
         if self._uploading and now_s - self._last_s >= RETRY_TIMEOUT_S:
             if self._retries >= MAX_RETRIES:
                 log.warning("mission upload timed out at item %d of %d", len(self._buffer), self._count)
-                out = [(self._partner, self._ack(self._partner_ids, mavlink2.MAV_MISSION_OPERATION_CANCELLED))]
+                out = [
+                    (self._partner, self._ack(self._partner_ids, mavlink2.MAV_MISSION_OPERATION_CANCELLED))
+                ]
                 self._reset()
                 return out
             self._retries += 1
@@ -260,7 +308,9 @@ class MissionServer:
     def _is_partner(self, origin: Origin, ids: tuple[int, int]) -> bool:
         return origin == self._partner and ids == self._partner_ids
 
-    def _on_count(self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float) -> list[Out]:
+    def _on_count(
+        self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
+    ) -> list[Out]:
         if msg.mission_type != MISSION:
             return [(origin, self._ack(ids, mavlink2.MAV_MISSION_UNSUPPORTED, msg.mission_type))]
         if self.busy and not self._is_partner(origin, ids):
@@ -277,7 +327,9 @@ class MissionServer:
         self._last_s = now_s
         return [(origin, self._request())]
 
-    def _on_item(self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float) -> list[Out]:
+    def _on_item(
+        self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
+    ) -> list[Out]:
         if not self._uploading or not self._is_partner(origin, ids):
             return []  # late duplicate or stray item: PX4 ignores these too
         if msg.mission_type != MISSION:
@@ -304,12 +356,15 @@ class MissionServer:
         self.current_seq = 0
         self.changes += 1
 
-    def _on_request_list(self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float) -> list[Out]:
+    def _on_request_list(
+        self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
+    ) -> list[Out]:
         if msg.mission_type not in (MISSION, FENCE, RALLY):
             return [(origin, self._ack(ids, mavlink2.MAV_MISSION_UNSUPPORTED, msg.mission_type))]
         items = self.items if msg.mission_type == MISSION else ()
         count = _with_optional(
-            mavlink2.MAVLink_mission_count_message, (ids[0], ids[1], len(items), msg.mission_type),
+            mavlink2.MAVLink_mission_count_message,
+            (ids[0], ids[1], len(items), msg.mission_type),
             opaque_id=self.mission_id if msg.mission_type == MISSION else 0,
         )
         if items:
@@ -318,7 +373,9 @@ class MissionServer:
             self._down_last_s = now_s
         return [(origin, count)]
 
-    def _on_request(self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float) -> list[Out]:
+    def _on_request(
+        self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
+    ) -> list[Out]:
         if msg.mission_type != MISSION:
             return [(origin, self._ack(ids, mavlink2.MAV_MISSION_UNSUPPORTED, msg.mission_type))]
         if self._down_key == (origin, ids):
@@ -333,7 +390,9 @@ class MissionServer:
             return [(origin, item.to_float_msg(*ids))]
         return [(origin, item.to_int_msg(*ids))]
 
-    def _on_ack(self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float) -> list[Out]:
+    def _on_ack(
+        self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
+    ) -> list[Out]:
         if self._down_key == (origin, ids):
             self._end_download()
         if self._uploading and self._is_partner(origin, ids):
@@ -341,7 +400,9 @@ class MissionServer:
             self._reset()
         return []
 
-    def _on_clear(self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float) -> list[Out]:
+    def _on_clear(
+        self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
+    ) -> list[Out]:
         if msg.mission_type in (MISSION, ALL):
             if self.busy and not self._is_partner(origin, ids):
                 return [(origin, self._ack(ids, mavlink2.MAV_MISSION_DENIED, msg.mission_type))]
@@ -352,10 +413,14 @@ class MissionServer:
             return [(origin, self._ack(ids, mavlink2.MAV_MISSION_ACCEPTED, msg.mission_type))]
         return [(origin, self._ack(ids, mavlink2.MAV_MISSION_UNSUPPORTED, msg.mission_type))]
 
-    def _on_partial(self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float) -> list[Out]:
+    def _on_partial(
+        self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
+    ) -> list[Out]:
         return [(origin, self._ack(ids, mavlink2.MAV_MISSION_UNSUPPORTED, msg.mission_type))]
 
-    def _on_set_current(self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float) -> list[Out]:
+    def _on_set_current(
+        self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
+    ) -> list[Out]:
         if 0 <= msg.seq < len(self.items):
             self.current_seq = msg.seq
         return [(origin, self.mission_current())]

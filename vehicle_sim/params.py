@@ -143,8 +143,11 @@ class ParamServer:
         i = self._index[name]
         s = self.specs[i]
         return mavlink2.MAVLink_param_value_message(
-            name.encode("ascii"), encode_value(s.param_type, self._values[name]), s.param_type,
-            len(self.specs), i,
+            name.encode("ascii"),
+            encode_value(s.param_type, self._values[name]),
+            s.param_type,
+            len(self.specs),
+            i,
         )
 
     def handle(self, msg: mavlink2.MAVLink_message) -> list[Reply]:

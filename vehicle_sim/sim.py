@@ -25,13 +25,13 @@ from heliform_core.model import control_point
 from heliform_core.params import ActuatorLimits, HelicopterParams
 from heliform_core.smc import ANGLE_MASK, PRESET_100HZ
 
+from . import kernels as K
 from .config import WindProfile
-from .kernels import SOURCE_BUILTIN, SOURCE_EXTERNAL, SOURCE_OFF, advance
+from .kernels import CRASHED, LANDED, SOURCE_BUILTIN, SOURCE_EXTERNAL, SOURCE_OFF, advance
 
 log = logging.getLogger(__name__)
 
 GROUND_Z_M = 0.0
-CRASH_ANGLE_RAD = math.radians(80.0)
 
 
 class Source(IntEnum):
@@ -98,14 +98,18 @@ class Simulator:
         self.u_ext = np.zeros(4)
         self.source = Source.OFF
         self.ref = Reference((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0)
-        self._ref_packed = self.ref.packed()
-        self._P_plant = plant.packed()
+        ctx = np.zeros(K.CTX_SIZE)
+        ctx[K.CTX_P_PLANT : K.CTX_P_PLANT + K.N_P] = plant.packed()
+        ctx[K.CTX_P_CTRL : K.CTX_P_CTRL + K.N_P] = controller.packed()
+        ctx[K.CTX_LO : K.CTX_LO + 4] = limits.lower()
+        ctx[K.CTX_HI : K.CTX_HI + 4] = limits.upper()
+        ctx[K.CTX_GAINS : K.CTX_GAINS + 12] = PRESET_100HZ["leader"].packed().ravel()
+        ctx[K.CTX_MASK : K.CTX_MASK + 4] = ANGLE_MASK["leader"]
+        ctx[K.CTX_GROUND_Z] = GROUND_Z_M
+        ctx[K.CTX_WIND : K.CTX_WIND + 3] = wind.at(0.0)
+        self._ctx = ctx
         self._P_ctrl = controller.packed()
-        self._lo = limits.lower()
-        self._hi = limits.upper()
-        self._gains = PRESET_100HZ["leader"].packed()
-        self._mask = ANGLE_MASK["leader"].copy()
-        self._wind = np.zeros(3)
+        self._wind_constant = all(r == 0.0 for r in wind.ramp_mps_per_s)
         self.landed = bool(self.x[2] >= GROUND_Z_M - 1e-9)
         if self.landed:
             self.x[2] = GROUND_Z_M
@@ -131,7 +135,7 @@ class Simulator:
     def set_builtin(self, ref: Reference) -> None:
         """Let the built-in controller track ``ref``."""
         self.ref = ref
-        self._ref_packed = ref.packed()
+        self._ctx[K.CTX_REF : K.CTX_REF + K.REF_SIZE] = ref.packed()
         self.source = Source.BUILTIN
 
     def control_point(self) -> tuple[np.ndarray, np.ndarray]:
@@ -159,6 +163,14 @@ class Simulator:
         return self.wind_profile.at(self.t_s)
 
     # --- stepping ---------------------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Compile (or load from the numba cache) the physics kernel without changing the state."""
+        ctx = self._ctx.copy()
+        ctx[K.CTX_REF : K.CTX_REF + K.REF_SIZE] = self.hold_reference().packed()
+        advance(
+            self.x.copy(), self.u.copy(), self.u_ext.copy(), ctx, 1, self.h_s, self.t_s, int(Source.BUILTIN)
+        )
+
     def advance_to(self, t_target_s: float) -> int:
         """Run whole physics steps up to ``t_target_s`` [s]; returns the number of steps run."""
         n = int(math.floor(t_target_s * self.physics_hz + 1e-9)) - self.steps
@@ -172,32 +184,29 @@ class Simulator:
             self.u[:] = 0.0
             self.steps += n
             return n
-        w = self.wind_profile.at(self.t_s)
-        self._wind[0], self._wind[1], self._wind[2] = w
-        x_before = self.x.copy()
+        if not self._wind_constant:
+            self._ctx[K.CTX_WIND : K.CTX_WIND + 3] = self.wind_profile.at(self.t_s)
         try:
-            landed = advance(
-                self.x, self.u, self.u_ext, n, self.h_s, self.t_s, self._P_plant, self._P_ctrl, self._wind,
-                self._lo, self._hi, int(self.source), self._ref_packed, self._gains, self._mask, GROUND_Z_M,
+            status = advance(
+                self.x, self.u, self.u_ext, self._ctx, n, self.h_s, self.steps * self.h_s, int(self.source)
             )
-        except (ValueError, ZeroDivisionError) as exc:  # singular input matrix: hold the last input
+        except (ValueError, ZeroDivisionError) as exc:  # singular input matrix: keep the state, count it
             self.controller_faults += 1
             log.error("built-in controller fault: %s", exc)
-            self.x[:] = x_before
-            landed = 0
+            status = LANDED if self.landed else K.AIRBORNE
         self.steps += n
-        self.landed = bool(landed)
-        if not np.all(np.isfinite(self.x)) or abs(self.x[6]) > CRASH_ANGLE_RAD or abs(self.x[7]) > CRASH_ANGLE_RAD:
-            self._crash(x_before)
+        if status == CRASHED:
+            self._crash()
+        else:
+            self.landed = status == LANDED
         return n
 
-    def _crash(self, x_before: np.ndarray) -> None:
+    def _crash(self) -> None:
         self.crashes += 1
-        ref = x_before if np.all(np.isfinite(x_before)) else np.zeros(12)
         log.error("vehicle crashed (state %s): reset to the ground, motors off", np.array2string(self.x))
+        x, y, yaw = self.x[0], self.x[1], self.x[8]
         self.x[:] = 0.0
-        self.x[0:2] = ref[0:2]
-        self.x[8] = ref[8]
+        self.x[0], self.x[1], self.x[8] = x, y, yaw
         self.x[2] = GROUND_Z_M
         self.u[:] = 0.0
         self.landed = True

@@ -1,0 +1,197 @@
+"""Shared fixtures: a vehicle process on OS-assigned ports and a small pymavlink UDP client."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+REPO = Path(__file__).resolve().parents[1]
+#: The first start compiles the numba kernels (cached on disk afterwards).
+STARTUP_DEADLINE_S = 90.0
+
+
+class MavClient:
+    """A MAVLink peer on its own 127.0.0.1 UDP socket (sans mavutil): send, and wait for a match."""
+
+    def __init__(self, sysid: int = 255, compid: int = 190, dest: tuple[str, int] | None = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.dest = dest
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.peer: tuple[str, int] | None = None
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def send(self, msg: mavlink2.MAVLink_message) -> None:
+        self.send_raw(bytes(msg.pack(self.mav)))
+
+    def send_raw(self, data: bytes) -> None:
+        dest = self.dest or self.peer
+        assert dest is not None, "no destination yet"
+        self.sock.sendto(data, dest)
+
+    def _recv(self) -> list[mavlink2.MAVLink_message]:
+        try:
+            data, addr = self.sock.recvfrom(65536)
+        except (TimeoutError, BlockingIOError):
+            return []
+        self.peer = addr
+        return [m for m in (self.mav.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+
+    def wait(
+        self,
+        mtype: str | tuple[str, ...],
+        cond: Callable[[mavlink2.MAVLink_message], bool] | None = None,
+        timeout_s: float = 3.0,
+    ) -> mavlink2.MAVLink_message:
+        """The first message of type(s) ``mtype`` satisfying ``cond`` before the deadline, else fail."""
+        types = (mtype,) if isinstance(mtype, str) else mtype
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for m in self._recv():
+                if m.get_type() in types and (cond is None or cond(m)):
+                    return m
+        raise AssertionError(f"no {types} within {timeout_s} s")
+
+    def collect(self, duration_s: float, mtype: str | None = None) -> list[mavlink2.MAVLink_message]:
+        """Every message (of ``mtype``) received during ``duration_s`` (for rate measurements)."""
+        out: list[mavlink2.MAVLink_message] = []
+        deadline = time.monotonic() + duration_s
+        while time.monotonic() < deadline:
+            out += [m for m in self._recv() if mtype is None or m.get_type() == mtype]
+        return out
+
+    def drain(self) -> None:
+        """Discard everything queued (a full socket buffer would drop new datagrams)."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                try:
+                    self.sock.recvfrom(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+        finally:
+            self.sock.settimeout(0.05)
+
+    def command(self, sysid: int, command: int, *params: float, timeout_s: float = 3.0) -> int:
+        """COMMAND_LONG to ``sysid``; returns the ACK's result."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(mavlink2.MAVLink_command_long_message(sysid, 1, command, 0, *p))
+        return self.wait("COMMAND_ACK", lambda m: m.command == command, timeout_s).result
+
+
+@dataclass
+class Vehicle:
+    """A running vehicle process with a GCS client (its --gcs target) and an onboard client."""
+
+    sysid: int
+    proc: subprocess.Popen
+    gcs: MavClient
+    onboard: MavClient
+    info: dict
+    log_path: Path
+
+    def log_text(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
+def start_vehicle(tmp: Path, sysid: int, *extra: str, clients: list | None = None) -> Vehicle:
+    """Start ``python -m vehicle_sim`` on free ports and wait until it is ready and heartbeating."""
+    gcs = MavClient()
+    onboard = MavClient(sysid=sysid, compid=191)
+    if clients is not None:
+        clients += [gcs, onboard]
+    ready = tmp / f"ready-{sysid}-{gcs.port}.json"
+    log_path = tmp / f"vehicle-{sysid}-{gcs.port}.log"
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [
+        sys.executable,
+        "-m",
+        "vehicle_sim",
+        "--sysid",
+        str(sysid),
+        "--gcs",
+        f"udpout:127.0.0.1:{gcs.port}",
+        "--onboard",
+        "udpin:127.0.0.1:0",
+        "--ready-file",
+        str(ready),
+        *extra,
+    ]
+    with open(log_path, "wb") as logf:
+        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env, cwd=REPO)
+    v = Vehicle(sysid, proc, gcs, onboard, {}, log_path)
+    try:
+        deadline = time.monotonic() + STARTUP_DEADLINE_S
+        while not ready.exists():
+            assert proc.poll() is None, f"vehicle exited early:\n{v.log_text()}"
+            assert time.monotonic() < deadline, "vehicle not ready in time"
+            time.sleep(0.05)  # polling a file; the deadline bounds it
+        v.info = json.loads(ready.read_text())
+        host, port = v.info["onboard"].split(":")[1:]
+        onboard.dest = (host, int(port))
+        gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == sysid, timeout_s=30)
+    except BaseException:
+        _stop(proc)
+        raise
+    return v
+
+
+@pytest.fixture
+def vehicle_factory(tmp_path: Path) -> Iterator[Callable[..., Vehicle]]:
+    """Start vehicles with ``factory(sysid, *extra_args)``; all are stopped and their sockets closed."""
+    started: list[Vehicle] = []
+    clients: list[MavClient] = []
+
+    def factory(sysid: int = 1, *extra: str) -> Vehicle:
+        v = start_vehicle(tmp_path, sysid, *extra, clients=clients)
+        started.append(v)
+        return v
+
+    try:
+        yield factory
+    finally:
+        for v in started:
+            _stop(v.proc)
+        for c in clients:
+            c.close()
+
+
+@pytest.fixture(scope="module")
+def shared_vehicle(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Vehicle]:
+    """One vehicle (sysid 42) per test module, for tests that leave it on the ground and disarmed."""
+    clients: list[MavClient] = []
+    v = None
+    try:
+        v = start_vehicle(tmp_path_factory.mktemp("vehicle"), 42, clients=clients)
+        yield v
+    finally:
+        if v is not None:
+            _stop(v.proc)
+        for c in clients:
+            c.close()

@@ -1,0 +1,385 @@
+"""The vehicle's MAVLink autopilot (pure): messages in -> messages out, time passed in.
+
+:class:`VehicleCore` ties together the simulator, the mode machine, parameters, the mission server,
+routing and the telemetry streams. It knows links only by index and role (``"gcs"``/``"onboard"``) and
+peers only as opaque hashable addresses; the runner owns the sockets and the clock. Two clocks are
+passed in: the wall clock (heartbeat, housekeeping streams, mission-protocol retries) and the simulated
+time the physics should reach (state streams, setpoint timeout); see :mod:`vehicle_sim.telemetry`.
+
+Commands (COMMAND_LONG and COMMAND_INT alike; each gets a COMMAND_ACK to the sender):
+
+* MAV_CMD_COMPONENT_ARM_DISARM: arm on the ground from STANDBY/LANDED (else DENIED in the air);
+  disarm on the ground, or in flight with param2 = 21196 (force: motors off).
+* MAV_CMD_NAV_TAKEOFF: param7 = target altitude [m] *above home* in COMMAND_LONG (what MAVSDK sends,
+  ArduPilot's reading); in COMMAND_INT the frame decides (MAV_FRAME_GLOBAL/_INT: AMSL, else above
+  home). NaN or 0 -> HF_TKO_ALT. Armed on the ground or in HOLD, else DENIED/TEMPORARILY_REJECTED.
+* MAV_CMD_NAV_LAND: descend at HF_LAND_SPEED, disarm on touchdown (mode LANDED).
+* MAV_CMD_DO_SET_MODE: param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; param2 = custom mode
+  (:mod:`vehicle_sim.modes`).
+* MAV_CMD_REQUEST_MESSAGE (param1 = id), MAV_CMD_SET_MESSAGE_INTERVAL (param1 = id, param2 = interval
+  [us], 0 default, -1 off; per link), MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES.
+* Anything else: MAV_RESULT_UNSUPPORTED. A message id the vehicle cannot send: DENIED.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from heliform_core.params import DEFAULT_LIMITS, NOMINAL, HelicopterParams
+from heliform_core.trim import trim
+
+from . import telemetry as tm
+from .config import VehicleConfig
+from .flight import FlightManager
+from .mission_server import MissionServer
+from .modes import Mode
+from .params import ParamServer, vehicle_param_specs
+from .router import Router
+from .sim import Simulator
+
+log = logging.getLogger(__name__)
+
+COMP_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
+ACK_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+
+#: Messages MAV_CMD_REQUEST_MESSAGE can produce (besides the streams).
+_REQUESTABLE_EXTRA = {
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+    mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+}
+
+_MISSION_MSGS = frozenset(
+    {
+        "MISSION_COUNT",
+        "MISSION_ITEM_INT",
+        "MISSION_ITEM",
+        "MISSION_REQUEST_LIST",
+        "MISSION_REQUEST_INT",
+        "MISSION_REQUEST",
+        "MISSION_ACK",
+        "MISSION_CLEAR_ALL",
+        "MISSION_WRITE_PARTIAL_LIST",
+        "MISSION_SET_CURRENT",
+    }
+)
+_PARAM_MSGS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"})
+#: Link-local protocols that are never forwarded.
+_NO_FORWARD = frozenset({"TIMESYNC", "BAD_DATA"})
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """Something to send: ``msg`` packed by the link, or ``raw`` bytes forwarded unchanged.
+
+    ``peer`` None means every peer of the link (streams); otherwise the peer that asked.
+    """
+
+    link: int
+    msg: mavlink2.MAVLink_message | None = None
+    peer: Hashable | None = None
+    raw: bytes | None = None
+
+
+def initial_state(cfg: VehicleConfig) -> np.ndarray:
+    """The 12-state at boot: trimmed flight at init_vel if airborne, else at rest on the ground."""
+    x = np.zeros(12)
+    if cfg.airborne_start:
+        plant = plant_params(cfg)
+        x, _u = trim(plant, velocity_mps=cfg.init_vel, yaw_rad=cfg.init_yaw, wind_mps=cfg.wind.at(0.0))
+    else:
+        x[8] = cfg.init_yaw
+        if any(v != 0.0 for v in cfg.init_vel):
+            log.warning("init_vel ignored: the vehicle starts on the ground")
+    x[0:3] = cfg.init_pos
+    if not cfg.airborne_start:
+        x[2] = 0.0
+    return x
+
+
+def plant_params(cfg: VehicleConfig) -> HelicopterParams:
+    """The simulated helicopter: nominal, mass-scaled, optional drag area."""
+    p = NOMINAL.scaled(cfg.mass_scale)
+    if cfg.drag_area is not None:
+        p = replace(p, drag_area_m2=cfg.drag_area)
+    return p
+
+
+class VehicleCore:
+    """One vehicle's autopilot. ``link_roles[i]`` is ``"gcs"`` or ``"onboard"`` for link index i."""
+
+    def __init__(self, cfg: VehicleConfig, uid: int, link_roles: Sequence[str]) -> None:
+        self.cfg = cfg
+        self.uid = uid
+        self.sysid = cfg.sysid
+        self.link_roles = tuple(link_roles)
+        self.sim = Simulator(
+            plant_params(cfg), NOMINAL, DEFAULT_LIMITS, cfg.wind, cfg.physics_hz, initial_state(cfg)
+        )
+        self.settings = {
+            "sp_timeout_s": cfg.sp_timeout,
+            "fs_action": cfg.fs_action,
+            "takeoff_alt_m": cfg.takeoff_alt,
+            "takeoff_speed_mps": 1.0,
+            "land_speed_mps": 0.5,
+        }
+        self.flight = FlightManager(self.sim, DEFAULT_LIMITS.full_scale(), self.settings)
+        if cfg.airborne_start:
+            self.flight.start_in_flight(cfg.init_vel)
+        self.origin = tm.GeoOrigin(cfg.home_lat, cfg.home_lon, cfg.home_alt)
+        self.home_ned_m = (cfg.init_pos[0], cfg.init_pos[1], 0.0)
+        self.mission = MissionServer(cfg.sysid, COMP_ID)
+        self._mission_changes = self.mission.changes
+        self.params = ParamServer(
+            vehicle_param_specs(cfg.physics_hz),
+            {
+                "HF_SYSID": cfg.sysid,
+                "HF_SP_TIMEOUT": cfg.sp_timeout,
+                "HF_ODOM_HZ": cfg.odom_hz,
+                "HF_FS_ACTION": cfg.fs_action,
+                "HF_TKO_ALT": cfg.takeoff_alt,
+                "HF_MASS_SCALE": cfg.mass_scale,
+                "HF_SIM_SPEED": cfg.speed,
+                "HF_PHYS_HZ": int(cfg.physics_hz),
+            },
+            on_change=self._param_changed,
+        )
+        self.router = Router(cfg.sysid, COMP_ID, len(self.link_roles))
+        self.schedules = [tm.StreamSchedule(tm.DEFAULT_RATES_HZ[role]) for role in self.link_roles]
+        for role, sched in zip(self.link_roles, self.schedules, strict=True):
+            if role == "onboard":
+                sched.set_default_rate(mavlink2.MAVLINK_MSG_ID_ODOMETRY, cfg.odom_hz)
+        self._next_heartbeat_s = -math.inf
+        self.bad_frames = 0
+        self.load_permille = 0
+        self.unhandled = 0
+
+    # --- parameters -------------------------------------------------------------------------------
+    def _param_changed(self, name: str, value: float | int) -> None:
+        key = {
+            "HF_SP_TIMEOUT": "sp_timeout_s",
+            "HF_FS_ACTION": "fs_action",
+            "HF_TKO_ALT": "takeoff_alt_m",
+            "HF_TKO_SPEED": "takeoff_speed_mps",
+            "HF_LAND_SPEED": "land_speed_mps",
+        }.get(name)
+        if key is not None:
+            self.settings[key] = float(value)
+        if name == "HF_ODOM_HZ":
+            for role, sched in zip(self.link_roles, self.schedules, strict=True):
+                if role == "onboard":
+                    sched.set_default_rate(mavlink2.MAVLINK_MSG_ID_ODOMETRY, float(value))
+        log.info("param %s = %s", name, value)
+
+    # --- building messages ------------------------------------------------------------------------
+    def build(self, msg_id: int) -> mavlink2.MAVLink_message | None:
+        """The current value of message ``msg_id``, or None if this vehicle cannot send it."""
+        t, x = self.sim.t_s, self.sim.x
+        M = mavlink2
+        if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
+            return tm.odometry(t, x)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            return tm.attitude(t, x)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return tm.attitude_quaternion(t, x)
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return tm.local_position_ned(t, x)
+        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return tm.global_position_int(t, x, self.origin)
+        if msg_id == M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+            return tm.actuator_output_status(t, self.sim.u)
+        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            return tm.sys_status(self.load_permille, self.bad_frames, self.flight.setpoints_dropped)
+        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return tm.extended_sys_state(self.flight.mode, self.sim.landed)
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return tm.home_position(t, self.home_ned_m, self.origin)
+        if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self.mission.mission_current()
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return tm.heartbeat(self.flight.mode, self.sim.landed)
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return tm.autopilot_version(self.uid)
+        return None
+
+    def _to_all(self, msgs: Sequence[mavlink2.MAVLink_message]) -> list[Outgoing]:
+        return [Outgoing(i, m) for m in msgs for i in range(len(self.link_roles))]
+
+    # --- time -------------------------------------------------------------------------------------
+    def tick(self, wall_s: float, sim_target_s: float) -> list[Outgoing]:
+        """Advance physics to ``sim_target_s`` and emit whatever is due at wall time ``wall_s``."""
+        self.sim.advance_to(sim_target_s)
+        out: list[Outgoing] = []
+        for severity, text in self.flight.update(self.sim.t_s):
+            log.log(
+                logging.WARNING if severity <= mavlink2.MAV_SEVERITY_WARNING else logging.INFO, "%s", text
+            )
+            out += self._to_all(tm.statustext(severity, text))
+        for (link, peer), msg in self.mission.tick(wall_s):
+            out.append(Outgoing(link, msg, peer))
+        self._note_mission_change()
+        if wall_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = (
+                wall_s + 1.0 if wall_s - self._next_heartbeat_s > 1.0 else self._next_heartbeat_s + 1.0
+            )
+            out += self._to_all([tm.heartbeat(self.flight.mode, self.sim.landed)])
+        built: dict[int, mavlink2.MAVLink_message | None] = {}
+        for link, sched in enumerate(self.schedules):
+            for mid in sched.due(wall_s, self.sim.t_s):
+                if mid not in built:
+                    built[mid] = self.build(mid)
+                msg = built[mid]
+                if msg is not None:
+                    out.append(Outgoing(link, msg))
+        return out
+
+    def _note_mission_change(self) -> None:
+        if self.mission.changes != self._mission_changes:
+            self._mission_changes = self.mission.changes
+            self.params.set_local("HF_MIS_ID", self.mission.mission_id)
+
+    # --- input ------------------------------------------------------------------------------------
+    def handle(
+        self, link: int, peer: Hashable, msg: mavlink2.MAVLink_message, wall_s: float
+    ) -> list[Outgoing]:
+        """Route and process one received message; returns what to send."""
+        t = msg.get_type()
+        if t == "BAD_DATA":
+            self.bad_frames += 1
+            return []
+        route = self.router.route(msg, link)
+        out: list[Outgoing] = []
+        if route.forward and t not in _NO_FORWARD:
+            raw = bytes(msg.get_msgbuf())
+            out += [Outgoing(i, raw=raw) for i in route.forward]
+        if not route.local:
+            return out
+        try:
+            out += self._dispatch(t, link, peer, msg, wall_s)
+        except Exception:  # a malformed but CRC-valid message must not take the vehicle down
+            self.unhandled += 1
+            log.exception("error handling %s from %s", t, peer)
+        return out
+
+    def _dispatch(
+        self, t: str, link: int, peer: Hashable, msg: mavlink2.MAVLink_message, wall_s: float
+    ) -> list[Outgoing]:
+        if t == "SET_ACTUATOR_CONTROL_TARGET":
+            self.flight.setpoint(msg.group_mlx, msg.controls, self.sim.t_s)
+            return []
+        if t in _MISSION_MSGS:
+            outs = self.mission.handle(msg, (link, peer), wall_s)
+            self._note_mission_change()
+            return [Outgoing(lk, m, pr) for (lk, pr), m in outs]
+        if t in _PARAM_MSGS:
+            res = []
+            for r in self.params.handle(msg):
+                if r.broadcast:
+                    res += self._to_all([r.msg])
+                else:
+                    res.append(Outgoing(link, r.msg, peer))
+            return res
+        if t == "COMMAND_LONG":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            return self._command(msg, msg.command, params, link, peer, None)
+        if t == "COMMAND_INT":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+            return self._command(msg, msg.command, params, link, peer, msg.frame)
+        if t == "TIMESYNC":
+            if msg.tc1 == 0:
+                return [
+                    Outgoing(link, mavlink2.MAVLink_timesync_message(int(self.sim.t_s * 1e9), msg.ts1), peer)
+                ]
+            return []
+        return []
+
+    # --- commands ---------------------------------------------------------------------------------
+    def _command(
+        self,
+        msg: mavlink2.MAVLink_message,
+        command: int,
+        p: tuple[float, ...],
+        link: int,
+        peer: Hashable,
+        frame: int | None,
+    ) -> list[Outgoing]:
+        extra: list[mavlink2.MAVLink_message] = []
+        result = self._execute(command, p, frame, link, extra)
+        ack = mavlink2.MAVLink_command_ack_message(
+            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        if result != ACK_ACCEPTED:
+            log.debug("command %d %s -> result %d", command, p, result)
+        return [Outgoing(link, ack, peer)] + [Outgoing(link, m, peer) for m in extra]
+
+    def _execute(
+        self,
+        command: int,
+        p: tuple[float, ...],
+        frame: int | None,
+        link: int,
+        extra: list[mavlink2.MAVLink_message],
+    ) -> int:
+        M = mavlink2
+        fl = self.flight
+        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] == 1.0:
+                return fl.arm()
+            if p[0] == 0.0:
+                return fl.disarm(force=p[1] == 21196.0)
+            return M.MAV_RESULT_DENIED
+        if command == M.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6]
+            if math.isnan(alt) or alt == 0.0:
+                return fl.takeoff(None)
+            if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+                alt -= self.origin.alt_m
+            return fl.takeoff(alt)
+        if command == M.MAV_CMD_NAV_LAND:
+            return fl.land()
+        if command == M.MAV_CMD_DO_SET_MODE:
+            if not math.isfinite(p[0]) or not (int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                return M.MAV_RESULT_DENIED
+            if not math.isfinite(p[1]):
+                return M.MAV_RESULT_DENIED
+            return fl.set_mode(int(p[1]), self.sim.t_s)
+        if command == M.MAV_CMD_REQUEST_MESSAGE:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid not in tm.STREAM_CLOCK and mid not in _REQUESTABLE_EXTRA:
+                return M.MAV_RESULT_DENIED
+            m = self.build(mid)
+            if m is None:
+                return M.MAV_RESULT_DENIED
+            extra.append(m)
+            return ACK_ACCEPTED
+        if command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            extra.append(tm.autopilot_version(self.uid))
+            return ACK_ACCEPTED
+        if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid not in tm.STREAM_CLOCK or not math.isfinite(p[1]):
+                return M.MAV_RESULT_DENIED
+            interval_us = p[1]
+            if interval_us > 0:
+                interval_us = max(interval_us, 1e6 / self.cfg.physics_hz)
+            self.schedules[link].set_interval(
+                mid, interval_us / 1e6 if interval_us > 0 else (0.0 if interval_us == 0 else -1.0)
+            )
+            return ACK_ACCEPTED
+        if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid not in tm.STREAM_CLOCK:
+                return M.MAV_RESULT_DENIED
+            iv = self.schedules[link].interval_s[mid]
+            extra.append(M.MAVLink_message_interval_message(mid, int(iv * 1e6) if iv > 0 else -1))
+            return ACK_ACCEPTED
+        return M.MAV_RESULT_UNSUPPORTED
+
+    @property
+    def mode(self) -> Mode:
+        return self.flight.mode

@@ -1,0 +1,228 @@
+"""UDP links named by pymavlink-style URLs (the only module here that touches sockets).
+
+* ``udpin:HOST:PORT`` binds HOST:PORT (port 0: OS-assigned, see :attr:`UdpLink.url`) and sends to the
+  peers it heard from within the last :data:`PEER_TIMEOUT_S` seconds (streams) or to the peer that asked
+  (replies).
+* ``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral port and receives replies on it.
+
+``udp:`` is accepted as ``udpin:`` and ``udpin://HOST:PORT`` style (MAVSDK's) as well. Every datagram is
+parsed on its own (MAVLink frames never span UDP datagrams), with one parser per peer, so a truncated
+or corrupt frame cannot swallow the next sender's good one.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import select
+import socket
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+log = logging.getLogger(__name__)
+
+PEER_TIMEOUT_S = 10.0
+MAX_PEERS = 16
+MAX_DATAGRAMS_PER_POLL = 512
+RECV_BUFFER_BYTES = 65536
+
+Address = tuple[str, int]
+
+
+class LinkUrlError(ValueError):
+    """A link URL that cannot be parsed."""
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """A parsed link URL: ``mode`` is ``"udpin"`` or ``"udpout"``."""
+
+    mode: str
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.mode}:{self.host}:{self.port}"
+
+
+def parse_url(text: str) -> LinkUrl:
+    """Parse ``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` (also ``udp:``, ``udpin://HOST:PORT``)."""
+    s = text.strip()
+    scheme, sep, rest = s.partition(":")
+    if not sep:
+        raise LinkUrlError(f"link URL {text!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+    rest = rest.removeprefix("//")
+    scheme = scheme.lower()
+    if scheme == "udp":
+        scheme = "udpin"
+    if scheme not in ("udpin", "udpout"):
+        raise LinkUrlError(f"link URL {text!r}: unsupported scheme {scheme!r} (udpin, udpout)")
+    host, sep, port_s = rest.rpartition(":")
+    if not sep or not host:
+        raise LinkUrlError(f"link URL {text!r}: expected HOST:PORT after {scheme}:")
+    try:
+        port = int(port_s)
+    except ValueError as exc:
+        raise LinkUrlError(f"link URL {text!r}: port {port_s!r} is not a number") from exc
+    if not (0 <= port <= 65535) or (scheme == "udpout" and port == 0):
+        raise LinkUrlError(f"link URL {text!r}: bad port {port}")
+    return LinkUrl(scheme, host, port)
+
+
+def _reset_parser(mav: mavlink2.MAVLink) -> None:
+    # pymavlink keeps partial frames between calls; a datagram boundary is a frame boundary.
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
+def parse_datagram(mav: mavlink2.MAVLink, data: bytes) -> tuple[list[mavlink2.MAVLink_message], int]:
+    """All messages in one datagram and the number of bad frames in it (never raises)."""
+    n = len(data)
+    if n >= 12 and data[0] == 0xFD:
+        # Fast path for the usual case, one MAVLink 2 frame per datagram: decode it directly.
+        frame_len = 12 + data[1] + (13 if data[2] & mavlink2.MAVLINK_IFLAG_SIGNED else 0)
+        if frame_len == n:
+            try:
+                return [mav.decode(bytearray(data))], 0
+            except Exception:
+                return [], 1
+    _reset_parser(mav)
+    msgs: list[mavlink2.MAVLink_message] = []
+    bad = 0
+    feed: bytes = data
+    for _ in range(len(data) + 2):
+        before = (mav.buf_index, len(mav.buf))
+        try:
+            m = mav.parse_char(feed)
+        except Exception:  # pymavlink raises on some malformed input even in robust mode
+            bad += 1
+            if not feed and (mav.buf_index, len(mav.buf)) == before:
+                break
+            feed = b""
+            continue
+        feed = b""
+        if m is None:
+            break
+        if m.get_type() == "BAD_DATA":
+            bad += 1
+        else:
+            msgs.append(m)
+    if mav.buf_len() > 0:  # a truncated frame at the end of the datagram
+        bad += 1
+    _reset_parser(mav)
+    return msgs, bad
+
+
+class UdpLink:
+    """One UDP link of the vehicle: non-blocking socket, packer, parsers per peer."""
+
+    def __init__(self, url: LinkUrl | str, sysid: int, compid: int) -> None:
+        self.requested = parse_url(url) if isinstance(url, str) else url
+        self.mode = self.requested.mode
+        self.packer = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.sysid, self.compid = sysid, compid
+        infos = socket.getaddrinfo(
+            self.requested.host, self.requested.port, socket.AF_INET, socket.SOCK_DGRAM
+        )
+        self._target: Address = infos[0][4][:2]
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setblocking(False)
+            if self.mode == "udpin":
+                self.sock.bind(self._target)
+            else:
+                local = "127.0.0.1" if self._target[0].startswith("127.") else ""
+                self.sock.bind((local, 0))
+        except OSError:
+            self.sock.close()
+            raise
+        self._parsers: OrderedDict[Address, mavlink2.MAVLink] = OrderedDict()
+        self._peers: dict[Address, float] = {}
+        self.bad_frames = 0
+        self.send_errors = 0
+        self.datagrams_in = 0
+
+    @property
+    def url(self) -> str:
+        """The link's URL with the actual port (udpin with port 0 gets the OS-assigned one)."""
+        if self.mode == "udpin":
+            host, port = self.sock.getsockname()[:2]
+            return f"udpin:{host}:{port}"
+        return f"udpout:{self._target[0]}:{self._target[1]}"
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def _parser(self, addr: Address) -> mavlink2.MAVLink:
+        mav = self._parsers.get(addr)
+        if mav is None:
+            mav = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+            mav.robust_parsing = True
+            self._parsers[addr] = mav
+            if len(self._parsers) > MAX_PEERS:
+                self._parsers.popitem(last=False)
+        else:
+            self._parsers.move_to_end(addr)
+        return mav
+
+    def receive(self, now_s: float) -> list[tuple[Address, mavlink2.MAVLink_message]]:
+        """Read every waiting datagram (bounded); returns (sender, message) pairs."""
+        out: list[tuple[Address, mavlink2.MAVLink_message]] = []
+        if not select.select((self.sock,), (), (), 0.0)[0]:
+            return out  # cheaper than a BlockingIOError on an empty socket
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ECONNREFUSED reported for an earlier send
+                if exc.errno not in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                    log.debug("recvfrom: %s", exc)
+                continue
+            addr = addr[:2]
+            self.datagrams_in += 1
+            msgs, bad = parse_datagram(self._parser(addr), data)
+            self.bad_frames += bad
+            if msgs:
+                self._note_peer(addr, now_s)
+                out.extend((addr, m) for m in msgs)
+        return out
+
+    def _note_peer(self, addr: Address, now_s: float) -> None:
+        if self.mode != "udpin":
+            return
+        self._peers[addr] = now_s
+        if len(self._peers) > MAX_PEERS:
+            oldest = min(self._peers, key=self._peers.__getitem__)
+            del self._peers[oldest]
+
+    def stream_targets(self, now_s: float) -> list[Address]:
+        """Where streams go: the fixed target (udpout) or the recently heard peers (udpin)."""
+        if self.mode == "udpout":
+            return [self._target]
+        if not self._peers:
+            return []
+        newest = max(self._peers.values())
+        stale = [a for a, t in self._peers.items() if now_s - t > PEER_TIMEOUT_S and t != newest]
+        for a in stale:
+            del self._peers[a]
+        return list(self._peers)
+
+    def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
+        return bytes(msg.pack(self.packer))
+
+    def send_bytes(self, data: bytes, addrs: list[Address]) -> None:
+        for a in addrs:
+            try:
+                self.sock.sendto(data, a)
+            except OSError as exc:
+                self.send_errors += 1
+                if self.send_errors in (1, 10, 100, 1000) or self.send_errors % 10000 == 0:
+                    log.debug("sendto %s failed (%d so far): %s", a, self.send_errors, exc)

@@ -1,0 +1,362 @@
+"""State -> MAVLink messages (pure), and the per-link stream schedule.
+
+Units on the wire follow the MAVLink definitions; inside, everything is SI. Timestamps
+(``time_boot_ms``, ``time_usec``, TIMESYNC ``tc1``) are *simulated* time since boot.
+
+* Positions and velocities are those of the centre of mass in the local NED frame whose origin is
+  (home_lat, home_lon, home_alt) at ground level; GLOBAL_POSITION_INT uses a flat-earth projection.
+* ODOMETRY (the agent's full state): frame_id MAV_FRAME_LOCAL_NED, child_frame_id MAV_FRAME_BODY_FRD,
+  position [m; NED], q = [w, x, y, z] (body FRD -> NED), **velocity in the body FRD frame** as the
+  MAVLink definition of ODOMETRY requires (v_ned = R(q) v_body; :func:`odometry_to_state` undoes it),
+  body rates [rad/s]. Covariances are unknown (first element NaN).
+* ACTUATOR_OUTPUT_STATUS: ``actuator[0:4]`` = the input actually applied after saturation, SI units
+  [T N, M_phi N m, M_theta N m, T_T N]; ``active`` = 0b1111.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from . import geo
+from .modes import Mode, base_mode, landed_state, system_status
+
+SENSORS = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink2.MAV_SYS_STATUS_AHRS
+    | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+)
+
+CAPABILITIES = (
+    mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | getattr(mavlink2, "MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET", 0)
+)
+
+#: heliform version 0.1.0 as AUTOPILOT_VERSION flight_sw_version (major.minor.patch.type, type 0 = dev).
+FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 0
+
+_NAN_COV = [math.nan] + [0.0] * 20
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Geodetic position of the local NED origin (ground level)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+# --- small conversions ----------------------------------------------------------------------------
+def euler_to_quaternion(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """[w, x, y, z] of the ZYX Euler attitude (body -> NED)."""
+    cf, sf = math.cos(phi / 2), math.sin(phi / 2)
+    ct, st = math.cos(theta / 2), math.sin(theta / 2)
+    cp, sp = math.cos(psi / 2), math.sin(psi / 2)
+    return (
+        cf * ct * cp + sf * st * sp,
+        sf * ct * cp - cf * st * sp,
+        cf * st * cp + sf * ct * sp,
+        cf * ct * sp - sf * st * cp,
+    )
+
+
+def quaternion_to_euler(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """ZYX Euler angles (phi, theta, psi) [rad] of a unit quaternion [w, x, y, z]."""
+    w, x, y, z = q
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return phi, theta, psi
+
+
+def rotation_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
+    """R_0B (body -> NED) for ZYX Euler angles (same as :func:`heliform_core.model.rotation`)."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array(
+        [
+            [cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * st * cf],
+            [sp * ct, cp * cf + sp * st * sf, -cp * sf + sp * st * cf],
+            [-st, ct * sf, ct * cf],
+        ]
+    )
+
+
+def wrap_pi(a: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _clamp_int(v: float, lo: int, hi: int) -> int:
+    if not math.isfinite(v):
+        return 0
+    return max(lo, min(hi, round(v)))
+
+
+def _ms(t_s: float) -> int:
+    return int(t_s * 1000.0) & 0xFFFFFFFF
+
+
+def _us(t_s: float) -> int:
+    return int(t_s * 1e6)
+
+
+# --- messages -------------------------------------------------------------------------------------
+def heartbeat(mode: Mode, landed: bool) -> mavlink2.MAVLink_message:
+    return mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_HELICOPTER,
+        mavlink2.MAV_AUTOPILOT_GENERIC,
+        base_mode(mode),
+        int(mode),
+        system_status(mode, landed),
+        3,
+    )
+
+
+def attitude(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
+    return mavlink2.MAVLink_attitude_message(_ms(t_s), x[6], x[7], wrap_pi(x[8]), x[9], x[10], x[11])
+
+
+def attitude_quaternion(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
+    w, qx, qy, qz = euler_to_quaternion(x[6], x[7], x[8])
+    return mavlink2.MAVLink_attitude_quaternion_message(
+        _ms(t_s), w, qx, qy, qz, x[9], x[10], x[11], [0.0] * 4
+    )
+
+
+def local_position_ned(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
+    return mavlink2.MAVLink_local_position_ned_message(_ms(t_s), x[0], x[1], x[2], x[3], x[4], x[5])
+
+
+def global_position_int(t_s: float, x: np.ndarray, origin: GeoOrigin) -> mavlink2.MAVLink_message:
+    lat, lon, alt = geo.ned_to_geodetic(x[0], x[1], x[2], origin.lat_deg, origin.lon_deg, origin.alt_m)
+    hdg = _clamp_int(math.degrees(x[8] % (2 * math.pi)) * 100.0, 0, 35999)
+    return mavlink2.MAVLink_global_position_int_message(
+        _ms(t_s),
+        _clamp_int(lat * 1e7, -(2**31), 2**31 - 1),
+        _clamp_int(lon * 1e7, -(2**31), 2**31 - 1),
+        _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+        _clamp_int(-x[2] * 1000.0, -(2**31), 2**31 - 1),
+        _clamp_int(x[3] * 100.0, -32768, 32767),
+        _clamp_int(x[4] * 100.0, -32768, 32767),
+        _clamp_int(x[5] * 100.0, -32768, 32767),
+        hdg,
+    )
+
+
+def odometry(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
+    phi, theta, psi = float(x[6]), float(x[7]), float(x[8])
+    vx, vy, vz = float(x[3]), float(x[4]), float(x[5])
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    # v_body = R_0B^T v_ned (columns of R_0B, see rotation_matrix)
+    vbx = cp * ct * vx + sp * ct * vy - st * vz
+    vby = (-sp * cf + cp * st * sf) * vx + (cp * cf + sp * st * sf) * vy + ct * sf * vz
+    vbz = (sp * sf + cp * st * cf) * vx + (-cp * sf + sp * st * cf) * vy + ct * cf * vz
+    return mavlink2.MAVLink_odometry_message(
+        _us(t_s), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+        float(x[0]), float(x[1]), float(x[2]), list(euler_to_quaternion(phi, theta, psi)),
+        vbx, vby, vbz, float(x[9]), float(x[10]), float(x[11]), _NAN_COV, _NAN_COV, 0,
+        mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+    )  # fmt: skip
+
+
+def odometry_to_state(msg: mavlink2.MAVLink_message) -> np.ndarray:
+    """The 12-state ``[x, y, z, vx, vy, vz, phi, theta, psi, wx, wy, wz]`` of an ODOMETRY (NED velocity)."""
+    phi, theta, psi = quaternion_to_euler(tuple(msg.q))  # type: ignore[arg-type]
+    R = rotation_matrix(phi, theta, psi)
+    v = R @ np.array([msg.vx, msg.vy, msg.vz])
+    return np.array(
+        [msg.x, msg.y, msg.z, v[0], v[1], v[2], phi, theta, psi, msg.rollspeed, msg.pitchspeed, msg.yawspeed]
+    )
+
+
+def actuator_output_status(t_s: float, u: np.ndarray) -> mavlink2.MAVLink_message:
+    act = [float(u[0]), float(u[1]), float(u[2]), float(u[3])] + [0.0] * 28
+    return mavlink2.MAVLink_actuator_output_status_message(_us(t_s), 0b1111, act)
+
+
+def sys_status(load_permille: int, errors_comm: int, dropped_setpoints: int) -> mavlink2.MAVLink_message:
+    """SYS_STATUS: every simulated sensor present, enabled and healthy; errors_comm = bad frames received,
+    errors_count1 = setpoints dropped as invalid."""
+    return mavlink2.MAVLink_sys_status_message(
+        SENSORS,
+        SENSORS,
+        SENSORS,
+        max(0, min(1000, load_permille)),
+        16800,
+        -1,
+        100,
+        0,
+        errors_comm & 0xFFFF,
+        dropped_setpoints & 0xFFFF,
+        0,
+        0,
+        0,
+    )
+
+
+def extended_sys_state(mode: Mode, landed: bool) -> mavlink2.MAVLink_message:
+    return mavlink2.MAVLink_extended_sys_state_message(
+        mavlink2.MAV_VTOL_STATE_UNDEFINED, landed_state(mode, landed)
+    )
+
+
+def home_position(
+    t_s: float, home_ned_m: tuple[float, float, float], origin: GeoOrigin
+) -> mavlink2.MAVLink_message:
+    lat, lon, alt = geo.ned_to_geodetic(*home_ned_m, origin.lat_deg, origin.lon_deg, origin.alt_m)
+    msg = mavlink2.MAVLink_home_position_message(
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1000.0),
+        home_ned_m[0],
+        home_ned_m[1],
+        home_ned_m[2],
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+    )
+    msg.time_usec = _us(t_s)
+    return msg
+
+
+def autopilot_version(uid: int) -> mavlink2.MAVLink_message:
+    uid2 = list(uid.to_bytes(8, "little")) + [0] * 10
+    return mavlink2.MAVLink_autopilot_version_message(
+        CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid, uid2
+    )
+
+
+def statustext(severity: int, text: str) -> list[mavlink2.MAVLink_message]:
+    """STATUSTEXT message(s): one if it fits in 50 bytes, else chunks sharing an id."""
+    data = text.encode("ascii", "replace")
+    if len(data) <= 50:
+        return [mavlink2.MAVLink_statustext_message(severity, data)]
+    chunk_id = (hash(text) & 0xFFFE) + 1
+    return [
+        mavlink2.MAVLink_statustext_message(severity, data[i : i + 50], chunk_id, n)
+        for n, i in enumerate(range(0, len(data), 50))
+    ]
+
+
+# --- schedule -------------------------------------------------------------------------------------
+SIM, WALL = "sim", "wall"
+
+#: Which clock each stream runs on: state at simulated-time rates (so a controller sees its rate at
+#: any --speed); housekeeping on the wall clock (so GCS link timeouts keep working).
+STREAM_CLOCK = {
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS: WALL,
+    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: WALL,
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION: WALL,
+    mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT: WALL,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE: SIM,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: SIM,
+    mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: SIM,
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: SIM,
+    mavlink2.MAVLINK_MSG_ID_ODOMETRY: SIM,
+    mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: SIM,
+}
+
+#: Default rates [Hz] per link role (0: off until SET_MESSAGE_INTERVAL). ODOMETRY on onboard is HF_ODOM_HZ.
+DEFAULT_RATES_HZ = {
+    "gcs": {
+        mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+        mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+        mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+        mavlink2.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+        mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 5.0,
+        mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
+        mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+        mavlink2.MAVLINK_MSG_ID_ODOMETRY: 0.0,
+        mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 2.0,
+    },
+    "onboard": {
+        mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+        mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+        mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+        mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+        mavlink2.MAVLINK_MSG_ID_ATTITUDE: 0.0,
+        mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0,
+        mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.0,
+        mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0,
+        mavlink2.MAVLINK_MSG_ID_ODOMETRY: 100.0,
+        mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 2.0,
+    },
+}
+
+
+class StreamSchedule:
+    """Which streamed messages are due on one link; intervals per message id.
+
+    ``set_interval(id, interval_s)``: > 0 sets it, 0 restores the default, < 0 disables.
+    """
+
+    def __init__(self, defaults_hz: dict[int, float]) -> None:
+        self.defaults_hz = dict(defaults_hz)
+        self.interval_s: dict[int, float] = {}
+        self._next: dict[int, float] = {}
+        self._earliest = {SIM: -math.inf, WALL: -math.inf}
+        for mid in STREAM_CLOCK:
+            self.set_interval(mid, 0.0)
+
+    def set_default_rate(self, msg_id: int, rate_hz: float) -> None:
+        """Change a default (e.g. HF_ODOM_HZ) and apply it if the stream is at its default."""
+        at_default = self.interval_s.get(msg_id) == self._default_interval(msg_id)
+        self.defaults_hz[msg_id] = rate_hz
+        if at_default:
+            self.set_interval(msg_id, 0.0)
+
+    def _default_interval(self, msg_id: int) -> float:
+        hz = self.defaults_hz.get(msg_id, 0.0)
+        return 1.0 / hz if hz > 0 else -1.0
+
+    def set_interval(self, msg_id: int, interval_s: float) -> None:
+        if msg_id not in STREAM_CLOCK:
+            raise KeyError(msg_id)
+        self.interval_s[msg_id] = self._default_interval(msg_id) if interval_s == 0 else interval_s
+        self._next[msg_id] = -math.inf
+        self._earliest[STREAM_CLOCK[msg_id]] = -math.inf
+
+    def due(self, wall_s: float, sim_s: float) -> list[int]:
+        """Ids due now; each is rescheduled one interval later (no bursts after a stall)."""
+        if sim_s < self._earliest[SIM] and wall_s < self._earliest[WALL]:
+            return []
+        out = []
+        earliest = {SIM: math.inf, WALL: math.inf}
+        for mid, iv in self.interval_s.items():
+            if iv <= 0:
+                continue
+            clock = STREAM_CLOCK[mid]
+            now = sim_s if clock == SIM else wall_s
+            nxt = self._next[mid]
+            if now >= nxt:
+                out.append(mid)
+                nxt = now + iv if now - nxt > iv else nxt + iv
+                self._next[mid] = nxt
+            if nxt < earliest[clock]:
+                earliest[clock] = nxt
+        self._earliest = earliest
+        return out
