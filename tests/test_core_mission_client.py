@@ -32,7 +32,9 @@ class Wire:
 
 def _items(n: int) -> list[Item]:
     return [
-        Item(i, mavlink2.MAV_FRAME_MISSION, 31010 + i % 5, 0, 1, float(i), math.nan, -2.5, 1e6, i * 7, -i, 0.5)
+        Item(
+            i, mavlink2.MAV_FRAME_MISSION, 31010 + i % 5, 0, 1, float(i), math.nan, -2.5, 1e6, i * 7, -i, 0.5
+        )
         for i in range(n)
     ]
 
