@@ -57,9 +57,9 @@ class FleetClient:
     async def wait_for_vehicles(self, sysids: Iterable[int], timeout_s: float = 30.0) -> None:
         want = set(sysids)
         deadline = time.monotonic() + timeout_s
-        while not want <= {s for s, v in self.vehicles.items() if v.last_heartbeat_s >= 0}:
+        while not want <= (heard := {s for s, v in self.vehicles.items() if v.last_heartbeat_s >= 0}):
             if time.monotonic() > deadline:
-                missing = sorted(want - set(self.vehicles))
+                missing = sorted(want - heard)
                 raise FleetError("waiting for heartbeats", {s: "no heartbeat" for s in missing})
             await asyncio.sleep(0.05)
 
@@ -97,13 +97,25 @@ class FleetClient:
         finally:
             self.link.listeners.remove(on_msg)
 
+    def refuse_duplicate(self, sysid: int, what: str) -> None:
+        """Raise :class:`FleetError` when two vehicles claim ``sysid`` (a transfer would mix them up)."""
+        v = self.vehicles.get(sysid)
+        reason = v.duplicate_reason(time.monotonic()) if v is not None else None
+        if reason:
+            raise FleetError(
+                what, {sysid: f"refused: two vehicles claim sysid {sysid} ({reason}); give one a new --sysid"}
+            )
+
     async def upload(self, sysid: int, items: Sequence[Item]) -> None:
+        """Upload ``items`` to ``sysid`` (the vehicle swaps missions only once the whole upload is in)."""
+        self.refuse_duplicate(sysid, "mission upload")
         up = MissionUpload(target_system=sysid, items=list(items), timeout_s=0.5, retries=6)
         await self._transfer(up, sysid)
         if up.error:
             raise FleetError("mission upload", {sysid: up.error})
 
     async def download(self, sysid: int) -> list[Item]:
+        self.refuse_duplicate(sysid, "mission download")
         down = MissionDownload(target_system=sysid, timeout_s=0.5, retries=6)
         await self._transfer(down, sysid)
         if down.error:
@@ -171,6 +183,32 @@ class FleetClient:
         finally:
             self.link.listeners.remove(on_msg)
 
+    async def set_param(
+        self, sysid: int, name: str, value: float, timeout_s: float = 1.0, retries: int = 3
+    ) -> float:
+        """PARAM_SET a REAL32 parameter and wait for the vehicle's PARAM_VALUE; returns the value it holds."""
+        fut: asyncio.Future[float] = asyncio.get_running_loop().create_future()
+
+        def on_msg(m: Any, _addr: tuple[str, int]) -> None:
+            ok = m.get_type() == "PARAM_VALUE" and m.get_srcSystem() == sysid and m.param_id == name
+            if ok and not fut.done():
+                fut.set_result(float(m.param_value))
+
+        msg = mavlink2.MAVLink_param_set_message(
+            sysid, 1, name.encode(), float(value), mavlink2.MAV_PARAM_TYPE_REAL32
+        )
+        self.link.listeners.append(on_msg)
+        try:
+            for _ in range(retries + 1):
+                self.link.send(msg, sysid)
+                try:
+                    return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
+                except TimeoutError:
+                    continue
+            raise FleetError("parameter set", {sysid: f"no PARAM_VALUE for {name}"})
+        finally:
+            self.link.listeners.remove(on_msg)
+
     async def command_all(
         self, command: int, params: Sequence[float], sysids: Iterable[int], component: int = 1
     ) -> dict[int, str]:
@@ -185,6 +223,20 @@ class FleetClient:
 
         results = await asyncio.gather(*(one(s) for s in sysids))
         return {s: e for s, e in results if e}
+
+    async def set_mode_all(self, custom_mode: int, sysids: Iterable[int]) -> dict[int, str]:
+        """MAV_CMD_DO_SET_MODE(custom mode) to every autopilot (hold = 1, see :mod:`vehicle_sim.modes`)."""
+        return await self.command_all(
+            mavlink2.MAV_CMD_DO_SET_MODE,
+            [float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode)],
+            sysids,
+        )
+
+    async def land_all(self, sysids: Iterable[int]) -> dict[int, str]:
+        """MAV_CMD_NAV_LAND to every autopilot."""
+        return await self.command_all(
+            mavlink2.MAV_CMD_NAV_LAND, [0, 0, 0, math.nan, math.nan, math.nan, math.nan], sysids
+        )
 
     async def fleet_command_all(self, cmd: fc.FleetCommand, sysids: Iterable[int]) -> dict[int, str]:
         """A heliform fleet command (start / formation change) to every agent, acknowledged per agent."""

@@ -248,6 +248,8 @@ class FleetRun:
                 raise RuntimeError(f"agents did not accept the start: {failed}")
             await asyncio.sleep(0.5)
         self.started_at_ns = start.at_ns
+        if self.mission.simulation is not None and self.mission.simulation.wind:
+            await self._sync_wind(start.at_ns)
         log.info("fleet start at %.3f", start.at_ns * 1e-9)
         sim = self.mission.simulation
         commands = (
@@ -282,6 +284,27 @@ class FleetRun:
                 next_status = time.monotonic() + 1.0
                 print(self.status_line(now_mission), flush=True)
             await asyncio.sleep(0.05)
+
+    async def _sync_wind(self, start_ns: int) -> None:
+        """Put every vehicle's wind knots on mission time: HF_WIND_T0 = its simulated time at the start."""
+        assert self.client is not None
+        boot: dict[int, tuple[float, float]] = {}
+
+        def on_msg(m: Any, _addr: tuple[str, int]) -> None:
+            if m.get_type() == "ATTITUDE":
+                boot[m.get_srcSystem()] = (m.time_boot_ms * 1e-3, time.time())
+
+        self.client.link.listeners.append(on_msg)
+        try:
+            await self.client.wait_for(
+                lambda: set(self.members) <= set(boot), 5.0, "ATTITUDE from every vehicle"
+            )
+        finally:
+            self.client.link.listeners.remove(on_msg)
+        for s, (t_sim, t_wall) in boot.items():
+            if s in self.members:
+                t0 = t_sim + (start_ns * 1e-9 - t_wall) * self.speed
+                await self.client.set_param(s, "HF_WIND_T0", t0)
 
     def status_line(self, t_s: float) -> str:
         assert self.client is not None
@@ -343,15 +366,16 @@ def _error_at(stats: dict[str, Any], t_s: float) -> dict[str, float]:
     return {name: float(vals[k]) for name, vals in series.items() if name != "t"}
 
 
+#: Until the start sets HF_WIND_T0, the wind knots lie far in the future (the first knot's wind blows).
+WIND_T0_UNSET_S = 1e5
+
+
 def _vehicle_wind(knots: Any) -> dict[str, Any]:
-    """The vehicle's wind (base + one ramp) closest to the mission's first two knots."""
-    k = sorted(knots, key=lambda w: w.t_s)
-    base = list(k[0].velocity_mps)
-    if len(k) < 2 or k[1].t_s <= k[0].t_s:
-        return {"base": base}
-    dt = k[1].t_s - k[0].t_s
-    ramp = [(b - a) / dt for a, b in zip(k[0].velocity_mps, k[1].velocity_mps, strict=True)]
-    return {"base": base, "ramp": ramp, "ramp_start_s": k[0].t_s, "ramp_stop_s": k[1].t_s}
+    """The vehicle's wind config: the mission's knots, in mission time once HF_WIND_T0 is set."""
+    return {
+        "knots": [[k.t_s, *k.velocity_mps] for k in sorted(knots, key=lambda w: w.t_s)],
+        "knots_t0_s": WIND_T0_UNSET_S,
+    }
 
 
 async def fleet_up(

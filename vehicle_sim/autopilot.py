@@ -146,6 +146,7 @@ class VehicleCore:
                 "HF_MASS_SCALE": cfg.mass_scale,
                 "HF_SIM_SPEED": cfg.speed,
                 "HF_PHYS_HZ": int(cfg.physics_hz),
+                "HF_WIND_T0": cfg.wind.knots_t0_s,
             },
             on_change=self._param_changed,
         )
@@ -170,6 +171,8 @@ class VehicleCore:
         }.get(name)
         if key is not None:
             self.settings[key] = float(value)
+        if name == "HF_WIND_T0":
+            self.sim.wind_profile = replace(self.sim.wind_profile, knots_t0_s=float(value))
         if name == "HF_ODOM_HZ":
             for role, sched in zip(self.link_roles, self.schedules, strict=True):
                 if role == "onboard":

@@ -40,6 +40,11 @@ class WindProfile:
     """Simulated time the ramp starts [s]."""
     ramp_stop_s: float = math.inf
     """Simulated time the ramp stops (wind then stays constant) [s]."""
+    knots: tuple[tuple[float, float, float, float], ...] = ()
+    """Piecewise-linear wind ``(t_s, vx, vy, vz)`` added to base + ramp, held outside the knots; the knot
+    times count from ``knots_t0_s`` (settable at run time through the HF_WIND_T0 parameter)."""
+    knots_t0_s: float = 0.0
+    """Simulated time that knot time 0 corresponds to [s]."""
 
     def __post_init__(self) -> None:
         for name in ("base_mps", "ramp_mps_per_s"):
@@ -48,12 +53,37 @@ class WindProfile:
                 raise ConfigError(f"wind.{name} must be 3 finite numbers, got {v!r}")
         if not (self.ramp_stop_s >= self.ramp_start_s):
             raise ConfigError("wind.ramp_stop_s must be >= wind.ramp_start_s")
+        prev = -math.inf
+        for i, k in enumerate(self.knots):
+            if len(k) != 4 or not all(math.isfinite(c) for c in k):
+                raise ConfigError(f"wind.knots[{i}] must be [t_s, vx, vy, vz] with finite numbers, got {k!r}")
+            if k[0] < prev:
+                raise ConfigError(f"wind.knots[{i}]: knot times must not decrease")
+            prev = k[0]
+
+    @property
+    def constant(self) -> bool:
+        return all(r == 0.0 for r in self.ramp_mps_per_s) and len(self.knots) < 2
 
     def at(self, t_s: float) -> Vec3:
         """Wind velocity at simulated time ``t_s`` [m/s; NED]."""
         tau = min(max(t_s - self.ramp_start_s, 0.0), self.ramp_stop_s - self.ramp_start_s)
         b, r = self.base_mps, self.ramp_mps_per_s
-        return (b[0] + r[0] * tau, b[1] + r[1] * tau, b[2] + r[2] * tau)
+        out = [b[0] + r[0] * tau, b[1] + r[1] * tau, b[2] + r[2] * tau]
+        if self.knots:
+            tk = t_s - self.knots_t0_s
+            ks = self.knots
+            if tk <= ks[0][0]:
+                seg = ks[0][1:]
+            elif tk >= ks[-1][0]:
+                seg = ks[-1][1:]
+            else:
+                j = next(i for i in range(1, len(ks)) if ks[i][0] >= tk)
+                a, c = ks[j - 1], ks[j]
+                w = (tk - a[0]) / (c[0] - a[0]) if c[0] > a[0] else 1.0
+                seg = tuple(a[m] + w * (c[m] - a[m]) for m in (1, 2, 3))
+            out = [out[m] + seg[m] for m in range(3)]
+        return (out[0], out[1], out[2])
 
 
 @dataclass(frozen=True)
@@ -153,11 +183,14 @@ _WIND_KEYS = {
     "ramp": "ramp_mps_per_s",
     "ramp_start_s": "ramp_start_s",
     "ramp_stop_s": "ramp_stop_s",
+    "knots": "knots",
+    "knots_t0_s": "knots_t0_s",
 }
 
 
 def parse_wind(value: Any) -> WindProfile:
-    """A wind profile from ``"vx,vy,vz"``, a 3-list, or a mapping (base, ramp, ramp_start_s, ramp_stop_s)."""
+    """A wind profile from ``"vx,vy,vz"``, a 3-list, or a mapping (base, ramp, ramp_start_s, ramp_stop_s,
+    knots, knots_t0_s)."""
     if isinstance(value, WindProfile):
         return value
     if isinstance(value, Mapping):
@@ -166,7 +199,15 @@ def parse_wind(value: Any) -> WindProfile:
             if k not in _WIND_KEYS:
                 raise ConfigError(f"unknown config key 'wind.{k}' (known: {', '.join(_WIND_KEYS)})")
             name = _WIND_KEYS[k]
-            kw[name] = _vec3(f"wind.{k}", v) if name.endswith(("mps", "per_s")) else float(v)
+            if name == "knots":
+                if not isinstance(v, (list, tuple)):
+                    raise ConfigError(f"wind.knots must be a list of [t_s, vx, vy, vz], got {v!r}")
+                try:
+                    kw[name] = tuple(tuple(float(c) for c in knot) for knot in v)
+                except (TypeError, ValueError):
+                    raise ConfigError(f"wind.knots must be a list of [t_s, vx, vy, vz], got {v!r}") from None
+            else:
+                kw[name] = _vec3(f"wind.{k}", v) if name.endswith(("mps", "per_s")) else float(v)
         return WindProfile(**kw)
     return WindProfile(base_mps=_vec3("wind", value))
 

@@ -16,6 +16,8 @@ HF_MASS_SCALE     REAL32  plant mass scale of this simulation (RO; sim truth, no
 HF_SIM_SPEED      REAL32  simulated seconds per wall second (RO)
 HF_PHYS_HZ        INT32   physics step rate [Hz] (RO)
 HF_MIS_ID         INT32   id of the stored mission: CRC-32 of its items, masked to 31 bits (RO)
+HF_WIND_T0        REAL32  simulated time [s] that the wind knots' t = 0 corresponds to (a fleet runner
+                          sets it to the mission start so the wind follows mission time)
 ================  ======  =====================================================================
 
 Integer parameters are encoded *bytewise* (the int32's little-endian bytes reinterpreted as the float
@@ -204,4 +206,5 @@ def vehicle_param_specs(physics_hz: float) -> tuple[ParamSpec, ...]:
         ParamSpec("HF_SIM_SPEED", REAL32, 1.0, 0.0, math.inf, read_only=True),
         ParamSpec("HF_PHYS_HZ", INT32, int(physics_hz), 0, 1_000_000, read_only=True),
         ParamSpec("HF_MIS_ID", INT32, 0, 0, 2**31 - 1, read_only=True),
+        ParamSpec("HF_WIND_T0", REAL32, 0.0, -1e6, 1e6),
     )

@@ -109,7 +109,7 @@ class Simulator:
         ctx[K.CTX_WIND : K.CTX_WIND + 3] = wind.at(0.0)
         self._ctx = ctx
         self._P_ctrl = controller.packed()
-        self._wind_constant = all(r == 0.0 for r in wind.ramp_mps_per_s)
+        self._wind_constant = wind.constant
         self.landed = bool(self.x[2] >= GROUND_Z_M - 1e-9)
         if self.landed:
             self.x[2] = GROUND_Z_M
