@@ -1,34 +1,62 @@
 """``heliform demo``: what ``make demo`` runs.
 
-For now the in-process reproduction of the paper: the l-alpha pair with and without wind and the
-eight-helicopter grid-to-cube change with wind, with tables, JSON documents and figures in the run
-directory. (The SITL fleet demo replaces this once the agents and the fleet runner land.)
+1. A real SITL fleet — eight vehicle processes and eight onboard agents, MAVLink 2 over UDP, Zenoh peers on
+   loopback — flies the paper's grid-to-cube formation change in a rising and falling lateral wind
+   (``examples/paper-cube.yaml``); run directory ``<run-dir>/sitl`` with logs, .tlog, summary and plots.
+2. The paper's Secs. 5.1-5.3 reproduced in-process at 1 kHz (tables, JSON and figures in
+   ``<run-dir>/paper/<scenario>``).
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import importlib.util
 import logging
 from pathlib import Path
 
 from heliform import sim_cli
 
 log = logging.getLogger("heliform.demo")
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="heliform demo", description=__doc__.splitlines()[0] if __doc__ else None
-    )
+    p = argparse.ArgumentParser(prog="heliform demo", description=__doc__)
     p.add_argument(
         "--run-dir", type=Path, default=Path("runs/demo"), help="where results go (default runs/demo)"
     )
+    p.add_argument("--mission", type=Path, default=ROOT / "examples" / "paper-cube.yaml")
+    p.add_argument("--skip-paper", action="store_true", help="only the SITL fleet")
     args = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    for name, extra in (("l-alpha", ["--compare-wind"]), ("l-l", ["--compare-wind"]), ("cube", ["--wind"])):
-        out = args.run_dir / name
-        rc = sim_cli.main([name, *extra, "--json", str(out / "result.json"), "--plot", str(out)])
-        if rc != 0:
-            return rc
-    log.info("demo results and figures in %s", args.run_dir)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+
+    from gcs.fleet_run import fleet_up
+    from mission.load import load_file
+
+    mission = load_file(args.mission)
+    duration = mission.simulation.duration_s if mission.simulation and mission.simulation.duration_s else 35.0
+    sitl = args.run_dir / "sitl"
+    doc = asyncio.run(fleet_up(mission, sitl, duration))
+    print()
+    print(f"SITL fleet {doc['scenario']}: final formation errors (m / rad) after {duration:g} s")
+    for hid, v in doc["vehicles"].items():
+        errs = "  ".join(f"{k}={e:+.3f}" for k, e in v["final_error"].items()) or "(lead)"
+        print(f"  {hid:>3} {v['scheme']:<8} {errs}")
+    print(f"  minimum separation {doc['min_separation_m']:.2f} m")
+    if importlib.util.find_spec("heliform.plot_cli") is not None:
+        from heliform import plot_cli
+
+        plot_cli.main([str(sitl)])
+    if not args.skip_paper:
+        for name, extra in (
+            ("l-alpha", ["--compare-wind"]),
+            ("l-l", ["--compare-wind"]),
+            ("cube", ["--wind"]),
+        ):
+            out = args.run_dir / "paper" / name
+            rc = sim_cli.main([name, *extra, "--json", str(out / "result.json"), "--plot", str(out)])
+            if rc != 0:
+                return rc
+    log.info("demo results in %s", args.run_dir)
     return 0
