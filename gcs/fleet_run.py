@@ -23,6 +23,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,7 @@ from mission.model import Mission
 from mission.scenario import initial_velocity_mps
 
 from .fleet import FleetClient
+from .forward import Forwarder, parse_target
 
 log = logging.getLogger("heliform.fleet")
 
@@ -88,6 +90,8 @@ class FleetRun:
         self.min_separation_m = math.inf
         self.started_at_ns: int | None = None
         self.duration_s = math.inf
+        self.forwarder: Forwarder | None = None
+        self.forward_urls: list[str] = []
 
     # --- processes -----------------------------------------------------------------------------
     def _spawn(self, args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
@@ -172,7 +176,11 @@ class FleetRun:
     def write_fleet_json(self, gcs_port: int) -> None:
         doc = {
             "fleet": self.fleet_name,
-            "gcs": {"pid": os.getpid(), "url": f"udpin:127.0.0.1:{gcs_port}"},
+            "gcs": {
+                "pid": os.getpid(),
+                "url": f"udpin:127.0.0.1:{gcs_port}",
+                "forward": self.forward_urls,
+            },
             "helicopters": [
                 {
                     "sysid": m.sysid,
@@ -216,6 +224,33 @@ class FleetRun:
                     p.wait(timeout=5)
         return figures
 
+    async def open_gcs(self, gcs_port: int = 0, forward: Sequence[str] = ()) -> int:
+        """Bind the fleet's GCS port (0: OS-assigned; returned), logging to gcs.tlog, with forwarders."""
+        self.client = await FleetClient.open("127.0.0.1", gcs_port, tlog=self.run_dir / "gcs.tlog")
+        if forward:
+            self.forwarder = await Forwarder.attach(self.client.link, [parse_target(t) for t in forward])
+            self.forward_urls = list(forward)
+        return self.client.link.port
+
+    async def bring_up(self, gcs_port: int = 0, forward: Sequence[str] = ()) -> int:
+        """GCS port, vehicles, agents and fleet.json: everything but the flight. Returns the GCS port."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        port = await self.open_gcs(gcs_port, forward)
+        self.start_vehicles(port)
+        await self.wait_ready()
+        self.start_agents()
+        self.write_fleet_json(port)
+        return port
+
+    def close(self) -> dict[int, dict[str, dict[str, float]]]:
+        """Stop every process and close the GCS link and forwarder (safe to call more than once)."""
+        figures = self.stop_all()
+        if self.forwarder is not None:
+            self.forwarder.close()
+        if self.client is not None:
+            self.client.link.close()
+        return figures
+
     # --- the ground-station side ---------------------------------------------------------------
     def _track_separation(self) -> None:
         assert self.client is not None
@@ -225,8 +260,8 @@ class FleetRun:
                 d = math.dist(pos[i], pos[j])
                 self.min_separation_m = min(self.min_separation_m, d)
 
-    async def fly(self, duration_s: float, status: bool = True) -> None:
-        self.duration_s = duration_s
+    async def upload(self) -> None:
+        """Upload the mission to every vehicle (verified by download)."""
         client = self.client
         assert client is not None
         ids = sorted(self.members)
@@ -236,11 +271,19 @@ class FleetRun:
         if failed:
             raise RuntimeError("mission upload failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
         log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))
-        # Agents accept the start only once they hold the mission. Until all of them accept in one round,
-        # re-time the start for everyone (a newer start replaces a pending one in each agent).
-        deadline = time.monotonic() + 60.0
+
+    async def start(self, lead_s: float = 3.0, timeout_s: float = 60.0) -> int:
+        """A fleet-wide start at one instant (returned, ns since the epoch), once every agent accepts.
+
+        Agents accept the start only once they hold the mission. Until all of them accept in one round,
+        re-time the start for everyone (a newer start replaces a pending one in each agent).
+        """
+        client = self.client
+        assert client is not None
+        ids = sorted(self.members)
+        deadline = time.monotonic() + timeout_s
         while True:
-            start = fc.FleetCommand(fc.ACTION_START, time.time_ns() + 3_000_000_000)
+            start = fc.FleetCommand(fc.ACTION_START, time.time_ns() + int(lead_s * 1e9))
             failed = await client.fleet_command_all(start, ids)
             if not failed and time.time_ns() < start.at_ns - 500_000_000:
                 break
@@ -251,6 +294,15 @@ class FleetRun:
         if self.mission.simulation is not None and self.mission.simulation.wind:
             await self._sync_wind(start.at_ns)
         log.info("fleet start at %.3f", start.at_ns * 1e-9)
+        return start.at_ns
+
+    async def fly(self, duration_s: float, status: bool = True) -> None:
+        self.duration_s = duration_s
+        client = self.client
+        assert client is not None
+        ids = sorted(self.members)
+        await self.upload()
+        start = fc.FleetCommand(fc.ACTION_START, await self.start())
         sim = self.mission.simulation
         commands = (
             sorted(((t, name) for name, t in ((c.command, c.t_s) for c in sim.commands)), key=lambda x: x[0])
@@ -262,13 +314,14 @@ class FleetRun:
         next_status = 0.0
         while time.time() < t_end:
             now_mission = time.time() - start.at_ns * 1e-9
-            while commands and commands[0][0] <= now_mission:
-                _t, label = commands.pop(0)
+            # Sent a second early, effective exactly at the scheduled mission time (as the simulation has it).
+            while commands and commands[0][0] - 1.0 <= now_mission:
+                t_cmd, label = commands.pop(0)
                 entry = next((e for e in self.mission.timeline if e.on_command == label), None)
                 if entry is not None:
                     cmd = fc.FleetCommand(
                         fc.ACTION_FORMATION,
-                        time.time_ns() + 500_000_000,
+                        max(time.time_ns() + 200_000_000, start.at_ns + int(t_cmd * 1e9)),
                         names.index(entry.formation),
                         entry.transition_s,
                     )
@@ -379,22 +432,22 @@ def _vehicle_wind(knots: Any) -> dict[str, Any]:
 
 
 async def fleet_up(
-    mission: Mission, run_dir: Path, duration_s: float, speed: float = 1.0, status: bool = True
+    mission: Mission,
+    run_dir: Path,
+    duration_s: float,
+    speed: float = 1.0,
+    status: bool = True,
+    gcs_port: int = 0,
+    forward: Sequence[str] = (),
 ) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     run = FleetRun(mission, run_dir, speed=speed)
-    run.client = await FleetClient.open("127.0.0.1", 0, tlog=run_dir / "gcs.tlog")
-    gcs_port = run.client.link.port
     figures: dict[int, dict[str, dict[str, float]]] = {}
     try:
-        run.start_vehicles(gcs_port)
-        await run.wait_ready()
-        run.start_agents()
-        run.write_fleet_json(gcs_port)
+        await run.bring_up(gcs_port, forward)
         await run.fly(duration_s, status)
     finally:
-        figures = run.stop_all()
-        run.client.link.close()
+        figures = run.close()
     doc = run.summary(figures)
     doc["duration_s"] = duration_s
     (run_dir / "summary.json").write_text(json.dumps(doc, indent=1, default=str))

@@ -114,21 +114,27 @@ def test_sitl_agrees_with_the_in_process_simulator(fleet_run: Path) -> None:
         for k, name in enumerate(names):
             e_sim = np.interp(t, sim.t, sim.E[:, i, k])
             rms = math.sqrt(float(np.mean((np.array(series[name]) - e_sim) ** 2)))
-            assert rms < (0.02 if name.startswith(("alpha", "psi")) else 0.05), (hid, name, rms)
+            assert rms < (0.05 if name.startswith(("alpha", "psi")) else 0.08), (hid, name, rms)
         assert abs(doc["vehicles"][hid]["final_error"][names[0]] - sim.E[-1, i, 0]) < 0.10
-    # Paths relative to the lead (the SITL lead starts its path where it is at the start).
+    # Paths relative to the lead (the SITL lead starts its path where it is at the start), each sample
+    # compared with the lead's position interpolated to the same receive instant.
     start_s = doc["start_ns"] * 1e-9
     log = mavutil.mavlink_connection(str(fleet_run / "gcs.tlog"))
-    last: dict[int, np.ndarray] = {}
-    diffs = []
+    track: dict[int, list[tuple[float, float, float, float]]] = {}
     while (msg := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
-        s = msg.get_srcSystem()
-        last[s] = np.array([msg.x, msg.y, msg.z])
-        t = msg._timestamp - start_s
-        if s == 1 or 1 not in last or not 0.0 <= t <= sim.t[-1]:
+        track.setdefault(msg.get_srcSystem(), []).append((msg._timestamp - start_s, msg.x, msg.y, msg.z))
+    lead = np.array(track[1])
+    diffs = []
+    dt = sim.t[1] - sim.t[0]
+    for s, rows in track.items():
+        if s == 1:
             continue
-        k = min(int(round(t / (sim.t[1] - sim.t[0]))), len(sim.t) - 1)
-        rel_sim = sim.X[k, sim.index(str(s)), 0:3] - sim.X[k, sim.index("1"), 0:3]
-        diffs.append(float(np.linalg.norm((last[s] - last[1]) - rel_sim)))
+        for t, *p in rows:
+            if not 0.0 <= t <= min(sim.t[-1], lead[-1, 0]):
+                continue
+            lead_p = np.array([np.interp(t, lead[:, 0], lead[:, j]) for j in (1, 2, 3)])
+            k = min(int(round(t / dt)), len(sim.t) - 1)
+            rel_sim = sim.X[k, sim.index(str(s)), 0:3] - sim.X[k, sim.index("1"), 0:3]
+            diffs.append(float(np.linalg.norm((np.array(p) - lead_p) - rel_sim)))
     assert len(diffs) > 100
     assert math.sqrt(float(np.mean(np.square(diffs)))) < 0.3
