@@ -90,6 +90,8 @@ class FleetRun:
         self.min_separation_m = math.inf
         self.started_at_ns: int | None = None
         self.duration_s = math.inf
+        self.cpu_at_start: dict[int, float] = {}
+        self.cpu_t0: float | None = None
         self.forwarder: Forwarder | None = None
         self.forward_urls: list[str] = []
 
@@ -202,14 +204,26 @@ class FleetRun:
         }
         (self.run_dir / "fleet.json").write_text(json.dumps(doc, indent=1))
 
+    def _cpu_snapshot(self) -> dict[int, float]:
+        out = {}
+        for m in self.members.values():
+            for p in (m.vehicle, m.agent):
+                if p is not None:
+                    out[p.pid] = _proc_figures(p.pid).get("cpu_s", math.nan)
+        return out
+
     def stop_all(self) -> dict[int, dict[str, dict[str, float]]]:
         """SIGINT agents then vehicles (so they write their figures), kill what does not exit."""
         figures: dict[int, dict[str, dict[str, float]]] = {}
+        flight_s = time.monotonic() - self.cpu_t0 if self.cpu_t0 is not None else math.nan
         for m in self.members.values():
-            figures[m.sysid] = {
-                "vehicle": _proc_figures(m.vehicle.pid) if m.vehicle else {},
-                "agent": _proc_figures(m.agent.pid) if m.agent else {},
-            }
+            figures[m.sysid] = {}
+            for kind, p in (("vehicle", m.vehicle), ("agent", m.agent)):
+                fig = _proc_figures(p.pid) if p is not None else {}
+                if p is not None and "cpu_s" in fig and p.pid in self.cpu_at_start:
+                    # CPU share of one core during the flight (start-up and imports excluded).
+                    fig["cpu_pct_flight"] = 100.0 * (fig["cpu_s"] - self.cpu_at_start[p.pid]) / flight_s
+                figures[m.sysid][kind] = fig
         for kind in ("agent", "vehicle"):
             procs = [getattr(m, kind) for m in self.members.values() if getattr(m, kind) is not None]
             for p in procs:
@@ -291,6 +305,8 @@ class FleetRun:
                 raise RuntimeError(f"agents did not accept the start: {failed}")
             await asyncio.sleep(0.5)
         self.started_at_ns = start.at_ns
+        self.cpu_at_start = self._cpu_snapshot()
+        self.cpu_t0 = time.monotonic()
         if self.mission.simulation is not None and self.mission.simulation.wind:
             await self._sync_wind(start.at_ns)
         log.info("fleet start at %.3f", start.at_ns * 1e-9)
