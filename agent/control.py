@@ -24,7 +24,7 @@ import numpy as np
 
 from heliform_core.fleetsim import smooth_blend
 from heliform_core.io import lalpha_io, ll_io, tracker_io
-from heliform_core.mesh import Formation, Slot, topological_order
+from heliform_core.mesh import Formation, Slot, formation_shape, params_from_positions, topological_order
 from heliform_core.model import kinematics, saturate
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, extrapolate
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
@@ -114,9 +114,16 @@ class FormationController:
     _slot: Slot | None = field(default=None, repr=False)
     _blend: _Blend | None = field(default=None, repr=False)
     _measure_start: bool = False
+    leader_fallback: bool = True
+    """Fly around a stale leader (see :meth:`fallback_slot`) instead of stopping the command."""
     anchor_path: bool = True
     """A lead re-anchors the virtual-leader path on its own position at the first step after the start."""
     _path_offset: np.ndarray | None = field(default=None, repr=False)
+    fallback_s: float = 3.0
+    """Transition time into and out of a leader-loss fallback [s]."""
+    lost: tuple[int, ...] = ()
+    """Leaders this helicopter has lost and flies around (empty: flying its formation slot)."""
+    _recovered_since_ns: int | None = field(default=None, repr=False)
     _next_timeline: int = 0
     _P: np.ndarray = field(default_factory=lambda: NOMINAL.packed(), repr=False)
 
@@ -166,6 +173,12 @@ class FormationController:
     def switch(self, name: str, t_ns: int, duration_s: float) -> None:
         """Change to formation ``name`` at ``t_ns``, blending the references over ``duration_s``."""
         new = self._slot_in(name)
+        self.formation = name
+        self.lost = ()
+        self._recovered_since_ns = None
+        self._fly_slot(new, t_ns, duration_s)
+
+    def _fly_slot(self, new: Slot, t_ns: int, duration_s: float) -> None:
         t_s = self.mission_time_s(t_ns) if self.t0_ns is not None else 0.0
         assert self._blend is not None
         same_topology = (new.scheme, new.leaders) == (self.slot.scheme, self.slot.leaders)
@@ -173,7 +186,71 @@ class FormationController:
         self._blend = _Blend(t_s, max(0.0, duration_s), start, np.array(new.params, dtype=float))
         self._measure_start = not same_topology
         self._slot = new
-        self.formation = name
+
+    # --- leader loss ------------------------------------------------------------------------------
+    def _fresh(self, lead: int, neighbours: Mapping[int, NeighbourState], t_ns: int) -> bool:
+        rec = neighbours.get(lead)
+        return (
+            rec is not None
+            and (t_ns - rec.stamp_ns) * 1e-9 <= self.plan.stale_after_s
+            and not rec.flags & FLAG_FAILSAFE
+        )
+
+    def fallback_slot(
+        self, lost: set[int], neighbours: Mapping[int, NeighbourState], t_ns: int
+    ) -> tuple[Slot, np.ndarray | None]:
+        """The slot to fly while ``lost`` leaders are gone: an l-alpha link to the nearest live ancestor
+        with the composed offset of the formation's shape, or, with no live ancestor, the virtual leader
+        itself at this helicopter's offset (the second value is then the path offset, from the lost
+        lead's last record)."""
+        f = self.plan.formations[self.formation]
+        shape = formation_shape(f)
+        yaws = {s.helicopter: s.params[3] for s in f.slots}
+        me = str(self.sysid)
+        queue = list(f.slot(me).leaders)
+        seen: set[str] = set()
+        while queue:
+            h = queue.pop(0)
+            if h in seen:
+                continue
+            seen.add(h)
+            if int(h) not in lost and self._fresh(int(h), neighbours, t_ns):
+                params = params_from_positions(Slot(me, "l-alpha", (h,)), shape, yaws)
+                return Slot(me, "l-alpha", (h,), params), None
+            queue += list(f.slot(h).leaders)
+        offset = shape[me]
+        slot = Slot(me, "leader", (), (float(offset[0]), float(offset[1]), float(offset[2]), yaws[me]))
+        # Where the virtual leader is, from the last record of a lost lead (if any is known).
+        for s in f.slots:
+            rec = neighbours.get(int(s.helicopter))
+            if s.scheme == "leader" and rec is not None:
+                t_rec = self.mission_time_s(rec.stamp_ns)
+                vl = np.array(rec.state[0:3]) - shape[s.helicopter]
+                planned = self.plan.path.sample(np.array([t_rec]))[0][0, 0:3]
+                path_offset = np.zeros(4)
+                path_offset[0:3] = vl - planned
+                return slot, path_offset
+        return slot, None
+
+    def _check_leaders(self, neighbours: Mapping[int, NeighbourState], t_ns: int) -> None:
+        formation_slot = self._slot_in(self.formation)
+        gone = {int(h) for h in formation_slot.leaders if not self._fresh(int(h), neighbours, t_ns)}
+        if gone and not self.lost:
+            slot, path_offset = self.fallback_slot(gone, neighbours, t_ns)
+            self.lost = tuple(sorted(gone))
+            self._fly_slot(slot, t_ns, self.fallback_s)
+            if slot.scheme == "leader":
+                self._path_offset = path_offset
+        elif self.lost and not gone:
+            # Back only after the leaders have been fresh for a second (no flapping on a lossy link).
+            if self._recovered_since_ns is None:
+                self._recovered_since_ns = t_ns
+            elif t_ns - self._recovered_since_ns >= 1_000_000_000:
+                self.lost = ()
+                self._recovered_since_ns = None
+                self._fly_slot(formation_slot, t_ns, self.fallback_s)
+        else:
+            self._recovered_since_ns = None
 
     def _run_timeline(self, t_ns: int) -> None:
         t_s = self.mission_time_s(t_ns)
@@ -190,6 +267,8 @@ class FormationController:
         if self.t0_ns is None:
             return Step(None, "waiting for the mission start")
         self._run_timeline(t_ns)
+        if self.leader_fallback:
+            self._check_leaders(neighbours, t_ns)
         t_s = self.mission_time_s(t_ns)
         slot = self.slot
         recs: list[np.ndarray] = []
@@ -220,19 +299,24 @@ class FormationController:
         except ValueError as exc:
             return Step(None, f"singular geometry: {exc}")
         assert self._blend is not None
-        if self._measure_start:
-            self._blend = _Blend(t_s, self._blend.duration_s, np.array(y, dtype=float), self._blend.target)
-            self._measure_start = False
         if slot.scheme == "leader":
             ref = self.plan.path.sample(np.array([t_s]))[0]
-            ref[0] += self._blend.ref(t_s)[0]
             if self._path_offset is None:
                 # The fleet has flown on since the mission was planned: start the path where the lead is.
                 self._path_offset = np.zeros(4)
                 if self.anchor_path:
-                    self._path_offset[0:3] = y[0:3] - ref[0, 0:3]
+                    self._path_offset[0:3] = y[0:3] - ref[0, 0:3] - np.asarray(slot.params[0:3])
             ref[0] += self._path_offset
+            if self._measure_start:
+                start = np.array(y, dtype=float) - ref[0]
+                self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target)
+                self._measure_start = False
+            ref[0] += self._blend.ref(t_s)[0]
         else:
+            if self._measure_start:
+                start = np.array(y, dtype=float)
+                self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target)
+                self._measure_start = False
             ref = self._blend.ref(t_s)
         u_cmd, _s, e = smc_law(
             y, yd, f, b, ref, self.plan.gains[slot.scheme].packed(), ANGLE_MASK[slot.scheme]
@@ -255,9 +339,16 @@ class FormationController:
 
 
 def leaders_of(plan: Plan, sysid: int) -> set[int]:
-    """Every helicopter ``sysid`` follows in any of the plan's formations (what to subscribe to)."""
+    """Every helicopter ``sysid`` follows, directly or through its leaders, in any of the plan's
+    formations: what to subscribe to (ancestors are the leader-loss fallbacks)."""
     out: set[int] = set()
     for f in plan.formations.values():
-        if str(sysid) in f.ids:
-            out.update(int(h) for h in f.slot(str(sysid)).leaders)
+        if str(sysid) not in f.ids:
+            continue
+        queue = list(f.slot(str(sysid)).leaders)
+        while queue:
+            h = queue.pop()
+            if int(h) not in out:
+                out.add(int(h))
+                queue += list(f.slot(h).leaders)
     return out

@@ -329,6 +329,7 @@ class Agent:
         if ctl is not None:
             doc["role"] = ctl.slot.scheme
             doc["leaders"] = list(ctl.leaders)
+            doc["lost_leaders"] = list(ctl.lost)
             if self.last_error is not None:
                 doc["error"] = dict(zip(output_names(ctl.slot), map(float, self.last_error), strict=True))
         return doc

@@ -23,8 +23,19 @@ def _scenario(kind: str) -> Scenario:
     return replace(sc, log_hz=RATE)
 
 
-def fly_with_agents(sc: Scenario, plan: Plan, delay_ticks: int = 0) -> dict[str, np.ndarray]:
-    """Every helicopter an agent; records go through the binary codec; plants integrated with RK4."""
+def fly_with_agents(
+    sc: Scenario,
+    plan: Plan,
+    delay_ticks: int = 0,
+    dies: dict[str, float] | None = None,
+    out: dict | None = None,
+) -> dict[str, np.ndarray]:
+    """Every helicopter an agent; records go through the binary codec; plants integrated with RK4.
+
+    ``dies``: helicopter -> mission time its agent stops (no more records; its plant is left out).
+    ``out``: filled with the final states and the agents.
+    """
+    dies = dies or {}
     ids = [v.helicopter for v in sc.vehicles]
     X = {h: np.array(v.x0) for h, v in zip(ids, sc.vehicles, strict=True)}
     P = {h: sc.params.scaled(v.mass_scale).packed() for h, v in zip(ids, sc.vehicles, strict=True)}
@@ -44,6 +55,8 @@ def fly_with_agents(sc: Scenario, plan: Plan, delay_ticks: int = 0) -> dict[str,
         if delay_ticks and k >= delay_ticks:
             table.update(history[k - delay_ticks])  # what was published delay_ticks ticks ago arrives
         for h in order:
+            if k * dt >= dies.get(h, math.inf):
+                continue
             view = {**table, **(fresh if delay_ticks == 0 else {})}
             st = agents[h].step(t_ns, X[h], view)  # type: ignore[arg-type]
             if st.u is None:  # only while the first delayed records are on their way
@@ -60,7 +73,10 @@ def fly_with_agents(sc: Scenario, plan: Plan, delay_ticks: int = 0) -> dict[str,
             break
         w = sc.wind.sample(np.array([k * dt]))[0]
         for h, v in zip(ids, sc.vehicles, strict=True):
-            X[h] = model.rk4_step(X[h], applied[h], dt, P[h], w * v.wind_gain)
+            if k * dt < dies.get(h, math.inf):
+                X[h] = model.rk4_step(X[h], applied[h], dt, P[h], w * v.wind_gain)
+    if out is not None:
+        out.update(X=X, agents=agents)
     return errors
 
 
@@ -106,6 +122,7 @@ def test_missing_leader_and_unstarted_mission_give_no_command() -> None:
     st = c.step(0, np.array(sc.vehicles[1].x0), {})
     assert st.u is None and "mission start" in st.status
     c.start(0)
+    c.leader_fallback = False
     st = c.step(0, np.array(sc.vehicles[1].x0), {})
     assert st.u is None and st.stale_leaders == (1,)
     assert leaders_of(c.plan, 2) == {1}
@@ -124,3 +141,85 @@ def test_formation_switch_does_not_step_the_reference() -> None:
     mid = c._blend.ref(4.5)
     assert 6.0 < mid[0, 0] < 10.0 and mid[1, 0] < 0
     assert c._blend.ref(7.0)[0].tolist() == [6.0, math.pi / 2, -3.0, 0.0]
+
+
+def _line(n: int = 4) -> tuple[Scenario, Plan]:
+    """A 1 m/s line: 1 leads, each next one follows the previous by l-alpha 5 m behind."""
+    slots = [Slot("1", "leader")] + [
+        Slot(str(i), "l-alpha", (str(i - 1),), (5.0, math.pi, 0.0, 0.0)) for i in range(2, n + 1)
+    ]
+    base = _scenario("l_alpha")
+    from heliform_core.scenario import Vehicle
+    from heliform_core.trim import trim
+
+    vehicles = []
+    for i in range(1, n + 1):
+        x, u = trim(base.params, (1.0, 0.0, 0.0))
+        x[0:3] = (-5.0 * (i - 1), 0.0, -10.0)
+        vehicles.append(Vehicle(str(i), tuple(x), tuple(u)))  # type: ignore[arg-type]
+    from heliform_core.model import control_point
+    from heliform_core.scenario import StraightPath
+
+    p0, _ = control_point(np.array(vehicles[0].x0), base.params.packed())
+    sc = replace(
+        base,
+        vehicles=tuple(vehicles),
+        formation=Formation("line", tuple(slots)),
+        path=StraightPath(tuple(float(v) for v in p0), (1.0, 0.0, 0.0)),  # type: ignore[arg-type]
+        duration_s=25.0,
+    )
+    return sc, _plan(sc)
+
+
+def test_follower_of_a_lost_leader_follows_its_leaders_leader_with_the_composed_offset() -> None:
+    sc, plan = _line()
+    out: dict = {}
+    fly_with_agents(sc, plan, dies={"2": 5.0}, out=out)
+    a3 = out["agents"]["3"]
+    assert a3.lost == (2,) and a3.slot.leaders == ("1",) and a3.slot.scheme == "l-alpha"
+    assert a3.slot.params[0] == pytest.approx(10.0) and a3.slot.params[1] == pytest.approx(math.pi)
+    X = out["X"]
+    p1, _ = model.control_point(X["1"], sc.params.packed())
+    p3, _ = model.control_point(X["3"], sc.params.packed())
+    p4, _ = model.control_point(X["4"], sc.params.packed())
+    assert np.linalg.norm(p3 - p1 - np.array([-10.0, 0.0, 0.0])) < 0.1  # in its slot, 10 m behind 1
+    assert np.linalg.norm(p4 - p3 - np.array([-5.0, 0.0, 0.0])) < 0.1  # 4 still follows 3
+    assert out["agents"]["4"].lost == ()
+
+
+def test_loss_of_the_lead_hands_the_virtual_leader_to_its_followers() -> None:
+    sc, plan = _line(3)
+    out: dict = {}
+    fly_with_agents(sc, plan, dies={"1": 5.0}, out=out)
+    a2 = out["agents"]["2"]
+    assert a2.lost == (1,) and a2.slot.scheme == "leader"
+    # 2 now flies where the virtual leader puts its slot: 5 m behind the (planned, anchored) path.
+    p2, _ = model.control_point(out["X"]["2"], sc.params.packed())
+    vl = np.array(sc.path.start_m) + np.array(sc.path.velocity_mps) * sc.duration_s
+    assert np.linalg.norm(p2 - (vl + np.array([-5.0, 0.0, 0.0]))) < 0.15
+
+
+def test_a_recovered_leader_is_followed_again() -> None:
+    sc, plan = _line(3)
+    c = FormationController(3, plan)
+    c.start(0)
+    x3 = np.array(sc.vehicles[2].x0)
+    rec = {n: decode(encode(_record_of(sc, n, 0))) for n in (1, 2)}
+    assert c.step(0, x3, rec).u is not None and c.lost == ()
+    only1 = {1: decode(encode(_record_of(sc, 1, 1_000_000_000)))}
+    c.step(1_000_000_000, x3, only1)
+    assert c.lost == (2,) and c.slot.leaders == ("1",)
+    back = {n: decode(encode(_record_of(sc, n, t))) for n in (1, 2) for t in (2_000_000_000,)}
+    c.step(2_000_000_000, x3, back)
+    assert c.lost == (2,)  # not before a second of fresh records
+    back = {n: decode(encode(_record_of(sc, n, 3_100_000_000))) for n in (1, 2)}
+    c.step(3_100_000_000, x3, back)
+    assert c.lost == () and c.slot.leaders == ("2",)
+
+
+def _record_of(sc: Scenario, n: int, t_ns: int):
+    from heliform_core.neighbour import NeighbourState
+
+    v = sc.vehicles[n - 1]
+    vec = model.kinematics(np.array(v.x0), np.array(v.u0), sc.params.packed(), np.zeros(3))
+    return NeighbourState(n, t_ns // 1_000_000 + 1, t_ns, tuple(float(q) for q in vec))
