@@ -88,18 +88,46 @@ class Step:
 
 @dataclass
 class _Blend:
+    """Quintic from (start, start_rate, 0) at t0 to (target, 0, 0) at t0 + duration, per output."""
+
     t0_s: float
     duration_s: float
     start: np.ndarray
     target: np.ndarray
+    start_rate: np.ndarray | None = None
 
     def ref(self, t_s: float) -> np.ndarray:
         out = np.zeros((3, 4))
-        for j in range(4):
-            out[:, j] = smooth_blend(
-                float(self.start[j]), float(self.target[j]), t_s, self.t0_s, self.duration_s
-            )
+        if self.start_rate is None or self.duration_s <= 0.0:
+            for j in range(4):
+                out[:, j] = smooth_blend(
+                    float(self.start[j]), float(self.target[j]), t_s, self.t0_s, self.duration_s
+                )
+            return out
+        T = self.duration_s
+        tau = min(max(t_s - self.t0_s, 0.0), T)
+        if tau >= T:
+            out[0] = self.target
+            return out
+        v0 = self.start_rate
+        h = self.target - self.start - v0 * T
+        # y0 + v0 tau + c3 tau^3 + c4 tau^4 + c5 tau^5 with y(T) = target, y'(T) = y''(T) = y''(0) = 0
+        c3 = (10.0 * h + 4.0 * v0 * T) / T**3
+        c4 = (-15.0 * h - 7.0 * v0 * T) / T**4
+        c5 = (6.0 * h + 3.0 * v0 * T) / T**5
+        out[0] = self.start + v0 * tau + c3 * tau**3 + c4 * tau**4 + c5 * tau**5
+        out[1] = v0 + 3.0 * c3 * tau**2 + 4.0 * c4 * tau**3 + 5.0 * c5 * tau**4
+        out[2] = 6.0 * c3 * tau + 12.0 * c4 * tau**2 + 20.0 * c5 * tau**3
         return out
+
+
+def _unwrapped(start: np.ndarray, target: np.ndarray, angle_mask: np.ndarray) -> np.ndarray:
+    """``start`` with its angles moved by whole turns to within pi of ``target`` (no needless spins)."""
+    out = np.array(start, dtype=float)
+    for j in range(4):
+        if angle_mask[j]:
+            out[j] = target[j] + (out[j] - target[j] + math.pi) % (2.0 * math.pi) - math.pi
+    return out
 
 
 @dataclass
@@ -168,6 +196,30 @@ class FormationController:
         """Mission time 0 is fleet-clock ``t0_ns`` (the same instant for every agent)."""
         self.t0_ns = t0_ns
         self._next_timeline = 0
+        self._path_offset = None
+
+    @property
+    def path_offset(self) -> np.ndarray | None:
+        """The lead's virtual-leader anchor offset [m, m, m, rad] (None until the lead has flown)."""
+        return None if self._path_offset is None else self._path_offset.copy()
+
+    def set_path_offset(self, offset: np.ndarray) -> None:
+        self._path_offset = np.array(offset, dtype=float)
+
+    def rejoin(self, t0_ns: int, formation: str, t_ns: int, duration_s: float = 5.0) -> None:
+        """Join a mission already under way (an agent restarted mid-flight): adopt the fleet's start and
+        formation, and blend from where this helicopter is, at the rate it moves, so the first command
+        continues what the vehicle was doing rather than jumping to the slot."""
+        self.start(t0_ns)
+        tl = self.plan.timeline
+        t_s = self.mission_time_s(t_ns)
+        self._next_timeline = sum(1 for e in tl if e.t_s is not None and e.t_s <= t_s)
+        self.formation = formation
+        self.lost = ()
+        self._slot = self._slot_in(formation)
+        p = np.array(self._slot.params, dtype=float)
+        self._blend = _Blend(t_s, duration_s, p, p)
+        self._measure_start = True
         self._path_offset = None
 
     def switch(self, name: str, t_ns: int, duration_s: float) -> None:
@@ -308,14 +360,19 @@ class FormationController:
                     self._path_offset[0:3] = y[0:3] - ref[0, 0:3] - np.asarray(slot.params[0:3])
             ref[0] += self._path_offset
             if self._measure_start:
-                start = np.array(y, dtype=float) - ref[0]
-                self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target)
+                start = _unwrapped(
+                    np.array(y, dtype=float) - ref[0], self._blend.target, ANGLE_MASK["leader"]
+                )
+                rate = np.array(yd, dtype=float) - ref[1]
+                self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target, rate)
                 self._measure_start = False
             ref[0] += self._blend.ref(t_s)[0]
         else:
             if self._measure_start:
-                start = np.array(y, dtype=float)
-                self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target)
+                # Start the blend where the outputs are and as fast as they move: s = 0, no command jump.
+                start = _unwrapped(np.array(y, dtype=float), self._blend.target, ANGLE_MASK[slot.scheme])
+                rate = np.array(yd, dtype=float)
+                self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target, rate)
                 self._measure_start = False
             ref = self._blend.ref(t_s)
         u_cmd, _s, e = smc_law(

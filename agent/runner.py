@@ -139,6 +139,8 @@ class Agent:
         self.status = "waiting for the vehicle"
         self._offboard_requested = False
         self._pending: list[fc.FleetCommand] = []
+        self.peer_status: dict[int, dict[str, Any]] = {}
+        self.rejoined = False
         self.series: deque[tuple[float, ...]] = deque(maxlen=36_000)
         """(mission time [s], output errors...) at 10 Hz: the formation errors over the flight."""
         self._next_series_s = -math.inf
@@ -312,9 +314,38 @@ class Agent:
             rec = self.table.receive(payload, rx_ns)
             if rec is not None:
                 self.stats.latency_s.append((rx_ns - rec.stamp_ns) * 1e-9)
+        while self.link.status_inbox:
+            key, raw = self.link.status_inbox.popleft()
+            try:
+                sysid = int(key.split("/")[2])
+                doc = json.loads(raw)
+            except (IndexError, ValueError):
+                continue
+            if sysid != self.cfg.sysid and isinstance(doc, dict):
+                self.peer_status[sysid] = doc
+        self._maybe_rejoin()
         if now >= self._next_status:
             self._next_status = now + 0.5
             self.link.publish_status(self.status_doc())
+
+    def _maybe_rejoin(self) -> None:
+        """A (re)started agent whose fleet is already flying adopts the fleet's start and formation."""
+        ctl = self.controller
+        if ctl is None or ctl.t0_ns is not None or any(c.action == fc.ACTION_START for c in self._pending):
+            return
+        flying = [d for d in self.peer_status.values() if d.get("started") and d.get("t0_ns")]
+        if not flying or ctl.slot.scheme == "leader" and not any(d.get("path_offset") for d in flying):
+            return
+        doc = max(flying, key=lambda d: d.get("formation_since_ns") or 0)
+        if doc.get("mission_id") != self.mission_id or doc.get("formation") not in ctl.plan.formations:
+            return
+        ctl.rejoin(int(doc["t0_ns"]), str(doc["formation"]), time.time_ns())
+        offsets = [d["path_offset"] for d in flying if d.get("path_offset")]
+        if ctl.slot.scheme == "leader" and offsets:
+            ctl.set_path_offset(np.array(offsets[0], dtype=float))
+        self.rejoined = True
+        self._offboard_requested = False
+        log.info("rejoined the fleet's mission (start %d, formation %s)", doc["t0_ns"], doc["formation"])
 
     def status_doc(self) -> dict[str, Any]:
         ctl = self.controller
@@ -325,11 +356,17 @@ class Agent:
             "mission_id": self.mission_id,
             "formation": ctl.formation if ctl else None,
             "started": bool(ctl and ctl.t0_ns is not None),
+            "t0_ns": ctl.t0_ns if ctl else None,
+            "rejoined": self.rejoined,
         }
         if ctl is not None:
             doc["role"] = ctl.slot.scheme
             doc["leaders"] = list(ctl.leaders)
             doc["lost_leaders"] = list(ctl.lost)
+            # The virtual-leader anchor, echoed by everyone so that a restarted lead can recover it.
+            own = ctl.path_offset
+            peers = [d.get("path_offset") for d in self.peer_status.values() if d.get("path_offset")]
+            doc["path_offset"] = own.tolist() if own is not None else (peers[0] if peers else None)
             if self.last_error is not None:
                 doc["error"] = dict(zip(output_names(ctl.slot), map(float, self.last_error), strict=True))
         return doc

@@ -76,6 +76,8 @@ class NeighbourLink:
         self._token = self.session.liveliness().declare_token(alive_key(fleet, sysid))
         self._subs: list[Any] = []
         self.follow(leaders)
+        self.status_inbox: deque[tuple[str, bytes]] = deque(maxlen=256)
+        self._status_sub = self.session.declare_subscriber(f"heliform/{fleet}/*/status", self._on_status)
         self._live_sub = self.session.liveliness().declare_subscriber(
             f"heliform/{fleet}/*/alive", self._on_alive, history=True
         )
@@ -91,6 +93,9 @@ class NeighbourLink:
 
     def _on_state(self, sample: Any) -> None:
         self.inbox.append((bytes(sample.payload.to_bytes()), time.time_ns()))
+
+    def _on_status(self, sample: Any) -> None:
+        self.status_inbox.append((str(sample.key_expr), bytes(sample.payload.to_bytes())))
 
     def _on_alive(self, sample: Any) -> None:
         try:
@@ -109,6 +114,7 @@ class NeighbourLink:
         for s in self._subs:
             s.undeclare()
         self._live_sub.undeclare()
+        self._status_sub.undeclare()
         self._token.undeclare()
         self._pub.undeclare()
         self._status.undeclare()

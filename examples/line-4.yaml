@@ -41,7 +41,7 @@ path:
   velocity_mps: [1, 0, 0]
 
 control:
-  rate_hz: 100                # agents' loop rate; preset "rate" scales k so that Tc k / delta = 1
+  rate_hz: 100                # agents' loop rate; preset "rate" scales k so that Tc k / delta = 0.5
   gains: rate
 
 simulation:

@@ -56,7 +56,7 @@ path:                         # virtual leader; start_m omitted: it starts at he
   velocity_mps: [1, 0, 0]
   psi_deg: 0
 
-control:                      # what onboard agents run: 100 Hz, k scaled so that Tc k / delta = 1
+control:                      # what onboard agents run: 100 Hz, k scaled so that Tc k / delta = 0.5
   rate_hz: 100                # (the paper's k = 100, delta = 0.1 m / pi/40 rad need >= 640 Hz: see
   gains: rate                 #  `heliform sim cube`, which reproduces the paper at 1 kHz in-process)
 

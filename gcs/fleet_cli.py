@@ -32,6 +32,23 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--run-dir", type=Path, help="run directory (default runs/fleet-<time>)")
     up.add_argument("--json", type=Path, help="copy summary.json here")
     up.add_argument("--quiet", action="store_true", help="no live status line")
+    up.add_argument(
+        "--gcs-port",
+        type=int,
+        default=0,
+        help="UDP port of the fleet's ground-station link (default 0: OS-assigned; see fleet.json gcs.url)",
+    )
+    up.add_argument(
+        "--forward",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="also send everything the fleet port receives to udpout:HOST:PORT, and route that "
+        "listener's replies back to the vehicles (repeatable): e.g. heliform gcs status --port PORT",
+    )
+    from .impaired import add_arguments as add_impair_arguments
+
+    add_impair_arguments(up)
     return p
 
 
@@ -60,9 +77,50 @@ def main(argv: list[str] | None = None) -> int:
     duration = args.duration or (sim.duration_s if sim and sim.duration_s else 30.0)
     run_dir = args.run_dir or Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")
     from .fleet_run import fleet_up
+    from .forward import ForwardUrlError, parse_target
 
     try:
-        doc = asyncio.run(fleet_up(mission, run_dir, duration, args.speed, status=not args.quiet))
+        for url in args.forward:
+            parse_target(url)
+    except ForwardUrlError as exc:
+        print(f"heliform fleet: --forward: {exc}", file=sys.stderr)
+        return 2
+
+    from .impaired import ImpairmentError, impaired_fleet_up, impairment_from_args
+
+    try:
+        impaired = impairment_from_args(args)
+    except ImpairmentError as exc:
+        print(f"heliform fleet: {exc}", file=sys.stderr)
+        return 2
+    try:
+        if impaired is None:
+            doc = asyncio.run(
+                fleet_up(
+                    mission,
+                    run_dir,
+                    duration,
+                    args.speed,
+                    status=not args.quiet,
+                    gcs_port=args.gcs_port,
+                    forward=args.forward,
+                )
+            )
+        else:
+            doc = asyncio.run(
+                impaired_fleet_up(
+                    mission,
+                    run_dir,
+                    duration,
+                    impaired[0],
+                    args.impair_seed,
+                    args.speed,
+                    status=not args.quiet,
+                    gcs_port=args.gcs_port,
+                    forward=args.forward,
+                    links=impaired[1],
+                )
+            )
     except (RuntimeError, TimeoutError) as exc:
         print(f"heliform fleet: {exc} (logs in {run_dir})", file=sys.stderr)
         return 1

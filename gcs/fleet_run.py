@@ -151,29 +151,40 @@ class FleetRun:
                     raise TimeoutError(f"vehicle {m.sysid} not ready after {timeout_s:g} s")
                 await asyncio.sleep(0.05)
 
+    def agent_args(self, m: Member) -> list[str]:
+        url = m.onboard_url.replace("udpin:", "udpout:", 1)
+        args = [
+            "-m",
+            "agent",
+            "--sysid",
+            str(m.sysid),
+            "--fleet",
+            self.fleet_name,
+            "--vehicle",
+            url,
+            "--zenoh-listen",
+            m.zenoh_listen,
+            "--stats-file",
+            str(self.run_dir / f"agent-{m.sysid}.json"),
+        ]
+        for other in self.members.values():
+            if other.sysid != m.sysid:
+                args += ["--zenoh-connect", other.zenoh_listen]
+        return args
+
     def start_agents(self) -> None:
         for m in self.members.values():
             m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
         for m in self.members.values():
-            url = m.onboard_url.replace("udpin:", "udpout:", 1)
-            args = [
-                "-m",
-                "agent",
-                "--sysid",
-                str(m.sysid),
-                "--fleet",
-                self.fleet_name,
-                "--vehicle",
-                url,
-                "--zenoh-listen",
-                m.zenoh_listen,
-                "--stats-file",
-                str(self.run_dir / f"agent-{m.sysid}.json"),
-            ]
-            for other in self.members.values():
-                if other.sysid != m.sysid:
-                    args += ["--zenoh-connect", other.zenoh_listen]
-            m.agent = self._spawn(args, self.run_dir / f"agent-{m.sysid}.log")
+            m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{m.sysid}.log")
+
+    def restart_agent(self, sysid: int) -> subprocess.Popen[bytes]:
+        """Start helicopter ``sysid``'s agent again (after it died or was killed); same links."""
+        m = self.members[sysid]
+        if m.agent is not None and m.agent.poll() is None:
+            raise RuntimeError(f"agent {sysid} is still running (pid {m.agent.pid})")
+        m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{sysid}.restart.log")
+        return m.agent
 
     def write_fleet_json(self, gcs_port: int) -> None:
         doc = {

@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "vehicle": ("vehicle_sim.cli", "one simulated helicopter speaking MAVLink 2 over UDP"),
     "agent": ("agent.cli", "onboard formation-control agent (MAVLink + Zenoh)"),
     "router": ("agent.router", "a Zenoh router for multi-host fleets"),
+    "relay": ("heliform.relay", "impairing UDP/TCP relay: loss, delay, jitter, duplication, rate cap"),
     "fleet": ("gcs.fleet_cli", "bring a SITL fleet up and fly a mission"),
     "gcs": ("gcs.cli", "ground station: status, upload, commands, log"),
     "mission": ("mission.cli", "check formation mission files"),

@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--gains",
         choices=("paper", "rate"),
         default="paper",
-        help="paper: k=100, delta=0.1/pi/40 (needs >= 640 Hz); rate: k scaled so Tc k/delta = 1 at --rate",
+        help="paper: k=100, delta=0.1/pi/40 (needs >= 640 Hz); rate: k scaled so Tc k/delta = 0.5 at --rate",
     )
     p.add_argument("--substeps", type=int, default=1, help="RK4 physics steps per control period")
     p.add_argument("--transition", type=float, default=8.0, help="cube: formation-change duration [s]")

@@ -4,7 +4,7 @@
 ``s_r_dot = y_ddot_d - lambda e_dot``. Inside the boundary layer the law is ``s_dot = -(k/delta) s``;
 sampled with a zero-order hold at period Tc this is ``s[n+1] = (1 - Tc k/delta) s[n]``, stable only if
 ``Tc < 2 delta / k`` for every output. The paper's gains (k = 100, delta = 0.1 and pi/40) need
-``Tc < 1.57 ms`` (>= ~640 Hz); :data:`PRESET_100HZ` keeps ``Tc k / delta = 1`` at 100 Hz.
+``Tc < 1.57 ms`` (>= ~640 Hz); :data:`PRESET_100HZ` keeps ``Tc k / delta = 0.5`` at 100 Hz.
 """
 
 from __future__ import annotations
@@ -98,14 +98,14 @@ PAPER_LL = Gains(lam=(0.3,) * 4, k=(100.0,) * 4, delta=(_L, _L, _A, _A))
 PAPER_TRACKER = Gains(lam=(0.3,) * 4, k=(100.0,) * 4, delta=(_L, _L, _L, _A))
 
 
-def preset_for_rate(rate_hz: float, scheme: str, lam: float = 0.5, tc_k_over_delta: float = 1.0) -> Gains:
+def preset_for_rate(rate_hz: float, scheme: str, lam: float = 0.5, tc_k_over_delta: float = 0.5) -> Gains:
     """Gains with the paper's boundary layers and k chosen so that ``Tc k / delta = tc_k_over_delta``."""
     base = {"l-alpha": PAPER_LALPHA, "l-l": PAPER_LL, "leader": PAPER_TRACKER}[scheme]
     k = tuple(tc_k_over_delta * d * rate_hz for d in base.delta)
     return Gains(lam=(lam,) * 4, k=k, delta=base.delta)  # type: ignore[arg-type]
 
 
-#: Gains for a 100 Hz control loop (agents), with Tc k / delta = 1 (half the stability bound).
+#: Gains for a 100 Hz control loop (agents), with Tc k / delta = 0.5 (a quarter of the stability bound).
 PRESET_100HZ = {s: preset_for_rate(100.0, s) for s in ("l-alpha", "l-l", "leader")}
 PAPER_PRESET = {"l-alpha": PAPER_LALPHA, "l-l": PAPER_LL, "leader": PAPER_TRACKER}
 

@@ -223,3 +223,30 @@ def _record_of(sc: Scenario, n: int, t_ns: int):
     v = sc.vehicles[n - 1]
     vec = model.kinematics(np.array(v.x0), np.array(v.u0), sc.params.packed(), np.zeros(3))
     return NeighbourState(n, t_ns // 1_000_000 + 1, t_ns, tuple(float(q) for q in vec))
+
+
+def test_blend_from_a_moving_start_meets_every_boundary_condition() -> None:
+    from agent.control import _Blend
+
+    start, target, rate = (
+        np.array([1.0, 2.0, -1.0, 0.5]),
+        np.array([3.0, 2.0, 4.0, -0.5]),
+        np.array([0.7, -1, 0, 2]),
+    )
+    b = _Blend(10.0, 4.0, start, target, rate)
+    r0, r1 = b.ref(10.0), b.ref(14.0)
+    np.testing.assert_allclose(r0[0], start, atol=1e-12)
+    np.testing.assert_allclose(r0[1], rate, atol=1e-12)
+    np.testing.assert_allclose(r0[2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(r1[0], target, atol=1e-12)
+    np.testing.assert_allclose(r1[1:], 0.0, atol=1e-12)
+    # continuous just before the end, and the rate is the derivative of the value
+    eps = 1e-6
+    np.testing.assert_allclose(b.ref(14.0 - eps)[0], target, atol=1e-5)
+    mid = 12.3
+    np.testing.assert_allclose(
+        (b.ref(mid + eps)[0] - b.ref(mid - eps)[0]) / (2 * eps), b.ref(mid)[1], atol=1e-5
+    )
+    np.testing.assert_allclose(
+        (b.ref(mid + eps)[1] - b.ref(mid - eps)[1]) / (2 * eps), b.ref(mid)[2], atol=1e-4
+    )

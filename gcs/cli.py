@@ -1,0 +1,355 @@
+"""``heliform gcs``: the ground station on the fleet's MAVLink port (default udpin 127.0.0.1:14550).
+
+Commands::
+
+    heliform gcs status [--json] [--listen-s 2] [--zenoh-connect tcp/127.0.0.1:7447 ...] [--fleet sitl]
+    heliform gcs upload MISSION.yaml [--sysids 1 2 3]
+    heliform gcs start [--lead-s 1]
+    heliform gcs formation NAME [--transition-s S] [--mission MISSION.yaml]
+    heliform gcs hold | land
+    heliform gcs log [--out FILE.tlog] [--duration S]
+    heliform gcs forward --to udpout:127.0.0.1:14551 [--to ...]
+
+Only one process can bind the fleet port. Next to a running ``heliform fleet up``, start that with
+``--forward udpout:127.0.0.1:14551`` (repeatable) and point these commands at ``--port 14551``; or run
+``heliform gcs forward`` on the port the vehicles send to and point each ground station at a target.
+
+Exit status: 0 all vehicles did it; 1 some did not (named on stderr); 2 usage error (bad mission file,
+unknown formation, no vehicle heard).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from heliform_core import fleet_commands as fc
+from heliform_core.mission_client import Item
+
+from .fleet import FleetClient, FleetError
+
+log = logging.getLogger("heliform.gcs")
+
+
+class UsageError(Exception):
+    """Exit status 2 with this message."""
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--port", type=int, default=14550, help="UDP port the vehicles send to (default 14550)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+
+
+def _targets(p: argparse.ArgumentParser) -> None:
+    _common(p)
+    p.add_argument("--sysids", type=int, nargs="+", help="these vehicles only (default: every vehicle heard)")
+    p.add_argument(
+        "--listen-s",
+        type=float,
+        default=2.0,
+        help="seconds to listen for vehicles when --sysids is not given (default 2)",
+    )
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for --sysids (default 10)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="heliform gcs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    sub = p.add_subparsers(dest="command", required=True)
+
+    st = sub.add_parser("status", help="live fleet table (or --json: one snapshot)")
+    _common(st)
+    st.add_argument("--json", action="store_true", help="print one JSON snapshot after --listen-s and exit")
+    st.add_argument("--listen-s", type=float, default=2.0, help="listen this long before a snapshot (2)")
+    st.add_argument("--interval", type=float, default=1.0, help="table refresh period [s] (default 1)")
+    st.add_argument("--count", type=int, help="stop after this many table refreshes (default: Ctrl-C)")
+    st.add_argument("--fleet", default="sitl", help="Zenoh fleet name (default sitl)")
+    st.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint of an agent or router, e.g. tcp/127.0.0.1:7447 (repeatable); "
+        "without one, formation role and errors show as unknown",
+    )
+    st.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"), help="default peer")
+
+    up = sub.add_parser("upload", help="upload a mission to every vehicle, verified by download")
+    up.add_argument("mission", type=Path)
+    _targets(up)
+
+    s = sub.add_parser("start", help="start the mission on every agent at now + --lead-s")
+    _targets(s)
+    s.add_argument("--lead-s", type=float, default=1.0, help="effective time = now + this [s] (default 1)")
+
+    f = sub.add_parser("formation", help="change formation on every agent at now + --lead-s")
+    f.add_argument("name", help="formation name (as in the mission file)")
+    _targets(f)
+    f.add_argument("--lead-s", type=float, default=1.0, help="effective time = now + this [s] (default 1)")
+    f.add_argument("--transition-s", type=float, help="transition duration [s] (default: the mission's)")
+    f.add_argument("--mission", type=Path, help="take formation names from this file, not the vehicles")
+
+    for name, text in (("hold", "DO_SET_MODE hold (custom mode 1)"), ("land", "MAV_CMD_NAV_LAND")):
+        _targets(sub.add_parser(name, help=f"{text} to every autopilot"))
+
+    lg = sub.add_parser("log", help="write everything received to a .tlog (mavlogdump.py reads it)")
+    _common(lg)
+    lg.add_argument("--out", type=Path, help="output file (default gcs-<time>.tlog)")
+    lg.add_argument("--duration", type=float, help="seconds to log (default: until Ctrl-C)")
+
+    fw = sub.add_parser("forward", help="share the fleet port with more ground stations")
+    _common(fw)
+    fw.add_argument(
+        "--to", action="append", required=True, metavar="URL", help="udpout:HOST:PORT (repeatable)"
+    )
+    fw.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+    return p
+
+
+# --- helpers ---------------------------------------------------------------------------------------
+async def _targets_of(client: FleetClient, args: argparse.Namespace) -> list[int]:
+    if args.sysids:
+        try:
+            await client.wait_for_vehicles(args.sysids, timeout_s=args.timeout)
+        except FleetError as exc:
+            raise UsageError(str(exc)) from None
+        return sorted(set(args.sysids))
+    await asyncio.sleep(args.listen_s)  # the listening window is the point: who is out there
+    ids = sorted(s for s, v in client.vehicles.items() if v.last_heartbeat_s >= 0)
+    if not ids:
+        raise UsageError(f"no vehicle heard on port {args.port} within {args.listen_s:g} s")
+    return ids
+
+
+async def _wait_for_uids(client: FleetClient, ids: Sequence[int], timeout_s: float = 3.0) -> None:
+    """Give each vehicle a moment to answer AUTOPILOT_VERSION, so a duplicate sysid is known."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and any(client.vehicles[s].uid is None for s in ids):
+        await asyncio.sleep(0.05)
+    if any(client.vehicles[s].uid is None for s in ids):
+        log.warning("no AUTOPILOT_VERSION yet from %s", [s for s in ids if client.vehicles[s].uid is None])
+
+
+def _load_mission(path: Path) -> Any:
+    from mission.load import load_file
+    from mission.model import MissionError
+
+    try:
+        return load_file(path)
+    except MissionError as exc:
+        raise UsageError("\n".join(str(p) for p in exc.problems)) from None
+    except OSError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def mission_items(mission: Any) -> list[Item]:
+    from mission import items as mitems
+
+    return [Item(*[getattr(i, k) for k in Item._fields]) for i in mitems.encode(mission.proper())]
+
+
+def decode_items(items: Sequence[Item]) -> Any:
+    """The mission a vehicle holds, from its downloaded items (raises mission.MissionError)."""
+    from mission import items as mitems
+
+    return mitems.decode([mitems.from_mavlink(i) for i in items])
+
+
+def _report(what: str, ids: Sequence[int], failed: dict[int, str]) -> int:
+    ok = [s for s in ids if s not in failed]
+    if ok:
+        print(f"{what}: ok for vehicle(s) {', '.join(map(str, ok))}")
+    for s, reason in sorted(failed.items()):
+        print(f"{what}: vehicle {s}: {reason}", file=sys.stderr)
+    if failed:
+        print(f"{what}: FAILED for vehicle(s) {', '.join(map(str, sorted(failed)))}", file=sys.stderr)
+        return 1
+    return 0
+
+
+# --- commands --------------------------------------------------------------------------------------
+async def cmd_status(args: argparse.Namespace) -> int:
+    from .agents import AgentStatusFeed
+    from .status import render_table, snapshot
+
+    feed = AgentStatusFeed(args.fleet, args.zenoh_connect, args.zenoh_mode) if args.zenoh_connect else None
+    client = await FleetClient.open(args.host, args.port)
+    t0 = time.monotonic()
+    try:
+
+        def snap() -> dict[str, Any]:
+            return snapshot(
+                client.link.view,
+                feed.drain() if feed else None,
+                time.monotonic(),
+                port=client.link.port,
+                fleet=args.fleet,
+                listened_s=time.monotonic() - t0,
+                datagrams=client.link.datagrams,
+                bad_frames=client.link.bad_frames,
+            )
+
+        if args.json:
+            await asyncio.sleep(args.listen_s)  # the listening window is the point
+            print(json.dumps(snap(), indent=1))
+            return 0
+        tty = sys.stdout.isatty()
+        n = 0
+        while args.count is None or n < args.count:
+            await asyncio.sleep(args.interval if n else min(args.interval, args.listen_s))
+            text = render_table(snap())
+            print(("\x1b[H\x1b[J" if tty else "") + text + ("" if tty else "\n"), flush=True)
+            n += 1
+        return 0
+    finally:
+        client.link.close()
+        if feed:
+            feed.close()
+
+
+async def cmd_upload(args: argparse.Namespace) -> int:
+    mission = _load_mission(args.mission)
+    items = mission_items(mission)
+    async with await FleetClient.open(args.host, args.port) as client:
+        ids = await _targets_of(client, args)
+        await _wait_for_uids(client, ids)
+        failed = await client.upload_all(items, ids, verify=True)
+    return _report(f"upload {args.mission.name} ({len(items)} items)", ids, failed)
+
+
+async def cmd_start(args: argparse.Namespace) -> int:
+    async with await FleetClient.open(args.host, args.port) as client:
+        ids = await _targets_of(client, args)
+        cmd = fc.FleetCommand(fc.ACTION_START, time.time_ns() + int(args.lead_s * 1e9))
+        failed = await client.fleet_command_all(cmd, ids)
+    return _report(f"start at {cmd.at_ns * 1e-9:.3f}", ids, failed)
+
+
+async def cmd_formation(args: argparse.Namespace) -> int:
+    async with await FleetClient.open(args.host, args.port) as client:
+        ids = await _targets_of(client, args)
+        names_of: dict[int, list[str]] = {}
+        failed: dict[int, str] = {}
+        if args.mission:
+            names = [f.name for f in _load_mission(args.mission).formations]
+            names_of = dict.fromkeys(ids, names)
+        else:
+            from mission.model import MissionError
+
+            async def names_on(s: int) -> None:
+                try:
+                    names_of[s] = [f.name for f in decode_items(await client.download(s)).formations]
+                except FleetError as exc:
+                    failed[s] = str(exc)
+                except MissionError as exc:
+                    failed[s] = "the vehicle's mission does not decode: " + "; ".join(map(str, exc.problems))
+
+            await asyncio.gather(*(names_on(s) for s in ids))
+        known = sorted({n for ns in names_of.values() for n in ns})
+        if names_of and all(args.name not in ns for ns in names_of.values()):
+            raise UsageError(f"unknown formation {args.name!r}; known: {', '.join(known) or '(none)'}")
+        at_ns = time.time_ns() + int(args.lead_s * 1e9)
+        dur = math.nan if args.transition_s is None else float(args.transition_s)
+        send: dict[int, fc.FleetCommand] = {}
+        for s, ns in names_of.items():
+            if args.name in ns:
+                send[s] = fc.FleetCommand(fc.ACTION_FORMATION, at_ns, ns.index(args.name), dur)
+            else:
+                failed[s] = f"its mission has no formation {args.name!r} (it has {', '.join(ns)})"
+
+        async def one(s: int) -> None:
+            r = await client.fleet_command_all(send[s], [s])
+            failed.update(r)
+
+        await asyncio.gather(*(one(s) for s in send))
+    return _report(f"formation {args.name}", ids, failed)
+
+
+async def cmd_hold(args: argparse.Namespace) -> int:
+    async with await FleetClient.open(args.host, args.port) as client:
+        ids = await _targets_of(client, args)
+        failed = await client.set_mode_all(1, ids)
+    return _report("hold", ids, failed)
+
+
+async def cmd_land(args: argparse.Namespace) -> int:
+    async with await FleetClient.open(args.host, args.port) as client:
+        ids = await _targets_of(client, args)
+        failed = await client.land_all(ids)
+    return _report("land", ids, failed)
+
+
+async def cmd_log(args: argparse.Namespace) -> int:
+    from .link import GcsLink
+
+    out = args.out or Path(time.strftime("gcs-%Y%m%d-%H%M%S.tlog"))
+    link = await GcsLink.open(args.host, args.port, tlog=out, housekeeping=False)
+    try:
+        if args.duration is not None:
+            await asyncio.sleep(args.duration)  # logging for a set time is the point
+        else:
+            await asyncio.Event().wait()
+    finally:
+        link.close()
+        n = len(link.view.vehicles)
+        print(f"{link.datagrams} datagrams ({link.bad_frames} bad) from {n} vehicle(s) to {out}")
+    return 0
+
+
+async def cmd_forward(args: argparse.Namespace) -> int:
+    from .forward import Forwarder, ForwardUrlError, parse_target
+
+    try:
+        targets = [parse_target(t) for t in args.to]
+    except ForwardUrlError as exc:
+        raise UsageError(str(exc)) from None
+    fwd = await Forwarder.open(args.host, args.port, targets)
+    log.warning("forwarding port %d to %s", fwd.port, ", ".join(f"{h}:{p}" for h, p in targets))
+    try:
+        if args.duration is not None:
+            await asyncio.sleep(args.duration)
+        else:
+            await asyncio.Event().wait()
+    finally:
+        fwd.close()
+    return 0
+
+
+COMMANDS = {
+    "status": cmd_status,
+    "upload": cmd_upload,
+    "start": cmd_start,
+    "formation": cmd_formation,
+    "hold": cmd_hold,
+    "land": cmd_land,
+    "log": cmd_log,
+    "forward": cmd_forward,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=getattr(logging, args.log_level), format="%(asctime)s %(name)s %(message)s")
+    try:
+        return asyncio.run(COMMANDS[args.command](args))
+    except UsageError as exc:
+        print(f"heliform gcs {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"heliform gcs {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+        return 0

@@ -1,0 +1,137 @@
+"""Fleet status as data (the JSON snapshot of ``heliform gcs status --json``) and as a text table (pure).
+
+Snapshot keys (``schema`` = 1)::
+
+    schema            1
+    port              the UDP port listened on
+    fleet             the Zenoh fleet name
+    listened_s        seconds listened before the snapshot
+    datagrams         datagrams received
+    bad_frames        datagrams / frames that were not valid MAVLink
+    zenoh             true when agents' status came over Zenoh (else role/errors are null: unknown)
+    vehicles          list, by sysid, of:
+      sysid             MAVLink system id
+      mode, mode_name   HEARTBEAT custom_mode and its name (vehicle_sim.modes.Mode; "?" if unknown)
+      armed             bool
+      position_ned_m    [x, y, z] local NED [m] (z down) or null
+      heartbeat_age_s   seconds since the last HEARTBEAT (null: none yet)
+      received, lost    frames received / missing from the sequence numbers
+      loss_percent      100 * lost / (received + lost)
+      uid               AUTOPILOT_VERSION uid as "0x..." hex (null: not answered yet)
+      uids              every uid seen for this sysid
+      addresses         every source address ("host:port") seen for this sysid
+      duplicate_sysid   true when two vehicles claim this sysid; duplicate_reason says why
+      role              agent's formation role ("leader", "l-alpha", "l-l") or null (unknown)
+      formation         agent's current formation name or null
+      leaders           agent's leaders or null
+      errors            {output name: error} (m or rad, see gcs.agents) or null
+      agent_status      the agent's status text or null
+      agent_age_s       seconds since the agent's last status or null
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from .agents import AgentStatusTable
+from .link import FleetView
+
+MODE_NAMES = {
+    0: "STANDBY",
+    1: "HOLD",
+    2: "OFFBOARD_FORMATION",
+    3: "FAILSAFE_HOLD",
+    4: "LANDED",
+    5: "TAKEOFF",
+    6: "LAND",
+}
+"""HEARTBEAT custom_mode names (vehicle_sim.modes.Mode; 1 is ARMED_IDLE, shown as HOLD)."""
+
+
+def _finite(v: float) -> float | None:
+    return round(v, 3) if math.isfinite(v) else None
+
+
+def snapshot(
+    view: FleetView,
+    agents: AgentStatusTable | None,
+    now_s: float,
+    *,
+    port: int,
+    fleet: str,
+    listened_s: float,
+    datagrams: int,
+    bad_frames: int,
+) -> dict[str, Any]:
+    rows = []
+    for sysid in sorted(view.vehicles):
+        v = view.vehicles[sysid]
+        st = agents.agents.get(sysid) if agents is not None else None
+        reason = v.duplicate_reason(now_s)
+        rows.append(
+            {
+                "sysid": sysid,
+                "mode": v.mode,
+                "mode_name": MODE_NAMES.get(v.mode, "?") if v.mode is not None else "?",
+                "armed": v.armed,
+                "position_ned_m": [round(c, 3) for c in v.position_ned_m] if v.position_ned_m else None,
+                "heartbeat_age_s": _finite(v.heartbeat_age_s(now_s)),
+                "received": v.received,
+                "lost": v.lost,
+                "loss_percent": round(100.0 * v.loss_fraction, 2),
+                "uid": f"{v.uid:#x}" if v.uid is not None else None,
+                "uids": [f"{u:#x}" for u in sorted(v.uids_seen)],
+                "addresses": [f"{h}:{p}" for h, p in sorted(v.addresses_seen)],
+                "duplicate_sysid": reason is not None,
+                "duplicate_reason": reason,
+                "role": st.role if st else None,
+                "formation": st.doc.get("formation") if st else None,
+                "leaders": st.doc.get("leaders") if st else None,
+                "errors": st.errors if st else None,
+                "agent_status": st.doc.get("status") if st else None,
+                "agent_age_s": round(now_s - st.received_s, 3) if st else None,
+            }
+        )
+    return {
+        "schema": 1,
+        "port": port,
+        "fleet": fleet,
+        "listened_s": round(listened_s, 3),
+        "datagrams": datagrams,
+        "bad_frames": bad_frames,
+        "zenoh": agents is not None,
+        "vehicles": rows,
+    }
+
+
+def render_table(snap: dict[str, Any]) -> str:
+    """The snapshot as a fixed-width text table (one line per vehicle)."""
+    head = (
+        f"{'sysid':>5} {'mode':<18} {'armed':<5} {'position NED [m]':<24} {'hb age':>7} {'loss':>6} "
+        f"{'role':<8} {'formation':<10} errors"
+    )
+    lines = [
+        f"port {snap['port']}  fleet {snap['fleet']}  datagrams {snap['datagrams']}  "
+        f"bad frames {snap['bad_frames']}",
+        head,
+    ]
+    for r in snap["vehicles"]:
+        pos = r["position_ned_m"]
+        pos_s = "-" if pos is None else f"{pos[0]:7.1f} {pos[1]:7.1f} {pos[2]:7.1f}"
+        age = r["heartbeat_age_s"]
+        age_s = "-" if age is None else f"{age:6.1f}s"
+        unknown = "?" if not snap["zenoh"] else "-"
+        errs = r["errors"]
+        err_s = unknown if errs is None else " ".join(f"{k}={v:+.2f}" for k, v in errs.items())
+        line = (
+            f"{r['sysid']:>5} {r['mode_name']:<18} {'yes' if r['armed'] else 'no':<5} {pos_s:<24} "
+            f"{age_s:>7} {r['loss_percent']:5.1f}% {r['role'] or unknown:<8} "
+            f"{r['formation'] or unknown:<10} {err_s}"
+        )
+        if r["duplicate_sysid"]:
+            line += f"  DUPLICATE SYSID: {r['duplicate_reason']}"
+        lines.append(line)
+    if not snap["vehicles"]:
+        lines.append("  (no vehicle heard yet)")
+    return "\n".join(lines)

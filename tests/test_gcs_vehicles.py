@@ -1,0 +1,127 @@
+"""``heliform gcs`` against real vehicle processes on the ground: two claiming one sysid (different --uid)
+are flagged and refused uploads; a third takes the mission, verified by download."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from gcs import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start(tmp: Path, sysid: int, uid: int, port: int) -> subprocess.Popen[bytes]:
+    ready = tmp / f"ready-{sysid}-{uid}.json"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    with (tmp / f"vehicle-{sysid}-{uid}.log").open("wb") as out:
+        return subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "vehicle_sim",
+                "--sysid",
+                str(sysid),
+                "--uid",
+                str(uid),
+                f"--gcs=udpout:127.0.0.1:{port}",
+                "--onboard=udpin:127.0.0.1:0",
+                f"--ready-file={ready}",
+            ],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            cwd=ROOT,
+        )
+
+
+@pytest.fixture(scope="module")
+def vehicles(tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
+    """Vehicles 7 (uid 0x7a), 7 (uid 0x7b) and 8 sending to one GCS port (returned)."""
+    tmp = tmp_path_factory.mktemp("gcs-vehicles")
+    port = _free_udp_port()
+    procs = []
+    try:
+        for sysid, uid in ((7, 0x7A), (7, 0x7B), (8, 0x80)):
+            procs.append(_start(tmp, sysid, uid, port))
+        deadline = time.monotonic() + 90
+        while len(list(tmp.glob("ready-*.json"))) < 3:
+            assert all(p.poll() is None for p in procs), "a vehicle exited early"
+            assert time.monotonic() < deadline, "vehicles not ready in time"
+            time.sleep(0.05)  # polling files; the deadline bounds it
+        yield port
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+
+
+def test_status_json_flags_two_vehicles_claiming_one_sysid(
+    vehicles: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = cli.main(["status", "--json", "--port", str(vehicles), "--listen-s", "2.5"])
+    snap = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert snap["port"] == vehicles and snap["zenoh"] is False and snap["bad_frames"] == 0
+    rows = {r["sysid"]: r for r in snap["vehicles"]}
+    assert set(rows) == {7, 8}
+    assert rows[7]["duplicate_sysid"] is True
+    assert set(rows[7]["uids"]) == {"0x7a", "0x7b"}
+    assert len(rows[7]["addresses"]) == 2
+    assert rows[8]["duplicate_sysid"] is False and rows[8]["uid"] == "0x80"
+    assert rows[8]["mode_name"] == "STANDBY" and rows[8]["armed"] is False
+    assert rows[8]["heartbeat_age_s"] < 1.5 and rows[8]["loss_percent"] == 0.0
+    assert rows[8]["role"] is None  # no Zenoh endpoint: unknown
+
+
+def test_upload_refuses_the_duplicate_sysid_and_verifies_the_others(
+    vehicles: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = cli.main(["upload", str(MISSION), "--port", str(vehicles), "--listen-s", "1.5"])
+    out, err = capsys.readouterr()
+    assert rc == 1
+    assert "ok for vehicle(s) 8" in out
+    assert "vehicle 7: " in err and "two vehicles claim sysid 7" in err
+    assert "FAILED for vehicle(s) 7" in err
+
+
+def test_unknown_sysid_and_unknown_formation_are_usage_errors(
+    vehicles: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = cli.main(["hold", "--port", str(vehicles), "--sysids", "99", "--timeout", "1"])
+    assert rc == 2 and "99" in capsys.readouterr().err
+    rc = cli.main(["formation", "nope", "--port", str(vehicles), "--sysids", "8", "--mission", str(MISSION)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "unknown formation 'nope'" in err and "echelon, trail" in err
+
+
+def test_start_names_the_vehicles_whose_agent_did_not_acknowledge(
+    vehicles: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = cli.main(["start", "--port", str(vehicles), "--sysids", "8", "--lead-s", "1"])
+    err = capsys.readouterr().err
+    assert rc == 1  # no agent behind vehicle 8: nobody acknowledges the fleet command
+    assert "vehicle 8: no COMMAND_ACK for command 31014" in err and "FAILED for vehicle(s) 8" in err
