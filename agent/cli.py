@@ -6,6 +6,7 @@ import argparse
 import logging
 import signal
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from .zenoh_link import ZenohConfig
@@ -36,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="Zenoh endpoint (peer or router) to connect to (repeatable)",
     )
     p.add_argument("--stats-file", type=Path, help="write loop and formation figures here as JSON on exit")
+    p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (64 hex digits)")
     p.add_argument("--no-offboard", action="store_true", help="never ask the vehicle for offboard mode")
     p.add_argument("--duration", type=float, help="exit after this many seconds")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -61,7 +63,16 @@ def main(argv: list[str] | None = None) -> int:
         zenoh=ZenohConfig(args.zenoh_mode, tuple(args.zenoh_listen), tuple(args.zenoh_connect)),
         stats_file=args.stats_file,
         auto_offboard=not args.no_offboard,
+        signing_key=None,
     )
+    if args.signing_key is not None:
+        from heliform_core.signing import SigningKeyError, load_key
+
+        try:
+            cfg = replace(cfg, signing_key=load_key(args.signing_key))
+        except SigningKeyError as exc:
+            print(f"heliform agent: {exc}", file=sys.stderr)
+            return 2
     logging.getLogger("heliform.agent").info(
         "agent %d starting: vehicle %s", args.sysid, cfg.vehicle or "default"
     )

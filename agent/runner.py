@@ -25,6 +25,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core import fleet_commands as fc
+from heliform_core import signing
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import Item, MissionDownload
 from heliform_core.neighbour import NeighbourTable, encode
@@ -53,6 +54,8 @@ class AgentConfig:
     stats_file: Path | None = None
     auto_offboard: bool = True
     """Ask the vehicle for OFFBOARD_FORMATION once the mission starts and setpoints flow."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key of the vehicle link (None: unsigned)."""
 
     def vehicle_address(self) -> tuple[str, int, bool]:
         url = self.vehicle or f"udpout:127.0.0.1:{14540 + self.sysid}"
@@ -125,6 +128,9 @@ class Agent:
         self.mav = mavlink2.MAVLink(None, srcSystem=cfg.sysid, srcComponent=fc.AGENT_COMPONENT)
         self.rx = mavlink2.MAVLink(None)
         self.rx.robust_parsing = True
+        if cfg.signing_key is not None:
+            signing.apply(self.mav, cfg.signing_key, link_id=3)
+            signing.apply(self.rx, cfg.signing_key, link_id=3)
         self.table = NeighbourTable()
         self.link = NeighbourLink(cfg.zenoh, cfg.fleet, cfg.sysid, [])
         self.stats = LoopStats()

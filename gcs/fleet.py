@@ -41,8 +41,14 @@ class FleetClient:
         self.link = link
 
     @classmethod
-    async def open(cls, host: str = "127.0.0.1", port: int = 14550, tlog: Path | None = None) -> FleetClient:
-        return cls(await GcsLink.open(host, port, tlog))
+    async def open(
+        cls,
+        host: str = "127.0.0.1",
+        port: int = 14550,
+        tlog: Path | None = None,
+        signing_key: bytes | None = None,
+    ) -> FleetClient:
+        return cls(await GcsLink.open(host, port, tlog, signing_key=signing_key))
 
     async def __aenter__(self) -> FleetClient:
         return self

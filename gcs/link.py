@@ -31,6 +31,8 @@ from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from heliform_core import signing
+
 log = logging.getLogger("heliform.gcs")
 
 GCS_SYSID = 255
@@ -251,8 +253,13 @@ class GcsLink(asyncio.DatagramProtocol):
     every datagram (the forwarder). With ``housekeeping`` on, the link sends its HEARTBEAT and the
     AUTOPILOT_VERSION requests."""
 
-    def __init__(self, tlog: Path | None = None, housekeeping: bool = True) -> None:
+    def __init__(
+        self, tlog: Path | None = None, housekeeping: bool = True, signing_key: bytes | None = None
+    ) -> None:
         self.mav = mavlink2.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        self.signing_key = signing_key
+        if signing_key is not None:
+            signing.apply(self.mav, signing_key, link_id=2)
         self.parsers: dict[Address, mavlink2.MAVLink] = {}
         self.view = FleetView()
         self.listeners: list[Listener] = []
@@ -266,11 +273,16 @@ class GcsLink(asyncio.DatagramProtocol):
 
     @classmethod
     async def open(
-        cls, host: str = "127.0.0.1", port: int = 14550, tlog: Path | None = None, housekeeping: bool = True
+        cls,
+        host: str = "127.0.0.1",
+        port: int = 14550,
+        tlog: Path | None = None,
+        housekeeping: bool = True,
+        signing_key: bytes | None = None,
     ) -> GcsLink:
         loop = asyncio.get_running_loop()
         _t, proto = await loop.create_datagram_endpoint(
-            lambda: cls(tlog, housekeeping), local_addr=(host, port)
+            lambda: cls(tlog, housekeeping, signing_key), local_addr=(host, port)
         )
         return proto
 
@@ -315,6 +327,8 @@ class GcsLink(asyncio.DatagramProtocol):
         if parser is None:
             parser = self.parsers[addr] = mavlink2.MAVLink(None)
             parser.robust_parsing = True
+            if self.signing_key is not None:
+                signing.apply(parser, self.signing_key, link_id=2)
         _reset_parser(parser)
         try:
             msgs = parser.parse_buffer(data) or []

@@ -80,6 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--uid",
         help="AUTOPILOT_VERSION uid (64-bit, decimal or 0x hex); default derived from sysid, pid, time",
     )
+    a(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key (64 hex digits): sign everything, refuse unsigned commands",
+    )
     a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="logging level")
     return p
 
@@ -105,6 +110,7 @@ _KEYS = (
     "fs_action",
     "takeoff_alt",
     "uid",
+    "signing_key",
 )
 
 
@@ -154,6 +160,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     uid = cfg.uid if cfg.uid is not None else derive_uid(cfg.sysid)
 
+    from heliform_core.signing import SigningKeyError
+
     from .runner import VehicleRunner  # imports numba kernels: after argument checking
 
     stop = {"flag": False}
@@ -167,6 +175,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         try:
             runner = VehicleRunner(cfg, uid, ns.ready_file)
+        except SigningKeyError as exc:
+            log.error("configuration error: %s", exc)
+            return 2
         except OSError as exc:
             log.error("cannot open links: %s", exc)
             return 1

@@ -128,6 +128,8 @@ class VehicleConfig:
     """Default takeoff altitude above home [m]."""
     uid: int | None = None
     """AUTOPILOT_VERSION uid (64-bit); None derives one from sysid, pid and time."""
+    signing_key: str | None = None
+    """Path of a MAVLink 2 signing key file (see :mod:`heliform_core.signing`); None: no signing."""
 
     def __post_init__(self) -> None:
         if not (1 <= self.sysid <= 254):
@@ -233,6 +235,7 @@ _CONVERT: dict[str, Any] = {
     "fs_action": int,
     "takeoff_alt": float,
     "uid": lambda v: None if v is None else int(v, 0) if isinstance(v, str) else int(v),
+    "signing_key": lambda v: None if v is None else str(v),
 }
 assert set(_CONVERT) == {f.name for f in fields(VehicleConfig)}
 

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from heliform_core import signing
+
 log = logging.getLogger(__name__)
 
 PEER_TIMEOUT_S = 10.0
@@ -120,10 +122,16 @@ def parse_datagram(mav: mavlink2.MAVLink, data: bytes) -> tuple[list[mavlink2.MA
 class UdpLink:
     """One UDP link of the vehicle: non-blocking socket, packer, parsers per peer."""
 
-    def __init__(self, url: LinkUrl | str, sysid: int, compid: int) -> None:
+    def __init__(
+        self, url: LinkUrl | str, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0
+    ) -> None:
         self.requested = parse_url(url) if isinstance(url, str) else url
         self.mode = self.requested.mode
+        self.signing_key = signing_key
+        self.link_id = link_id
         self.packer = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        if signing_key is not None:
+            signing.apply(self.packer, signing_key, link_id)
         self.sysid, self.compid = sysid, compid
         infos = socket.getaddrinfo(
             self.requested.host, self.requested.port, socket.AF_INET, socket.SOCK_DGRAM
@@ -160,11 +168,18 @@ class UdpLink:
     def close(self) -> None:
         self.sock.close()
 
+    @property
+    def signature_rejects(self) -> int:
+        """Frames refused for a bad, replayed or missing signature (with a signing key)."""
+        return sum(signing.rejected(m) for m in self._parsers.values())
+
     def _parser(self, addr: Address) -> mavlink2.MAVLink:
         mav = self._parsers.get(addr)
         if mav is None:
             mav = mavlink2.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
             mav.robust_parsing = True
+            if self.signing_key is not None:
+                signing.apply(mav, self.signing_key, self.link_id)
             self._parsers[addr] = mav
             if len(self._parsers) > MAX_PEERS:
                 self._parsers.popitem(last=False)

@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from heliform_core import signing
+
 from .autopilot import COMP_ID, Outgoing, VehicleCore
 from .config import VehicleConfig
 from .links import UdpLink
@@ -54,9 +56,10 @@ class VehicleRunner:
         self.cfg = cfg
         self.ready_file = Path(ready_file) if ready_file else None
         self.links: list[UdpLink] = []
+        key = signing.load_key(cfg.signing_key) if cfg.signing_key else None
         try:
-            self.links.append(UdpLink(cfg.gcs, cfg.sysid, COMP_ID))
-            self.links.append(UdpLink(cfg.onboard_url, cfg.sysid, COMP_ID))
+            self.links.append(UdpLink(cfg.gcs, cfg.sysid, COMP_ID, key, link_id=0))
+            self.links.append(UdpLink(cfg.onboard_url, cfg.sysid, COMP_ID, key, link_id=1))
         except OSError:
             self.close()
             raise
