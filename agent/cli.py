@@ -36,6 +36,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         help="Zenoh endpoint (peer or router) to connect to (repeatable)",
     )
+    p.add_argument(
+        "--zenoh-auth",
+        metavar="FILE",
+        help="fleet credentials file (lines user:password; the first is this agent's): Zenoh sessions "
+        "without valid credentials are refused",
+    )
     p.add_argument("--stats-file", type=Path, help="write loop and formation figures here as JSON on exit")
     p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (64 hex digits)")
     p.add_argument("--no-offboard", action="store_true", help="never ask the vehicle for offboard mode")
@@ -60,7 +66,9 @@ def main(argv: list[str] | None = None) -> int:
         sysid=args.sysid,
         fleet=args.fleet,
         vehicle=args.vehicle,
-        zenoh=ZenohConfig(args.zenoh_mode, tuple(args.zenoh_listen), tuple(args.zenoh_connect)),
+        zenoh=ZenohConfig(
+            args.zenoh_mode, tuple(args.zenoh_listen), tuple(args.zenoh_connect), auth_file=args.zenoh_auth
+        ),
         stats_file=args.stats_file,
         auto_offboard=not args.no_offboard,
         signing_key=None,

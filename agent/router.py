@@ -20,9 +20,12 @@ def main(argv: list[str] | None = None) -> int:
         "--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)"
     )
     p.add_argument("--connect", action="append", default=[], help="other routers to join (repeatable)")
+    p.add_argument("--auth", metavar="FILE", help="fleet credentials file (lines user:password)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(message)s")
-    cfg = ZenohConfig("router", tuple(args.listen or ["tcp/127.0.0.1:7447"]), tuple(args.connect))
+    cfg = ZenohConfig(
+        "router", tuple(args.listen or ["tcp/127.0.0.1:7447"]), tuple(args.connect), auth_file=args.auth
+    )
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

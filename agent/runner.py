@@ -316,8 +316,8 @@ class Agent:
                 self.send(out)
             self._finish_download()
         while self.link.inbox:
-            payload, rx_ns = self.link.inbox.popleft()
-            rec = self.table.receive(payload, rx_ns)
+            payload, rx_ns, key_sysid = self.link.inbox.popleft()
+            rec = self.table.receive(payload, rx_ns, expect_sysid=key_sysid)
             if rec is not None:
                 self.stats.latency_s.append((rx_ns - rec.stamp_ns) * 1e-9)
         while self.link.status_inbox:

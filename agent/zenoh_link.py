@@ -17,6 +17,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -30,6 +31,9 @@ class ZenohConfig:
     connect: tuple[str, ...] = ()
     lease_ms: int = 1000
     """Link lease: a frozen peer's liveliness token disappears after about this long."""
+    auth_file: str | None = None
+    """Fleet credentials (Zenoh user/password authentication): lines ``user:password``; the first is this
+    member's own, all of them are the members it accepts. Sessions without them are refused."""
 
     def build(self) -> zenoh.Config:
         if self.mode not in ("peer", "client", "router"):
@@ -46,7 +50,24 @@ class ZenohConfig:
             c.insert_json5("connect/exit_on_failure", "false")
             c.insert_json5("connect/timeout_ms", "0")
         c.insert_json5("transport/link/tx/lease", str(self.lease_ms))
+        if self.auth_file is not None:
+            user, password = read_credentials(self.auth_file)
+            c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+            c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+            c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(self.auth_file)))
         return c
+
+
+def read_credentials(path: str) -> tuple[str, str]:
+    """This member's ``user:password`` (the first non-empty line of the fleet credentials file)."""
+    try:
+        lines = [ln.strip() for ln in Path(path).read_text(encoding="utf-8").splitlines() if ln.strip()]
+    except OSError as exc:
+        raise ValueError(f"zenoh credentials file {path}: {exc}") from None
+    if not lines or ":" not in lines[0]:
+        raise ValueError(f"zenoh credentials file {path}: expected lines 'user:password'")
+    user, _, password = lines[0].partition(":")
+    return user, password
 
 
 def state_key(fleet: str, sysid: int) -> str:
@@ -67,8 +88,8 @@ class NeighbourLink:
     def __init__(self, cfg: ZenohConfig, fleet: str, sysid: int, leaders: Sequence[int]) -> None:
         self.fleet = fleet
         self.sysid = sysid
-        self.inbox: deque[tuple[bytes, int]] = deque(maxlen=1024)
-        """(payload, fleet-clock receive time [ns]) pairs, stamped on Zenoh's thread at arrival."""
+        self.inbox: deque[tuple[bytes, int, int]] = deque(maxlen=1024)
+        """(payload, fleet-clock receive time [ns], sysid in the key) triples, stamped on arrival."""
         self.liveliness: deque[tuple[int, bool]] = deque(maxlen=1024)
         self.session = zenoh.open(cfg.build())
         self._pub = self.session.declare_publisher(state_key(fleet, sysid))
@@ -92,7 +113,11 @@ class NeighbourLink:
         ]
 
     def _on_state(self, sample: Any) -> None:
-        self.inbox.append((bytes(sample.payload.to_bytes()), time.time_ns()))
+        try:
+            sysid = int(str(sample.key_expr).split("/")[2])
+        except (IndexError, ValueError):
+            sysid = -1
+        self.inbox.append((bytes(sample.payload.to_bytes()), time.time_ns(), sysid))
 
     def _on_status(self, sample: Any) -> None:
         self.status_inbox.append((str(sample.key_expr), bytes(sample.payload.to_bytes())))

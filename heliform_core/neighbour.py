@@ -106,12 +106,21 @@ class NeighbourTable:
     def _drop(self, reason: str) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
-    def receive(self, payload: bytes | bytearray | memoryview, now_ns: int) -> NeighbourState | None:
-        """Decode and offer a payload; returns the record if it became the newest of its sender."""
+    def receive(
+        self, payload: bytes | bytearray | memoryview, now_ns: int, expect_sysid: int | None = None
+    ) -> NeighbourState | None:
+        """Decode and offer a payload; returns the record if it became the newest of its sender.
+
+        ``expect_sysid``: the sender the transport says it came from (its key); a record claiming another
+        sysid is a forgery or a mix-up and is dropped ("sysid-mismatch").
+        """
         try:
             rec = decode(payload)
         except NeighbourDecodeError as exc:
             self._drop(exc.reason)
+            return None
+        if expect_sysid is not None and rec.sysid != expect_sysid:
+            self._drop("sysid-mismatch")
             return None
         return rec if self.offer(rec, now_ns) else None
 

@@ -68,8 +68,8 @@ def test_peers_exchange_records_and_see_liveliness(peers: tuple[NeighbourLink, N
     _exchange(a, b)
     table = NeighbourTable()
     while b.inbox:
-        payload, rx_ns = b.inbox.popleft()
-        table.receive(payload, rx_ns)
+        payload, rx_ns, key_sysid = b.inbox.popleft()
+        table.receive(payload, rx_ns, expect_sysid=key_sysid)
     assert table.get(1) is not None and table.accepted >= 1
     _wait(lambda: (1, True) in b.liveliness, 5.0, "liveliness of 1")
 
@@ -83,7 +83,7 @@ def test_forged_and_garbled_payloads_are_counted_not_used(peers: tuple[Neighbour
     table = NeighbourTable()
     garbage_seen = False
     while b.inbox:
-        payload, rx_ns = b.inbox.popleft()
+        payload, rx_ns, _key = b.inbox.popleft()
         rec = table.receive(payload, rx_ns)
         garbage_seen |= payload == b"\x00garbage"
         assert rec is None or payload != b"\x00garbage"
@@ -124,3 +124,62 @@ def test_clients_of_heliform_router() -> None:
         except subprocess.TimeoutExpired:
             router.kill()
             router.wait()
+
+
+def _auth_link(tmp_path, sysid: int, listen: int, connect: int | None, creds: str | None, leaders=()):
+    auth = None
+    if creds is not None:
+        f = tmp_path / f"creds-{sysid}.txt"
+        # own credentials first, then every member the session accepts
+        f.write_text(creds + "\nfleet-a:pw-a\nfleet-b:pw-b\n")
+        auth = str(f)
+    cfg = ZenohConfig(
+        "peer", (f"tcp/127.0.0.1:{listen}",), (f"tcp/127.0.0.1:{connect}",) if connect else (), auth_file=auth
+    )
+    return NeighbourLink(cfg, "sec", sysid, list(leaders))
+
+
+def test_only_fleet_members_reach_an_authenticated_agent(tmp_path) -> None:
+    pa, pb, pc, pd = _port(), _port(), _port(), _port()
+    links = []
+    try:
+        follower = _auth_link(tmp_path, 2, pa, None, "fleet-a:pw-a", leaders=[1])
+        links.append(follower)
+        member = _auth_link(tmp_path, 1, pb, pa, "fleet-b:pw-b")
+        links.append(member)
+        outsider = _auth_link(tmp_path, 1, pc, pa, None)  # no credentials at all
+        links.append(outsider)
+        wrong = _auth_link(tmp_path, 1, pd, pa, "fleet-b:guess")  # a member's name, a wrong password
+        links.append(wrong)
+        table = NeighbourTable()
+        forged = encode(NeighbourState(1, 10**6, time.time_ns(), (9.0,) * 18))
+        deadline = time.monotonic() + 10
+        seq = 0
+        while table.get(1) is None:
+            assert time.monotonic() < deadline, "the member's record never arrived"
+            seq += 1
+            outsider.publish(forged)
+            wrong.publish(forged)
+            member.publish(_rec(1, seq))
+            time.sleep(0.02)
+            while follower.inbox:
+                payload, rx_ns, key_sysid = follower.inbox.popleft()
+                table.receive(payload, rx_ns, expect_sysid=key_sysid)
+        # Keep going a while: nothing forged may ever arrive (bounded loop, 50 rounds).
+        for _ in range(50):
+            outsider.publish(forged)
+            wrong.publish(forged)
+            time.sleep(0.01)
+        while follower.inbox:
+            payload, rx_ns, key_sysid = follower.inbox.popleft()
+            table.receive(payload, rx_ns, expect_sysid=key_sysid)
+        assert table.get(1) is not None and table.get(1).state[0] == 0.0  # the member's, never 9.0
+    finally:
+        for link in links:
+            link.close()
+
+
+def test_a_member_claiming_another_sysid_is_dropped() -> None:
+    table = NeighbourTable()
+    assert table.receive(_rec(3, 1), time.time_ns(), expect_sysid=1) is None
+    assert table.dropped == {"sysid-mismatch": 1} and table.get(3) is None
