@@ -26,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core import fleet_commands as fc
 from heliform_core import signing
+from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import Item, MissionDownload
 from heliform_core.neighbour import NeighbourTable, encode
@@ -125,6 +126,8 @@ class Agent:
             self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
             self.peer = (host, port)
         self.sock.setblocking(False)
+        # Room for a burst (a vehicle catching up after a stall) between two 10 ms ticks.
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.mav = mavlink2.MAVLink(None, srcSystem=cfg.sysid, srcComponent=fc.AGENT_COMPONENT)
         self.rx = mavlink2.MAVLink(None)
         self.rx.robust_parsing = True
@@ -174,15 +177,9 @@ class Agent:
                 return
             if self.peer is None:
                 self.peer = addr
-            try:
-                msgs = self.rx.parse_buffer(data) or []
-            except Exception:  # noqa: BLE001 - a malformed datagram must never stop the loop
-                self.stats.bad_frames += 1
-                continue
+            msgs, bad = parse_datagram(self.rx, data)  # never raises
+            self.stats.bad_frames += bad
             for m in msgs:
-                if m.get_type() == "BAD_DATA":
-                    self.stats.bad_frames += 1
-                    continue
                 if m.get_srcSystem() == self.cfg.sysid or m.get_type() == "COMMAND_INT":
                     self._handle(m, now)  # own vehicle's messages, and commands routed to us
 

@@ -26,7 +26,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from .link import DUPLICATE_WINDOW_S, Address, GcsLink, _reset_parser
+from heliform_core.mavframes import parse_datagram
+
+from .link import DUPLICATE_WINDOW_S, Address, GcsLink
 
 log = logging.getLogger("heliform.gcs.forward")
 
@@ -103,11 +105,7 @@ class _ListenerSide(asyncio.DatagramProtocol):
         log.debug("forward target %s:%d: %s", *self.target, exc)
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
-        _reset_parser(self.parser)
-        try:
-            msgs = [m for m in (self.parser.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
-        except Exception:  # noqa: BLE001 - a listener's garbage never stops the forwarder
-            return
+        msgs, _bad = parse_datagram(self.parser, data)  # a listener's garbage never stops the forwarder
         if not msgs:
             return
         self.replies += 1

@@ -32,6 +32,7 @@ from typing import Any, BinaryIO
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core import signing
+from heliform_core.mavframes import parse_datagram
 
 log = logging.getLogger("heliform.gcs")
 
@@ -240,14 +241,6 @@ Listener = Callable[[Any, Address], None]
 RawListener = Callable[[bytes, Address], None]
 
 
-def _reset_parser(mav: mavlink2.MAVLink) -> None:
-    # A datagram boundary is a frame boundary: never let a truncated frame swallow the next datagram.
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
-
-
 class GcsLink(asyncio.DatagramProtocol):
     """asyncio UDP endpoint for the fleet. ``listeners`` see every decoded message, ``raw_listeners``
     every datagram (the forwarder). With ``housekeeping`` on, the link sends its HEARTBEAT and the
@@ -329,20 +322,10 @@ class GcsLink(asyncio.DatagramProtocol):
             parser.robust_parsing = True
             if self.signing_key is not None:
                 signing.apply(parser, self.signing_key, link_id=2)
-        _reset_parser(parser)
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - garbage on the port never stops the ground station
-            self.bad_frames += 1
-            return
-        if not msgs:  # a datagram without one whole frame is a bad frame
-            self.bad_frames += 1
-            return
+        msgs, bad = parse_datagram(parser, data)  # never raises; a datagram without a frame is bad
+        self.bad_frames += bad
         now = time.monotonic()
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.bad_frames += 1
-                continue
             self.view.on_message(m, addr, now)
             for cb in list(self.listeners):
                 cb(m, addr)

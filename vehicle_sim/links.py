@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core import signing
+from heliform_core.mavframes import parse_datagram
 
 log = logging.getLogger(__name__)
 
@@ -71,52 +72,6 @@ def parse_url(text: str) -> LinkUrl:
     if not (0 <= port <= 65535) or (scheme == "udpout" and port == 0):
         raise LinkUrlError(f"link URL {text!r}: bad port {port}")
     return LinkUrl(scheme, host, port)
-
-
-def _reset_parser(mav: mavlink2.MAVLink) -> None:
-    # pymavlink keeps partial frames between calls; a datagram boundary is a frame boundary.
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
-
-
-def parse_datagram(mav: mavlink2.MAVLink, data: bytes) -> tuple[list[mavlink2.MAVLink_message], int]:
-    """All messages in one datagram and the number of bad frames in it (never raises)."""
-    n = len(data)
-    if n >= 12 and data[0] == 0xFD:
-        # Fast path for the usual case, one MAVLink 2 frame per datagram: decode it directly.
-        frame_len = 12 + data[1] + (13 if data[2] & mavlink2.MAVLINK_IFLAG_SIGNED else 0)
-        if frame_len == n:
-            try:
-                return [mav.decode(bytearray(data))], 0
-            except Exception:
-                return [], 1
-    _reset_parser(mav)
-    msgs: list[mavlink2.MAVLink_message] = []
-    bad = 0
-    feed: bytes = data
-    for _ in range(len(data) + 2):
-        before = (mav.buf_index, len(mav.buf))
-        try:
-            m = mav.parse_char(feed)
-        except Exception:  # pymavlink raises on some malformed input even in robust mode
-            bad += 1
-            if not feed and (mav.buf_index, len(mav.buf)) == before:
-                break
-            feed = b""
-            continue
-        feed = b""
-        if m is None:
-            break
-        if m.get_type() == "BAD_DATA":
-            bad += 1
-        else:
-            msgs.append(m)
-    if mav.buf_len() > 0:  # a truncated frame at the end of the datagram
-        bad += 1
-    _reset_parser(mav)
-    return msgs, bad
 
 
 class UdpLink:
