@@ -1,7 +1,7 @@
 """The agent's real-time loop: MAVLink to its vehicle, Zenoh to its neighbours, the law in between.
 
-One thread runs everything (a selector on the vehicle socket with the next control instant as
-timeout); Zenoh callbacks only queue bytes. Time is the host's wall clock (``time.time_ns``) for
+One thread runs everything, waking once per control tick to drain the vehicle socket, run the law and
+publish; Zenoh callbacks only queue bytes. Time is the host's wall clock (``time.time_ns``) for
 fleet timestamps and ``time.monotonic`` for the loop's schedule.
 """
 
@@ -12,7 +12,6 @@ import logging
 import math
 import os
 import resource
-import selectors
 import socket
 import time
 from collections import deque
@@ -437,8 +436,6 @@ class Agent:
     def run(self, duration_s: float | None = None) -> None:
         rate = self.controller.plan.rate_hz if self.controller else 100.0
         period = 1.0 / rate
-        sel = selectors.DefaultSelector()
-        sel.register(self.sock, selectors.EVENT_READ)
         start = time.monotonic()
         self.stats.started_wall = start
         next_tick = self._aligned(start, period)
@@ -463,10 +460,10 @@ class Agent:
                     next_tick += period
                     if self.controller is not None and self.stats.ticks % 100 == 0:
                         next_tick = self._aligned(next_tick - period / 2, period)
-                for _key, _ev in sel.select(max(0.0, min(next_tick - time.monotonic(), period))):
-                    self._read(time.monotonic())
+                # One wake-up per tick: the socket is drained at the tick (waking on every datagram
+                # costs more CPU than it buys on a VM, and the law only runs at the ticks anyway).
+                time.sleep(max(0.0, min(next_tick - time.monotonic(), period)))
         finally:
-            sel.close()
             self.close(rate)
 
     def close(self, rate_hz: float = 100.0) -> None:
