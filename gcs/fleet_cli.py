@@ -46,6 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="also send everything the fleet port receives to udpout:HOST:PORT, and route that "
         "listener's replies back to the vehicles (repeatable): e.g. heliform gcs status --port PORT",
     )
+    up.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing key (64 hex digits) for every vehicle, agent and this GCS",
+    )
     from .impaired import add_arguments as add_impair_arguments
 
     add_impair_arguments(up)
@@ -104,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                     status=not args.quiet,
                     gcs_port=args.gcs_port,
                     forward=args.forward,
+                    signing_key_file=args.signing_key,
                 )
             )
         else:

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from heliform_core import fleet_commands as fc
+from heliform_core import signing
 from heliform_core.mission_client import Item
 from mission import items as mitems
 from mission.model import Mission
@@ -75,11 +76,20 @@ def _proc_figures(pid: int) -> dict[str, float]:
 
 
 class FleetRun:
-    def __init__(self, mission: Mission, run_dir: Path, fleet_name: str = "sitl", speed: float = 1.0) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        run_dir: Path,
+        fleet_name: str = "sitl",
+        speed: float = 1.0,
+        signing_key_file: Path | None = None,
+    ) -> None:
         self.mission = mission
         self.run_dir = run_dir
         self.fleet_name = fleet_name
         self.speed = speed
+        self.signing_key_file = signing_key_file
+        """MAVLink 2 signing key for every link (vehicles, agents, this GCS); None: unsigned."""
         init = mission.formation(mission.initial_formation)
         topo = {t.sysid: t for t in mission.topology}
         self.members = {
@@ -121,6 +131,7 @@ class FleetRun:
                 f"--init-vel={','.join(map(str, v0))}",
                 f"--init-yaw={math.radians(f.psi_deg)}",
                 f"--speed={self.speed}",
+                *([f"--signing-key={self.signing_key_file}"] if self.signing_key_file else []),
             ]
             if sim is not None:
                 cond = {v.sysid: v for v in sim.vehicles}.get(f.sysid)
@@ -166,6 +177,7 @@ class FleetRun:
             m.zenoh_listen,
             "--stats-file",
             str(self.run_dir / f"agent-{m.sysid}.json"),
+            *(["--signing-key", str(self.signing_key_file)] if self.signing_key_file else []),
         ]
         for other in self.members.values():
             if other.sysid != m.sysid:
@@ -251,7 +263,10 @@ class FleetRun:
 
     async def open_gcs(self, gcs_port: int = 0, forward: Sequence[str] = ()) -> int:
         """Bind the fleet's GCS port (0: OS-assigned; returned), logging to gcs.tlog, with forwarders."""
-        self.client = await FleetClient.open("127.0.0.1", gcs_port, tlog=self.run_dir / "gcs.tlog")
+        key = signing.load_key(self.signing_key_file) if self.signing_key_file else None
+        self.client = await FleetClient.open(
+            "127.0.0.1", gcs_port, tlog=self.run_dir / "gcs.tlog", signing_key=key
+        )
         if forward:
             self.forwarder = await Forwarder.attach(self.client.link, [parse_target(t) for t in forward])
             self.forward_urls = list(forward)
@@ -466,9 +481,10 @@ async def fleet_up(
     status: bool = True,
     gcs_port: int = 0,
     forward: Sequence[str] = (),
+    signing_key_file: Path | None = None,
 ) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
-    run = FleetRun(mission, run_dir, speed=speed)
+    run = FleetRun(mission, run_dir, speed=speed, signing_key_file=signing_key_file)
     figures: dict[int, dict[str, dict[str, float]]] = {}
     try:
         await run.bring_up(gcs_port, forward)

@@ -172,3 +172,27 @@ def test_a_bad_key_file_is_a_clear_error(tmp_path: Path) -> None:
         timeout=120,
     )
     assert res.returncode == 2 and "short.key" in res.stderr
+
+
+def test_a_signed_sitl_fleet_flies(tmp_path: Path) -> None:
+    import asyncio
+
+    from gcs.fleet_run import fleet_up
+    from mission.load import load_file
+
+    key_file = tmp_path / "fleet.key"
+    _key_file(key_file)
+    doc = asyncio.run(
+        fleet_up(
+            load_file(ROOT / "tests" / "data" / "gcs-pair.yaml"),
+            tmp_path / "run",
+            15.0,
+            status=False,
+            signing_key_file=key_file,
+        )
+    )
+    follower = [v for v in doc["vehicles"].values() if v["scheme"] != "leader"]
+    assert follower and all(abs(e) < 0.1 for v in follower for e in v["final_error"].values())
+    for n in (1, 2):
+        stats = json.loads((tmp_path / "run" / f"agent-{n}.json").read_text())
+        assert stats["bad_frames"] == 0 and stats["commands"] > 100  # every signed frame verified
