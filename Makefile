@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test lint bench clean system-deps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,6 +13,19 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# Debian packages the tests use: Chromium for the web view's browser test (driven by Playwright,
+# which never downloads a browser of its own) and iproute2 for the multi-host network-namespace
+# test. Installed when missing and when we may (root with apt-get); otherwise those tests skip.
+SYSTEM_DEPS := chromium:/usr/bin/chromium iproute2:/usr/sbin/ip
+system-deps:
+	@missing=""; for d in $(SYSTEM_DEPS); do pkg=$${d%%:*}; bin=$${d#*:}; \
+	  [ -x "$$bin" ] || missing="$$missing $$pkg"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing$$missing"; apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else echo "not installing$$missing (needs root and apt-get): their tests will skip"; fi; \
+	fi
+
 demo: $(STAMP)
 	$(VENV)/bin/heliform demo --run-dir runs/demo
 
@@ -20,7 +33,7 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
 
-test: $(STAMP) lint
+test: $(STAMP) system-deps lint
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

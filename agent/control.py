@@ -286,7 +286,12 @@ class FormationController:
 
     def _check_leaders(self, neighbours: Mapping[int, NeighbourState], t_ns: int) -> None:
         formation_slot = self._slot_in(self.formation)
-        gone = {int(h) for h in formation_slot.leaders if not self._fresh(int(h), neighbours, t_ns)}
+        # Only a leader once heard can be lost: one not heard yet (start-up) is waited for, not flown around.
+        gone = {
+            int(h)
+            for h in formation_slot.leaders
+            if int(h) in neighbours and not self._fresh(int(h), neighbours, t_ns)
+        }
         if gone and not self.lost:
             slot, path_offset = self.fallback_slot(gone, neighbours, t_ns)
             self.lost = tuple(sorted(gone))

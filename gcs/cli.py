@@ -9,6 +9,8 @@ Commands::
     heliform gcs hold | land
     heliform gcs log [--out FILE.tlog] [--duration S]
     heliform gcs forward --to udpout:127.0.0.1:14551 [--to ...]
+    heliform gcs web [--port 8080] [--host 127.0.0.1] [--gcs-port 14550] [--zenoh-connect EP ...]
+                     [--fleet sitl] [--token-file FILE] [--mission MISSION.yaml] [--rate-hz 10]
 
 Only one process can bind the fleet port. Next to a running ``heliform fleet up``, start that with
 ``--forward udpout:127.0.0.1:14551`` (repeatable) and point these commands at ``--port 14551``; or run
@@ -114,6 +116,34 @@ def build_parser() -> argparse.ArgumentParser:
         "--to", action="append", required=True, metavar="URL", help="udpout:HOST:PORT (repeatable)"
     )
     fw.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+
+    w = sub.add_parser(
+        "web",
+        help="live web view of the fleet, with formation/hold/land controls (token-protected)",
+        description="Serve a live view of the fleet (top and side views, status table, formation-error "
+        "chart, event log, formation/hold/land buttons) at http://HOST:PORT/. The URL printed at start "
+        "carries the command token (#token=...); without it the page is read-only.",
+    )
+    w.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080; 0: OS-assigned)")
+    w.add_argument(
+        "--host", default="127.0.0.1", help="HTTP address to bind (default 127.0.0.1: this machine only)"
+    )
+    w.add_argument("--gcs-port", type=int, default=14550, help="UDP port the vehicles send to (14550)")
+    w.add_argument("--gcs-host", default="127.0.0.1", help="UDP address to bind (default 127.0.0.1)")
+    w.add_argument("--fleet", default="sitl", help="Zenoh fleet name (default sitl)")
+    w.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint of an agent or router (repeatable); without one, roles, formation errors, "
+        "ghost slots and leader-loss events are unknown",
+    )
+    w.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"), help="default peer")
+    w.add_argument("--token-file", type=Path, help="also write the command token to this file (mode 0600)")
+    w.add_argument("--mission", type=Path, help="formation names from this file, not the vehicles' mission")
+    w.add_argument("--rate-hz", type=float, default=10.0, help="push rate of the live view (default 10)")
+    w.add_argument("--duration", type=float, help="seconds to serve (default: until Ctrl-C)")
     return p
 
 
@@ -326,6 +356,26 @@ async def cmd_forward(args: argparse.Namespace) -> int:
     return 0
 
 
+async def cmd_web(args: argparse.Namespace) -> int:
+    from .web import WebConfig, serve
+    from .webview import new_token
+
+    if not 0 < args.rate_hz <= 50:
+        raise UsageError("--rate-hz must be in (0, 50]")
+    if args.mission is not None:
+        _load_mission(args.mission)  # a bad file is a usage error before anything is opened
+    cfg = WebConfig(
+        host=args.host,
+        port=args.port,
+        fleet=args.fleet,
+        zenoh_connect=tuple(args.zenoh_connect),
+        zenoh_mode=args.zenoh_mode,
+        rate_hz=args.rate_hz,
+        mission=args.mission,
+    )
+    return await serve(cfg, args.gcs_host, args.gcs_port, new_token(), args.token_file, args.duration)
+
+
 COMMANDS = {
     "status": cmd_status,
     "upload": cmd_upload,
@@ -335,6 +385,7 @@ COMMANDS = {
     "land": cmd_land,
     "log": cmd_log,
     "forward": cmd_forward,
+    "web": cmd_web,
 }
 
 

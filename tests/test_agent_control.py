@@ -199,6 +199,14 @@ def test_loss_of_the_lead_hands_the_virtual_leader_to_its_followers() -> None:
     assert np.linalg.norm(p2 - (vl + np.array([-5.0, 0.0, 0.0]))) < 0.15
 
 
+def test_a_leader_never_heard_is_waited_for_not_flown_around() -> None:
+    sc, plan = _line(3)
+    c = FormationController(3, plan)
+    c.start(0)
+    st = c.step(0, np.array(sc.vehicles[2].x0), {1: decode(encode(_record_of(sc, 1, 0)))})
+    assert st.u is None and st.stale_leaders == (2,) and c.lost == ()
+
+
 def test_a_recovered_leader_is_followed_again() -> None:
     sc, plan = _line(3)
     c = FormationController(3, plan)
@@ -206,7 +214,7 @@ def test_a_recovered_leader_is_followed_again() -> None:
     x3 = np.array(sc.vehicles[2].x0)
     rec = {n: decode(encode(_record_of(sc, n, 0))) for n in (1, 2)}
     assert c.step(0, x3, rec).u is not None and c.lost == ()
-    only1 = {1: decode(encode(_record_of(sc, 1, 1_000_000_000)))}
+    only1 = {1: decode(encode(_record_of(sc, 1, 1_000_000_000))), 2: rec[2]}  # 2's last record is 1 s old
     c.step(1_000_000_000, x3, only1)
     assert c.lost == (2,) and c.slot.leaders == ("1",)
     back = {n: decode(encode(_record_of(sc, n, t))) for n in (1, 2) for t in (2_000_000_000,)}
