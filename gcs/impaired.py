@@ -1,0 +1,336 @@
+"""A SITL fleet whose every link runs through an impairing relay (``heliform fleet up --impair``).
+
+Three kinds of link, each through ``heliform relay`` (:mod:`heliform.relay`) with the same impairment:
+
+* every vehicle's GCS link: vehicle ``--gcs`` → GCS relay (one UDP rule; a session per vehicle) → GCS port;
+* every agent↔vehicle link: agent ``--vehicle`` → links relay (one UDP rule per vehicle) → onboard port;
+* every Zenoh link: each agent listens on its own port and the others connect to that agent's relay
+  port (one TCP rule per agent), so every peer-to-peer Zenoh session crosses one relay. TCP links get
+  delay/jitter and the rate cap only (loss, duplication and reordering are UDP-only, see
+  :mod:`heliform_core.impair`).
+
+Two relay processes: the GCS relay (started before the vehicles, which need its port) and the links
+relay (started once the vehicles report their onboard ports). Both bind OS-assigned ports and report
+them in a ready file; their counters go to ``relay-gcs.json`` / ``relay-links.json`` in the run
+directory and into ``summary.json`` under ``impairment``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import math
+import signal
+import subprocess
+import time
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from heliform_core.impair import Impairment, ImpairmentError, parse_impairment_spec
+from heliform_core.mission_client import Item
+from mission import items as mitems
+from mission.model import Mission
+
+from .fleet_run import FleetRun, free_tcp_port
+
+log = logging.getLogger("heliform.fleet")
+
+#: Lead of the fleet-wide start [s]. A start command crosses two lossy links each way (GCS relay, vehicle,
+#: links relay, agent) and FleetClient.command tries 4 times 1 s apart; with FleetRun's 3 s lead an agent
+#: that accepted the first try starts at an instant the GCS then abandons for a re-timed one.
+START_LEAD_S = 10.0
+#: Whole mission transfers tried per vehicle before the run fails.
+UPLOAD_ATTEMPTS = 3
+
+
+def _relay_args(imp: Impairment, seed: int | None) -> list[str]:
+    args = [
+        f"--loss={imp.loss}",
+        f"--delay-ms={imp.delay_s * 1e3}",
+        f"--jitter-ms={imp.jitter_s * 1e3}",
+        f"--duplicate={imp.duplicate}",
+        f"--reorder={imp.reorder}",
+        f"--reorder-gap-ms={imp.reorder_gap_s * 1e3}",
+        f"--burst-bytes={imp.burst}",
+    ]
+    if imp.rate_bps is not None:
+        args.append(f"--rate-kbps={imp.rate_bps / 1e3}")
+    if seed is not None:
+        args.append(f"--seed={seed}")
+    return args
+
+
+#: The link classes that can be impaired.
+LINKS = ("gcs", "onboard", "zenoh")
+
+
+class ImpairedFleetRun(FleetRun):
+    """:class:`gcs.fleet_run.FleetRun` with a relay in front of every GCS, agent↔vehicle and Zenoh link.
+
+    ``links`` chooses which of :data:`LINKS` are impaired. With ``"zenoh"`` the agents become Zenoh
+    clients of a ``heliform router`` the run starts, each reaching it through its own relay rule: Zenoh
+    peers gossip their listening locators and connect to them directly, so a peer mesh would bypass
+    the relays. Without it the agents form FleetRun's direct peer mesh.
+    """
+
+    def __init__(
+        self,
+        mission: Mission,
+        run_dir: Path,
+        impairment: Impairment,
+        seed: int | None = None,
+        fleet_name: str = "sitl",
+        speed: float = 1.0,
+        links: Sequence[str] = LINKS,
+    ) -> None:
+        super().__init__(mission, run_dir, fleet_name, speed)
+        unknown = set(links) - set(LINKS)
+        if unknown:
+            raise ImpairmentError(f"unknown link class(es) {sorted(unknown)}; choose from {', '.join(LINKS)}")
+        self.impairment = impairment
+        self.seed = seed
+        self.links = frozenset(links)
+        self.relays: dict[str, subprocess.Popen[bytes]] = {}
+        self.relay_ready: dict[str, dict[str, Any]] = {}
+        self.agent_vehicle_url: dict[int, str] = {}
+        self.zenoh_via: dict[int, str] = {}
+        self.relay_counters: dict[str, Any] = {}
+        self.router: subprocess.Popen[bytes] | None = None
+        self.router_listen = ""
+
+    async def _start_relay(
+        self, name: str, udp: Sequence[str], tcp: Sequence[str], seed_offset: int
+    ) -> dict[str, Any]:
+        ready = self.run_dir / f"relay-{name}.ready.json"
+        ready.unlink(missing_ok=True)
+        args = [
+            "-m",
+            "heliform",
+            "relay",
+            f"--ready-file={ready}",
+            f"--stats-file={self.run_dir / f'relay-{name}.json'}",
+        ]
+        args += [f"--udp={r}" for r in udp] + [f"--tcp={r}" for r in tcp]
+        args += _relay_args(self.impairment, None if self.seed is None else self.seed + seed_offset)
+        proc = self._spawn(args, self.run_dir / f"relay-{name}.log")
+        self.relays[name] = proc
+        deadline = time.monotonic() + 30.0
+        while not ready.exists():
+            if proc.poll() is not None:
+                raise RuntimeError(f"relay {name} exited with {proc.returncode}; see relay-{name}.log")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"relay {name} not ready after 30 s")
+            await asyncio.sleep(0.05)
+        doc: dict[str, Any] = json.loads(ready.read_text())
+        self.relay_ready[name] = doc
+        return doc
+
+    async def _start_router(self) -> None:
+        self.router_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+        log_path = self.run_dir / "router.log"
+        self.router = self._spawn(["-m", "heliform", "router", "--listen", self.router_listen], log_path)
+        deadline = time.monotonic() + 30.0
+        while "listening on" not in (log_path.read_text(errors="replace") if log_path.exists() else ""):
+            if self.router.poll() is not None:
+                raise RuntimeError(f"zenoh router exited with {self.router.returncode}; see router.log")
+            if time.monotonic() > deadline:
+                raise TimeoutError("zenoh router not listening after 30 s")
+            await asyncio.sleep(0.05)
+
+    async def bring_up(self, gcs_port: int = 0, forward: Sequence[str] = ()) -> int:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        port = await self.open_gcs(gcs_port, forward)
+        vehicle_gcs_port = port
+        if "gcs" in self.links:
+            gcs_relay = await self._start_relay("gcs", [f"127.0.0.1:0=127.0.0.1:{port}"], [], 0)
+            vehicle_gcs_port = int(gcs_relay["rules"][0]["listen"].rsplit(":", 1)[1])
+        self.start_vehicles(vehicle_gcs_port)
+        await self.wait_ready()
+        members = list(self.members.values())
+        for m in members:
+            self.agent_vehicle_url[m.sysid] = m.onboard_url.replace("udpin:", "udpout:", 1)
+            m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+        udp = (
+            [f"127.0.0.1:0={m.onboard_url.split(':', 1)[1]}" for m in members]
+            if "onboard" in self.links
+            else []
+        )
+        tcp: list[str] = []
+        if "zenoh" in self.links:
+            await self._start_router()
+            tcp = [f"127.0.0.1:0={self.router_listen.split('/', 1)[1]}" for _ in members]
+        if udp or tcp:
+            rules = (await self._start_relay("links", udp, tcp, 1))["rules"]
+            for k, m in enumerate(members):
+                if udp:
+                    self.agent_vehicle_url[m.sysid] = f"udpout:{rules[k]['listen']}"
+                if tcp:
+                    self.zenoh_via[m.sysid] = f"tcp/{rules[len(udp) + k]['listen']}"
+        self.start_agents()
+        self.write_fleet_json(port)
+        doc = json.loads((self.run_dir / "fleet.json").read_text())
+        doc["impairment"] = {
+            **asdict(self.impairment),
+            "seed": self.seed,
+            "links": sorted(self.links),
+            "zenoh_router": self.router_listen or None,
+            "relays": {
+                n: {"pid": p.pid, "rules": self.relay_ready[n]["rules"]} for n, p in self.relays.items()
+            },
+        }
+        for h in doc["helicopters"]:
+            h["agent"]["vehicle"] = self.agent_vehicle_url[h["sysid"]]
+            if self.zenoh_via:
+                h["agent"]["zenoh_listen"] = None
+                h["agent"]["zenoh_connect"] = self.zenoh_via[h["sysid"]]
+        (self.run_dir / "fleet.json").write_text(json.dumps(doc, indent=1))
+        return port
+
+    def start_agents(self) -> None:
+        """Like FleetRun's, but through the relay: the vehicle link and/or Zenoh (as router clients)."""
+        for m in self.members.values():
+            args = ["-m", "agent", "--sysid", str(m.sysid), "--fleet", self.fleet_name]
+            args += ["--vehicle", self.agent_vehicle_url[m.sysid]]
+            args += ["--stats-file", str(self.run_dir / f"agent-{m.sysid}.json")]
+            if self.zenoh_via:
+                args += ["--zenoh-mode", "client", "--zenoh-connect", self.zenoh_via[m.sysid]]
+            else:
+                args += ["--zenoh-listen", m.zenoh_listen]
+                for other in self.members.values():
+                    if other.sysid != m.sysid:
+                        args += ["--zenoh-connect", other.zenoh_listen]
+            m.agent = self._spawn(args, self.run_dir / f"agent-{m.sysid}.log")
+
+    async def upload(self) -> None:
+        """FleetRun's upload, repeated for the vehicles whose transfer failed (up to UPLOAD_ATTEMPTS times).
+
+        The mission protocol gives up after 5 re-sends 0.5 s apart: at 10 % loss each way about one
+        flight in two loses some vehicle's transfer once.
+        """
+        client = self.client
+        assert client is not None
+        ids = sorted(self.members)
+        await client.wait_for_vehicles(ids, timeout_s=60)
+        items = [Item(*[getattr(i, k) for k in Item._fields]) for i in mitems.encode(self.mission.proper())]
+        for attempt in range(1, UPLOAD_ATTEMPTS + 1):
+            failed = await client.upload_all(items, ids)
+            if not failed:
+                break
+            log.warning("mission upload attempt %d failed for %s", attempt, sorted(failed))
+            ids = sorted(failed)
+        else:
+            raise RuntimeError("mission upload failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
+        log.info("mission uploaded to %d vehicles (%d items)", len(self.members), len(items))
+
+    async def start(self, lead_s: float = START_LEAD_S, timeout_s: float = 90.0) -> int:
+        """FleetRun's start with a lead long enough for every agent's acknowledgement to survive loss."""
+        return await super().start(lead_s, timeout_s)
+
+    def close(self) -> dict[int, dict[str, dict[str, float]]]:
+        figures = super().close()
+        for name, p in [*self.relays.items(), *([("router", self.router)] if self.router else [])]:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+            if name == "router":
+                continue
+            stats = self.run_dir / f"relay-{name}.json"
+            if stats.exists():
+                self.relay_counters[name] = json.loads(stats.read_text())
+        return figures
+
+
+async def impaired_fleet_up(
+    mission: Mission,
+    run_dir: Path,
+    duration_s: float,
+    impairment: Impairment,
+    seed: int | None = None,
+    speed: float = 1.0,
+    status: bool = True,
+    gcs_port: int = 0,
+    forward: Sequence[str] = (),
+    links: Sequence[str] = LINKS,
+) -> dict[str, Any]:
+    """:func:`gcs.fleet_run.fleet_up` with the ``links`` impaired; summary.json gains ``impairment``."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed, links=links)
+    figures: dict[int, dict[str, dict[str, float]]] = {}
+    log.info("impairment on every link: %s", impairment.describe())
+    try:
+        await run.bring_up(gcs_port, forward)
+        await run.fly(duration_s, status)
+    finally:
+        figures = run.close()
+    doc = run.summary(figures)
+    doc["duration_s"] = duration_s
+    doc["impairment"] = {
+        **asdict(impairment),
+        "seed": seed,
+        "links": sorted(links),
+        "relays": run.relay_counters,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(doc, indent=1, default=str))
+    return doc
+
+
+def max_follower_error_m(doc: dict[str, Any]) -> float:
+    """The largest final length/height error of any follower in a summary (angles excluded) [m]."""
+    worst = 0.0
+    for v in doc["vehicles"].values():
+        for name, err in (v.get("final_error") or {}).items():
+            if not name.startswith(("alpha", "psi")):
+                worst = max(worst, abs(err) if math.isfinite(err) else math.inf)
+    return worst
+
+
+# --- for ``heliform fleet up`` --------------------------------------------------------------------
+def add_arguments(up: argparse.ArgumentParser) -> None:
+    up.add_argument(
+        "--impair",
+        metavar="LOSS,DELAY_MS,JITTER_MS",
+        help="put an impairing relay (heliform relay) in front of every GCS, agent-vehicle and Zenoh "
+        "link: e.g. 0.1,20,10 = 10 %% datagram loss, 20 ms delay ±10 ms (loss is UDP-only)",
+    )
+    up.add_argument(
+        "--impair-links",
+        default=",".join(LINKS),
+        metavar="LIST",
+        help="which links --impair applies to, comma-separated from gcs (vehicle-GCS MAVLink), onboard "
+        "(agent-vehicle MAVLink), zenoh (agent-agent; the agents then become clients of a Zenoh "
+        "router the fleet starts) (default: all)",
+    )
+    up.add_argument("--impair-seed", type=int, help="random seed of the relays (default: fresh entropy)")
+
+
+def impairment_from_args(args: argparse.Namespace) -> tuple[Impairment, tuple[str, ...]] | None:
+    """--impair and --impair-links as (Impairment, links); None when --impair is not given.
+
+    Raises ImpairmentError on a malformed value.
+    """
+    if not args.impair:
+        return None
+    links = tuple(x.strip() for x in args.impair_links.split(",") if x.strip())
+    bad = set(links) - set(LINKS)
+    if bad or not links:
+        raise ImpairmentError(f"--impair-links: choose from {', '.join(LINKS)}, got {args.impair_links!r}")
+    return parse_impairment_spec(args.impair), links
+
+
+__all__ = [
+    "LINKS",
+    "ImpairedFleetRun",
+    "ImpairmentError",
+    "add_arguments",
+    "impaired_fleet_up",
+    "impairment_from_args",
+    "max_follower_error_m",
+]
