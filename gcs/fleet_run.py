@@ -312,11 +312,13 @@ class FleetRun:
             raise RuntimeError("mission upload failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
         log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))
 
-    async def start(self, lead_s: float = 3.0, timeout_s: float = 60.0) -> int:
+    async def start(self, lead_s: float = 5.0, timeout_s: float = 60.0) -> int:
         """A fleet-wide start at one instant (returned, ns since the epoch), once every agent accepts.
 
-        Agents accept the start only once they hold the mission. Until all of them accept in one round,
-        re-time the start for everyone (a newer start replaces a pending one in each agent).
+        Agents accept the start only once they hold the mission. One start instant is offered and the
+        agents that have not accepted it are asked again (same instant) until all have; if that takes
+        too close to the instant, a later instant is offered to everyone (a newer start replaces a
+        pending one in each agent), so no agent ever starts before the others are told.
         """
         client = self.client
         assert client is not None
@@ -324,12 +326,16 @@ class FleetRun:
         deadline = time.monotonic() + timeout_s
         while True:
             start = fc.FleetCommand(fc.ACTION_START, time.time_ns() + int(lead_s * 1e9))
-            failed = await client.fleet_command_all(start, ids)
-            if not failed and time.time_ns() < start.at_ns - 500_000_000:
+            pending = list(ids)
+            while pending and time.time_ns() < start.at_ns - 1_000_000_000:
+                failed = await client.fleet_command_all(start, pending)
+                pending = sorted(failed)
+                if pending:
+                    await asyncio.sleep(0.3)
+            if not pending:
                 break
             if time.monotonic() > deadline:
                 raise RuntimeError(f"agents did not accept the start: {failed}")
-            await asyncio.sleep(0.5)
         self.started_at_ns = start.at_ns
         self.cpu_at_start = self._cpu_snapshot()
         self.cpu_t0 = time.monotonic()
