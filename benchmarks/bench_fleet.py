@@ -1,115 +1,15 @@
-"""SITL fleet scale on this machine: real-time factor, deadline misses, neighbour-state age and latency.
+"""SITL fleet scale on this machine (see :mod:`gcs.fleet_bench`); prints a table.
 
-Brings up fleets of growing size with ``heliform fleet up``'s machinery (one vehicle and one agent process
-per helicopter), flies a short mission with a formation change, and prints a table per size. A fleet is
-"real time" when every vehicle's simulated clock kept up (factor >= 0.99) and control deadline misses
-stay under 1 %.
-
-    .venv/bin/python benchmarks/bench_fleet.py [--sizes 4 8 16 32] [--flight-s 15] [--json PATH]
+.venv/bin/python benchmarks/bench_fleet.py [--sizes 4 8 16 32] [--flight-s 15] [--json PATH]
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
-import statistics
-import tempfile
 from pathlib import Path
 
-from pymavlink import mavutil
-
-from gcs.fleet_run import fleet_up
-from mission.load import loads
-
-
-def mission_text(n: int, flight_s: float) -> str:
-    """n helicopters in columns of four: row 0 a lead and l-alpha wingmen, each later row trailing."""
-    fleet, topo, f1, f2 = [], [], [], []
-    for i in range(n):
-        sysid = i + 1
-        row, col = divmod(i, 4)
-        fleet.append(f"  - {{sysid: {sysid}, start_m: [{-6 * row}, {6 * col}, -10]}}")
-        if i == 0:
-            topo.append("  - {sysid: 1, scheme: leader}")
-            f1.append("      - {sysid: 1}")
-            f2.append("      - {sysid: 1}")
-        elif row == 0:
-            topo.append(f"  - {{sysid: {sysid}, scheme: l-alpha, leaders: [{sysid - 1}]}}")
-            f1.append(f"      - {{sysid: {sysid}, l_m: 6, alpha_deg: 90}}")
-            f2.append(f"      - {{sysid: {sysid}, l_m: 7, alpha_deg: 90}}")
-        else:
-            topo.append(f"  - {{sysid: {sysid}, scheme: l-alpha, leaders: [{sysid - 4}]}}")
-            f1.append(f"      - {{sysid: {sysid}, l_m: 6, alpha_deg: 180}}")
-            f2.append(f"      - {{sysid: {sysid}, l_m: 7, alpha_deg: 180}}")
-    return "\n".join(
-        [
-            "format_version: 1",
-            f"name: bench-{n}",
-            "fleet:",
-            *fleet,
-            "topology:",
-            *topo,
-            "formations:",
-            "  tight:",
-            "    slots:",
-            *f1,
-            "  wide:",
-            "    slots:",
-            *f2,
-            "initial_formation: tight",
-            "timeline:",
-            "  - {at_s: 3, formation: wide, transition_s: 5}",
-            "path: {velocity_mps: [1, 0, 0]}",
-            "control: {rate_hz: 100, gains: rate}",
-            f"simulation: {{duration_s: {flight_s}}}",
-            "",
-        ]
-    )
-
-
-def realtime_factors(tlog: Path) -> list[float]:
-    log = mavutil.mavlink_connection(str(tlog))
-    first: dict[int, tuple[float, float]] = {}
-    last: dict[int, tuple[float, float]] = {}
-    while (m := log.recv_match(type="ATTITUDE")) is not None:
-        s = m.get_srcSystem()
-        sample = (m.time_boot_ms * 1e-3, m._timestamp)
-        first.setdefault(s, sample)
-        last[s] = sample
-    return [(last[s][0] - first[s][0]) / max(1e-9, last[s][1] - first[s][1]) for s in last]
-
-
-def pct(xs: list[float], q: float) -> float:
-    xs = sorted(x for x in xs if x == x)
-    return xs[min(len(xs) - 1, int(q / 100 * len(xs)))] if xs else float("nan")
-
-
-def run_size(n: int, flight_s: float) -> dict[str, float]:
-    mission = loads(mission_text(n, flight_s))
-    with tempfile.TemporaryDirectory(prefix=f"bench-fleet-{n}-") as d:
-        run_dir = Path(d)
-        doc = asyncio.run(fleet_up(mission, run_dir, flight_s, status=False))
-        rtf = realtime_factors(run_dir / "gcs.tlog")
-        agents = [json.loads((run_dir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
-    vs = doc["vehicles"].values()
-    errs = [abs(e) for v in vs for k, e in v["final_error"].items() if not k.startswith(("alpha", "psi"))]
-    return {
-        "helicopters": n,
-        "realtime_factor_min": min(rtf),
-        "deadline_miss_pct": 100 * max(a["deadline_miss_fraction"] for a in agents),
-        "age_p50_ms": statistics.median(a["neighbour_age_p50_ms"] for a in agents[1:]),
-        "age_p99_ms": max(a["neighbour_age_p99_ms"] for a in agents[1:]),
-        "latency_p50_ms": statistics.median(a["neighbour_latency_p50_ms"] for a in agents[1:]),
-        "latency_p99_ms": max(a["neighbour_latency_p99_ms"] for a in agents[1:]),
-        "vehicle_cpu_pct": 100
-        * statistics.mean(v["processes"]["vehicle"].get("cpu_s", 0) for v in vs)
-        / flight_s,
-        "agent_cpu_pct": 100 * statistics.mean(a["cpu_s"] for a in agents) / flight_s,
-        "vehicle_rss_mb": statistics.mean(v["processes"]["vehicle"].get("rss_mb", 0) for v in vs),
-        "agent_rss_mb": statistics.mean(a["rss_mb"] for a in agents),
-        "max_final_error_m": max(errs) if errs else 0.0,
-    }
+from gcs.fleet_bench import bench, table
 
 
 def main() -> None:
@@ -118,20 +18,10 @@ def main() -> None:
     p.add_argument("--flight-s", type=float, default=15.0)
     p.add_argument("--json", type=Path)
     args = p.parse_args()
-    rows = [run_size(n, args.flight_s) for n in args.sizes]
-    cols = list(rows[0])
-    print("  ".join(f"{c:>18}" for c in cols))
-    for r in rows:
-        print("  ".join(f"{r[c]:>18.3g}" for c in cols))
-    ok = [r["helicopters"] for r in rows if r["realtime_factor_min"] >= 0.99 and r["deadline_miss_pct"] < 1.0]
-    print(
-        f"largest real-time fleet: {max(ok) if ok else 0} helicopters "
-        "(CPU % is of one core, averaged over the flight incl. start-up)"
-    )
+    doc = bench(args.sizes, args.flight_s)
+    print(table(doc["sizes"]))  # type: ignore[arg-type]
     if args.json:
-        args.json.write_text(
-            json.dumps({"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0}, indent=1)
-        )
+        args.json.write_text(json.dumps(doc, indent=1))
 
 
 if __name__ == "__main__":

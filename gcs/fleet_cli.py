@@ -55,12 +55,32 @@ def build_parser() -> argparse.ArgumentParser:
     from .impaired import add_arguments as add_impair_arguments
 
     add_impair_arguments(up)
+    b = sub.add_parser("bench", help="fleets of growing size: real-time factor, misses, latencies, CPU, RSS")
+    b.add_argument("--max", type=int, default=32, help="largest fleet to try (sizes 4, 8, 16, ... up to it)")
+    b.add_argument("--flight-s", type=float, default=15.0, help="seconds of flight per size (default 15)")
+    b.add_argument("--json", type=Path, help="write the figures (with max_realtime_fleet) here")
     return p
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from .fleet_bench import bench, table
+
+    if args.max < 1:
+        print("heliform fleet bench: --max must be at least 1", file=sys.stderr)
+        return 2
+    sizes = [n for n in (4, 8, 16, 32, 64, 128, 254) if n <= args.max] or [args.max]
+    doc = bench(sizes, args.flight_s)
+    print(table(doc["sizes"]))  # type: ignore[arg-type]
+    if args.json:
+        args.json.write_text(json.dumps(doc, indent=1))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    if args.command == "bench":
+        return _bench(args)
     from mission.load import load_file
     from mission.model import MissionError
 
