@@ -28,7 +28,9 @@ from heliform_core import signing
 from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import Item, MissionDownload
+from heliform_core.model import rk4_step
 from heliform_core.neighbour import NeighbourTable, encode
+from heliform_core.params import NOMINAL
 
 from .control import FormationController, Plan, leaders_of
 from .mavio import BadOdometry, odometry_to_state, param_int, setpoint
@@ -42,6 +44,9 @@ MODE_FAILSAFE = 3
 MODE_TAKEOFF = 5
 #: ODOMETRY older than this is not controlled on [s].
 STATE_MAX_AGE_S = 0.1
+#: Typical time from our setpoint to its use by the vehicle (it wakes every 5 ms) [s].
+SETPOINT_LATENCY_S = 0.0025
+_ZERO_WIND = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -149,6 +154,8 @@ class Agent:
         self._pending: list[fc.FleetCommand] = []
         self.peer_status: dict[int, dict[str, Any]] = {}
         self.rejoined = False
+        self._last_u: np.ndarray | None = None
+        self._P_nominal = NOMINAL.packed()
         self.series: deque[tuple[float, ...]] = deque(maxlen=36_000)
         """(mission time [s], output errors...) at 10 Hz: the formation errors over the flight."""
         self._next_series_s = -math.inf
@@ -380,7 +387,7 @@ class Agent:
         if ctl is None or self.state is None or now - self.state_at > STATE_MAX_AGE_S:
             return
         t0 = time.perf_counter()
-        step = ctl.step(t_ns, self.state, self.table.newest)
+        step = ctl.step(t_ns, self._predicted_state(now), self.table.newest)
         self.stats.compute_s.append(time.perf_counter() - t0)
         self.status = step.status
         for lead in ctl.leaders:
@@ -390,6 +397,7 @@ class Agent:
         if step.u is None or step.record is None:
             return
         self.last_error = step.error
+        self._last_u = step.u
         t_mission = ctl.mission_time_s(t_ns)
         if step.error is not None and t_mission >= self._next_series_s:
             self._next_series_s = math.floor(t_mission * 10.0 + 1.0) / 10.0
@@ -402,6 +410,15 @@ class Agent:
                 self._request_offboard()
             elif self.vehicle_mode == MODE_OFFBOARD:
                 self._offboard_requested = True
+
+    def _predicted_state(self, now: float) -> np.ndarray:
+        """Own state moved from its ODOMETRY's arrival to the control instant plus the setpoint's trip
+        to the vehicle, with the last command and the nominal model: the loop's own delay compensated."""
+        assert self.state is not None
+        horizon = min(now - self.state_at + SETPOINT_LATENCY_S, STATE_MAX_AGE_S)
+        if self._last_u is None or horizon <= 0.0:
+            return self.state
+        return np.asarray(rk4_step(self.state, self._last_u, horizon, self._P_nominal, _ZERO_WIND))
 
     def _request_offboard(self) -> None:
         self._offboard_requested = True

@@ -326,12 +326,15 @@ class FleetRun:
         deadline = time.monotonic() + timeout_s
         while True:
             start = fc.FleetCommand(fc.ACTION_START, time.time_ns() + int(lead_s * 1e9))
+            margin_ns = int(min(1.0, lead_s / 2) * 1e9)
             pending = list(ids)
-            while pending and time.time_ns() < start.at_ns - 1_000_000_000:
+            failed: dict[int, str] = {}
+            while True:  # at least one round, then retries while the instant is still ahead
                 failed = await client.fleet_command_all(start, pending)
                 pending = sorted(failed)
-                if pending:
-                    await asyncio.sleep(0.3)
+                if not pending or time.time_ns() >= start.at_ns - margin_ns:
+                    break
+                await asyncio.sleep(0.3)
             if not pending:
                 break
             if time.monotonic() > deadline:
