@@ -300,14 +300,22 @@ class FleetRun:
                 d = math.dist(pos[i], pos[j])
                 self.min_separation_m = min(self.min_separation_m, d)
 
-    async def upload(self) -> None:
-        """Upload the mission to every vehicle (verified by download)."""
+    async def upload(self, attempts: int = 3) -> None:
+        """Upload the mission to every vehicle (verified by download); a vehicle whose transfer failed
+        (a lossy link) is tried again, up to ``attempts`` times in all."""
         client = self.client
         assert client is not None
         ids = sorted(self.members)
         await client.wait_for_vehicles(ids, timeout_s=60)
         items = [Item(*[getattr(i, k) for k in Item._fields]) for i in mitems.encode(self.mission.proper())]
-        failed = await client.upload_all(items, ids)
+        todo = ids
+        failed: dict[int, str] = {}
+        for attempt in range(attempts):
+            failed = await client.upload_all(items, todo)
+            todo = sorted(failed)
+            if not todo:
+                break
+            log.warning("mission upload attempt %d failed for %s; retrying", attempt + 1, todo)
         if failed:
             raise RuntimeError("mission upload failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
         log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))

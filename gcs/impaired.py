@@ -31,8 +31,6 @@ from pathlib import Path
 from typing import Any
 
 from heliform_core.impair import Impairment, ImpairmentError, parse_impairment_spec
-from heliform_core.mission_client import Item
-from mission import items as mitems
 from mission.model import Mission
 
 from .fleet_run import FleetRun, free_tcp_port
@@ -205,26 +203,10 @@ class ImpairedFleetRun(FleetRun):
                         args += ["--zenoh-connect", other.zenoh_listen]
             m.agent = self._spawn(args, self.run_dir / f"agent-{m.sysid}.log")
 
-    async def upload(self) -> None:
-        """FleetRun's upload, repeated for the vehicles whose transfer failed (up to UPLOAD_ATTEMPTS times).
-
-        The mission protocol gives up after 5 re-sends 0.5 s apart: at 10 % loss each way about one
-        flight in two loses some vehicle's transfer once.
-        """
-        client = self.client
-        assert client is not None
-        ids = sorted(self.members)
-        await client.wait_for_vehicles(ids, timeout_s=60)
-        items = [Item(*[getattr(i, k) for k in Item._fields]) for i in mitems.encode(self.mission.proper())]
-        for attempt in range(1, UPLOAD_ATTEMPTS + 1):
-            failed = await client.upload_all(items, ids)
-            if not failed:
-                break
-            log.warning("mission upload attempt %d failed for %s", attempt, sorted(failed))
-            ids = sorted(failed)
-        else:
-            raise RuntimeError("mission upload failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
-        log.info("mission uploaded to %d vehicles (%d items)", len(self.members), len(items))
+    async def upload(self, attempts: int = UPLOAD_ATTEMPTS) -> None:
+        """FleetRun's upload with more attempts: the mission protocol gives up after 5 re-sends 0.5 s
+        apart, and at 10 % loss each way about one flight in two loses some vehicle's transfer once."""
+        await super().upload(attempts)
 
     async def start(self, lead_s: float = START_LEAD_S, timeout_s: float = 90.0) -> int:
         """FleetRun's start with a lead long enough for every agent's acknowledgement to survive loss."""
