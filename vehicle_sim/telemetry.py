@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from heliform_core.attitude import euler_to_quaternion, quaternion_to_euler
+
 from . import geo
 from .modes import Mode, base_mode, landed_state, system_status
 
@@ -65,28 +67,6 @@ class GeoOrigin:
 
 
 # --- small conversions ----------------------------------------------------------------------------
-def euler_to_quaternion(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
-    """[w, x, y, z] of the ZYX Euler attitude (body -> NED)."""
-    cf, sf = math.cos(phi / 2), math.sin(phi / 2)
-    ct, st = math.cos(theta / 2), math.sin(theta / 2)
-    cp, sp = math.cos(psi / 2), math.sin(psi / 2)
-    return (
-        cf * ct * cp + sf * st * sp,
-        sf * ct * cp - cf * st * sp,
-        cf * st * cp + sf * ct * sp,
-        cf * ct * sp - sf * st * cp,
-    )
-
-
-def quaternion_to_euler(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
-    """ZYX Euler angles (phi, theta, psi) [rad] of a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q
-    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return phi, theta, psi
-
-
 def rotation_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
     """R_0B (body -> NED) for ZYX Euler angles (same as :func:`heliform_core.model.rotation`)."""
     cf, sf = math.cos(phi), math.sin(phi)
