@@ -62,9 +62,20 @@ async def _gcs_status(port: int, zenoh: list[str]) -> dict:
     """A freshly started ground station (``heliform gcs status --json``) on the fleet's GCS port."""
     zargs = [a for ep in zenoh for a in ("--zenoh-connect", ep)]
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "heliform", "gcs", "status", "--port", str(port), "--json",
-        "--listen-s", "2.5", *zargs,
-        cwd=ROOT, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        sys.executable,
+        "-m",
+        "heliform",
+        "gcs",
+        "status",
+        "--port",
+        str(port),
+        "--json",
+        "--listen-s",
+        "2.5",
+        *zargs,
+        cwd=ROOT,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
     )
     try:
         out, err = await asyncio.wait_for(proc.communicate(), 60)
@@ -94,8 +105,10 @@ async def _fly_with_faults(run_dir: Path) -> tuple[dict, list[str], dict]:
         run.client.link.close()  # the ground station is gone: nobody listens on its port
         run.client = None
         seen.append("gcs lost")
-        zenoh = [json.loads((run_dir / "fleet.json").read_text())["helicopters"][i]["agent"]["zenoh_listen"]
-                 for i in range(3)]
+        zenoh = [
+            json.loads((run_dir / "fleet.json").read_text())["helicopters"][i]["agent"]["zenoh_listen"]
+            for i in range(3)
+        ]
         await _wait(lambda: mission_t() > 9.0, 30, "9 s of mission")
         snapshot = await _gcs_status(port, zenoh)
         seen.append("gcs restarted")
