@@ -183,3 +183,92 @@ def test_a_member_claiming_another_sysid_is_dropped() -> None:
     table = NeighbourTable()
     assert table.receive(_rec(3, 1), time.time_ns(), expect_sysid=1) is None
     assert table.dropped == {"sysid-mismatch": 1} and table.get(3) is None
+
+
+class _Routers:
+    """``heliform router`` processes on loopback, each started listening; all stopped at the end."""
+
+    def __init__(self) -> None:
+        self.procs: dict[int, subprocess.Popen[bytes]] = {}
+
+    def start(self, connect: tuple[int, ...] = ()) -> int:
+        port = _port()
+        args = [sys.executable, "-m", "heliform", "router", "--listen", f"tcp/127.0.0.1:{port}"]
+        for c in connect:
+            args += ["--connect", f"tcp/127.0.0.1:{c}"]
+        self.procs[port] = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        _wait(lambda: _listening(port), 30.0, f"router on port {port}")
+        return port
+
+    def stop(self, port: int) -> None:
+        proc = self.procs.pop(port)
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+    def close(self) -> None:
+        for port in list(self.procs):
+            self.stop(port)
+
+
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.mark.parametrize("layout", ["peers-of-one-router", "clients-of-two-routers"])
+def test_a_lost_router_does_not_stop_the_neighbour_traffic(layout: str) -> None:
+    """Peers that joined through a router connect to each other directly (Zenoh gossip), and clients of
+    two joined routers move to the other: the router's loss stops no leader's records."""
+    routers = _Routers()
+    links: list[NeighbourLink] = []
+    try:
+        first = routers.start()
+        if layout == "peers-of-one-router":
+            cfgs = [ZenohConfig("peer", (f"tcp/127.0.0.1:{_port()}",), (f"tcp/127.0.0.1:{first}",))] * 3
+            doomed = first
+        else:
+            second = routers.start(connect=(first,))
+            both = (f"tcp/127.0.0.1:{first}", f"tcp/127.0.0.1:{second}")
+            cfgs = [ZenohConfig("client", (), both), ZenohConfig("client", (), both[::-1])] * 2
+            doomed = first
+        for sysid, leaders in ((1, []), (2, [1]), (3, [2])):
+            cfg = cfgs[sysid - 1]
+            if cfg.mode == "peer":  # each peer listens on its own port
+                cfg = ZenohConfig("peer", (f"tcp/127.0.0.1:{_port()}",), cfg.connect)
+            links.append(NeighbourLink(cfg, "rl", sysid, leaders))
+        _exchange(links[0], links[1])
+        _exchange(links[1], links[2])
+        routers.stop(doomed)
+        for link in links[1:]:
+            link.inbox.clear()
+        seq = 1000
+
+        def both_followers_hear() -> bool:
+            nonlocal seq
+            seq += 1
+            for link in links:
+                link.publish(_rec(link.sysid, seq))
+            return len(links[1].inbox) > 20 and len(links[2].inbox) > 20
+
+        _wait(both_followers_hear, 10.0, "records after the router was lost")
+        if layout == "peers-of-one-router":  # direct links: nobody even looked gone
+            for link in links:
+                assert not [ev for ev in link.liveliness if not ev[1]], (link.sysid, list(link.liveliness))
+        else:  # a client's tokens go with its router and come back through the other one
+            # (followers judge leaders by their records' age, so this blip moves nobody)
+            def everyone_alive_again() -> bool:
+                for link in links:
+                    last = dict(link.liveliness)  # the newest event per sysid
+                    if last != {1: True, 2: True, 3: True}:
+                        return False
+                return True
+
+            _wait(everyone_alive_again, 10.0, "liveliness back through the other router")
+    finally:
+        for link in links:
+            link.close()
+        routers.close()
