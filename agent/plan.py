@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from heliform_core.mission_client import Item
+from heliform_core.mission_item import MissionItem
 from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import to_formation, to_scenario
@@ -34,6 +34,6 @@ def plan_from_mission(mission: Mission) -> Plan:
     )
 
 
-def plan_from_items(items: Sequence[Item]) -> Plan:
-    mission = mitems.decode([mitems.MissionItem(*it) for it in items])
+def plan_from_items(items: Sequence[MissionItem]) -> Plan:
+    mission = mitems.decode(list(items))
     return plan_from_mission(mission)

@@ -27,7 +27,8 @@ from heliform_core import fleet_commands as fc
 from heliform_core import signing
 from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
-from heliform_core.mission_client import Item, MissionDownload
+from heliform_core.mission_client import MissionDownload
+from heliform_core.mission_item import MissionItem
 from heliform_core.model import rk4_step
 from heliform_core.neighbour import NeighbourTable, encode
 from heliform_core.params import NOMINAL
@@ -112,7 +113,7 @@ class LoopStats:
         }
 
 
-PlanSource = Callable[[list[Item]], Plan]
+PlanSource = Callable[[list[MissionItem]], Plan]
 
 
 class Agent:

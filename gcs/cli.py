@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from heliform_core import fleet_commands as fc
-from heliform_core.mission_client import Item
+from heliform_core.mission_item import MissionItem
 
 from .fleet import FleetClient, FleetError
 
@@ -183,13 +183,13 @@ def _load_mission(path: Path) -> Any:
         raise UsageError(str(exc)) from None
 
 
-def mission_items(mission: Any) -> list[Item]:
+def mission_items(mission: Any) -> list[MissionItem]:
     from mission import items as mitems
 
-    return [Item(*[getattr(i, k) for k in Item._fields]) for i in mitems.encode(mission.proper())]
+    return mitems.encode(mission.proper())
 
 
-def decode_items(items: Sequence[Item]) -> Any:
+def decode_items(items: Sequence[MissionItem]) -> Any:
     """The mission a vehicle holds, from its downloaded items (raises mission.MissionError)."""
     from mission import items as mitems
 

@@ -20,7 +20,8 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core import fleet_commands as fc
-from heliform_core.mission_client import Item, MissionDownload, MissionUpload
+from heliform_core.mission_client import MissionDownload, MissionUpload
+from heliform_core.mission_item import MissionItem
 
 from .link import GcsLink
 
@@ -112,7 +113,7 @@ class FleetClient:
                 what, {sysid: f"refused: two vehicles claim sysid {sysid} ({reason}); give one a new --sysid"}
             )
 
-    async def upload(self, sysid: int, items: Sequence[Item]) -> None:
+    async def upload(self, sysid: int, items: Sequence[MissionItem]) -> None:
         """Upload ``items`` to ``sysid`` (the vehicle swaps missions only once the whole upload is in)."""
         self.refuse_duplicate(sysid, "mission upload")
         up = MissionUpload(target_system=sysid, items=list(items), timeout_s=0.5, retries=6)
@@ -120,7 +121,7 @@ class FleetClient:
         if up.error:
             raise FleetError("mission upload", {sysid: up.error})
 
-    async def download(self, sysid: int) -> list[Item]:
+    async def download(self, sysid: int) -> list[MissionItem]:
         self.refuse_duplicate(sysid, "mission download")
         down = MissionDownload(target_system=sysid, timeout_s=0.5, retries=6)
         await self._transfer(down, sysid)
@@ -129,7 +130,7 @@ class FleetClient:
         return down.items
 
     async def upload_all(
-        self, items: Sequence[Item], sysids: Iterable[int], verify: bool = True
+        self, items: Sequence[MissionItem], sysids: Iterable[int], verify: bool = True
     ) -> dict[int, str]:
         """Upload to every vehicle concurrently (and verify by download); returns failures by sysid."""
 
@@ -258,7 +259,7 @@ class FleetClient:
         return {s: e for s, e in results if e}
 
 
-def _key(i: Item) -> tuple[Any, ...]:
+def _key(i: MissionItem) -> tuple[Any, ...]:
     # NaN != NaN: compare params by their bits so NaN-carrying items verify.
     def f(v: float) -> Any:
         return "nan" if isinstance(v, float) and math.isnan(v) else v

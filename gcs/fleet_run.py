@@ -30,7 +30,6 @@ from typing import Any
 
 from heliform_core import fleet_commands as fc
 from heliform_core import signing
-from heliform_core.mission_client import Item
 from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import initial_velocity_mps
@@ -307,7 +306,7 @@ class FleetRun:
         assert client is not None
         ids = sorted(self.members)
         await client.wait_for_vehicles(ids, timeout_s=60)
-        items = [Item(*[getattr(i, k) for k in Item._fields]) for i in mitems.encode(self.mission.proper())]
+        items = mitems.encode(self.mission.proper())
         todo = ids
         failed: dict[int, str] = {}
         for attempt in range(attempts):

@@ -2,72 +2,18 @@
 
 Each transfer is a small state machine: ``start(now_s)`` and ``handle(msg, now_s)`` return the messages
 to send; ``poll(now_s)`` re-sends the last request after ``timeout_s`` and gives up after ``retries``.
-``done`` / ``error`` tell how it ended. Items are plain :class:`Item` tuples with MISSION_ITEM_INT's
-fields, so the same code serves the onboard agent and the ground station.
+``done`` / ``error`` tell how it ended. Items are :class:`~heliform_core.mission_item.MissionItem`
+(MISSION_ITEM_INT's fields), so the same code serves the onboard agent and the ground station.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-
-class Item(NamedTuple):
-    """One mission item (MISSION_ITEM_INT fields, SI-free: exactly what is on the wire)."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = 0
-
-    @staticmethod
-    def from_msg(msg: Any) -> Item:
-        return Item(
-            msg.seq,
-            msg.frame,
-            msg.command,
-            msg.current,
-            msg.autocontinue,
-            msg.param1,
-            msg.param2,
-            msg.param3,
-            msg.param4,
-            msg.x,
-            msg.y,
-            msg.z,
-            msg.mission_type,
-        )
-
-    def to_msg(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
-        return mavlink2.MAVLink_mission_item_int_message(
-            target_system,
-            target_component,
-            self.seq,
-            self.frame,
-            self.command,
-            self.current,
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            self.x,
-            self.y,
-            self.z,
-            self.mission_type,
-        )
-
+from .mission_item import MissionItem
 
 MISSION_RESULT_NAMES = {
     v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_MISSION_") and isinstance(v, int) and v < 32
@@ -118,7 +64,7 @@ class _Transfer:
 class MissionDownload(_Transfer):
     """MISSION_REQUEST_LIST -> COUNT -> REQUEST_INT/ITEM_INT ... -> ACK."""
 
-    items: list[Item] = field(default_factory=list)
+    items: list[MissionItem] = field(default_factory=list)
     count: int | None = None
     opaque_id: int = 0
 
@@ -154,7 +100,7 @@ class MissionDownload(_Transfer):
         if kind == "MISSION_ITEM_INT" and self.count is not None:
             if msg.seq != len(self.items):
                 return self._request(len(self.items), now_s)  # out of order: ask again for the one we need
-            self.items.append(Item.from_msg(msg))
+            self.items.append(MissionItem.from_msg(msg))
             if len(self.items) == self.count:
                 self.done = True
                 self._last = None
@@ -169,7 +115,7 @@ class MissionDownload(_Transfer):
 class MissionUpload(_Transfer):
     """MISSION_COUNT -> (REQUEST_INT -> ITEM_INT)* -> ACK. The vehicle drives the item order."""
 
-    items: list[Item] = field(default_factory=list)
+    items: list[MissionItem] = field(default_factory=list)
     result: int | None = None
 
     def start(self, now_s: float) -> list[Any]:

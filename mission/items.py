@@ -42,8 +42,9 @@ import math
 import struct
 import zlib
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
+
+from heliform_core.mission_item import MissionItem
 
 from .model import (
     FORMAT_VERSION,
@@ -81,48 +82,6 @@ FRAME_MISSION = 2
 MISSION_TYPE_MISSION = 0
 TEXT_MISSION, TEXT_MEMBER, TEXT_FORMATION, TEXT_COMMAND = range(4)
 _NAN = math.nan
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One MISSION_ITEM_INT, without the target ids (floats hold float32 values)."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = MISSION_TYPE_MISSION
-
-    def packed(self) -> bytes:
-        """Canonical bytes (NaNs unified) the header CRC covers."""
-
-        def f(v: float) -> float:
-            return _NAN if math.isnan(v) else v
-
-        return struct.pack(
-            "<HHBBBffffiifB",
-            self.seq,
-            self.command,
-            self.frame,
-            self.current,
-            self.autocontinue,
-            f(self.param1),
-            f(self.param2),
-            f(self.param3),
-            f(self.param4),
-            self.x,
-            self.y,
-            f(self.z),
-            self.mission_type,
-        )
 
 
 _FIELDS = (

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from heliform_core.mission_client import Item, MissionDownload, MissionUpload
+from heliform_core.mission_client import MissionDownload, MissionUpload
+from heliform_core.mission_item import MissionItem
 from vehicle_sim.mission_server import MissionServer
 
 GCS_SYSID = 255
@@ -30,9 +32,9 @@ class Wire:
         return self.rx_gcs.parse_buffer(msg.pack(self.veh))[0]
 
 
-def _items(n: int) -> list[Item]:
+def _items(n: int) -> list[MissionItem]:
     return [
-        Item(
+        MissionItem(
             i, mavlink2.MAV_FRAME_MISSION, 31010 + i % 5, 0, 1, float(i), math.nan, -2.5, 1e6, i * 7, -i, 0.5
         )
         for i in range(n)
@@ -71,8 +73,7 @@ def test_upload_then_download_round_trips_exactly() -> None:
     run_transfer(down, server, wire)
     assert down.done and down.count == 12
     for a, b in zip(items, down.items, strict=True):
-        assert a[:5] == b[:5] and a[9:] == b[9:]
-        assert a.param1 == b.param1 and a.param3 == b.param3 and a.param4 == b.param4
+        assert a.packed() == b.packed()  # every field, NaN for NaN
         assert math.isnan(b.param2)
 
 
@@ -97,7 +98,7 @@ def test_empty_and_misnumbered_uploads_are_refused() -> None:
     with pytest.raises(ValueError, match="empty upload"):
         MissionUpload(target_system=1, items=[]).start(0.0)
     bad = _items(3)
-    bad[1] = bad[1]._replace(seq=5)
+    bad[1] = dataclasses.replace(bad[1], seq=5)
     with pytest.raises(ValueError, match="item 1 has seq 5"):
         MissionUpload(target_system=1, items=bad).start(0.0)
 

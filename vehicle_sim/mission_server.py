@@ -27,13 +27,12 @@ answered MAV_MISSION_UNSUPPORTED and a clear is accepted (nothing stored). Behav
 from __future__ import annotations
 
 import logging
-import math
-import struct
 import zlib
 from collections.abc import Hashable
-from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from heliform_core.mission_item import MissionItem
 
 log = logging.getLogger(__name__)
 
@@ -46,139 +45,6 @@ MISSION = mavlink2.MAV_MISSION_TYPE_MISSION
 FENCE = mavlink2.MAV_MISSION_TYPE_FENCE
 RALLY = mavlink2.MAV_MISSION_TYPE_RALLY
 ALL = mavlink2.MAV_MISSION_TYPE_ALL
-
-_GLOBAL_FRAMES = {
-    mavlink2.MAV_FRAME_GLOBAL,
-    mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    mavlink2.MAV_FRAME_GLOBAL_INT,
-    mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-    mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-}
-_LOCAL_FRAMES = {
-    mavlink2.MAV_FRAME_LOCAL_NED,
-    mavlink2.MAV_FRAME_LOCAL_ENU,
-    mavlink2.MAV_FRAME_LOCAL_OFFSET_NED,
-    mavlink2.MAV_FRAME_BODY_NED,
-    mavlink2.MAV_FRAME_BODY_OFFSET_NED,
-    mavlink2.MAV_FRAME_BODY_FRD,
-    mavlink2.MAV_FRAME_LOCAL_FRD,
-    mavlink2.MAV_FRAME_LOCAL_FLU,
-}
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One stored mission item in the MISSION_ITEM_INT encoding (x, y integers, z float)."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = MISSION
-
-    @classmethod
-    def from_msg(cls, msg: mavlink2.MAVLink_message) -> MissionItem:
-        """From MISSION_ITEM_INT, or legacy MISSION_ITEM (x/y converted)."""
-        if msg.get_type() == "MISSION_ITEM":
-            x, y = _float_xy_to_int(msg.frame, msg.x), _float_xy_to_int(msg.frame, msg.y)
-        else:
-            x, y = int(msg.x), int(msg.y)
-        return cls(
-            msg.seq,
-            msg.frame,
-            msg.command,
-            msg.current,
-            msg.autocontinue,
-            msg.param1,
-            msg.param2,
-            msg.param3,
-            msg.param4,
-            x,
-            y,
-            msg.z,
-            msg.mission_type,
-        )
-
-    def to_int_msg(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
-        return mavlink2.MAVLink_mission_item_int_message(
-            target_system,
-            target_component,
-            self.seq,
-            self.frame,
-            self.command,
-            self.current,
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            self.x,
-            self.y,
-            self.z,
-            self.mission_type,
-        )
-
-    def to_float_msg(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
-        return mavlink2.MAVLink_mission_item_message(
-            target_system,
-            target_component,
-            self.seq,
-            self.frame,
-            self.command,
-            self.current,
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            _int_xy_to_float(self.frame, self.x),
-            _int_xy_to_float(self.frame, self.y),
-            self.z,
-            self.mission_type,
-        )
-
-    def packed(self) -> bytes:
-        """Canonical bytes (for the mission id); NaNs are canonicalised."""
-
-        def f(v: float) -> float:
-            return math.nan if math.isnan(v) else v
-
-        return struct.pack(
-            "<HBHBBffffiif",
-            self.seq & 0xFFFF,
-            self.frame & 0xFF,
-            self.command & 0xFFFF,
-            self.current & 0xFF,
-            self.autocontinue & 0xFF,
-            f(self.param1),
-            f(self.param2),
-            f(self.param3),
-            f(self.param4),
-            self.x,
-            self.y,
-            f(self.z),
-        )
-
-
-def _float_xy_to_int(frame: int, v: float) -> int:
-    if not math.isfinite(v):
-        return 0
-    scale = 1e7 if frame in _GLOBAL_FRAMES else 1e4 if frame in _LOCAL_FRAMES else 1.0
-    return max(-(2**31), min(2**31 - 1, round(v * scale)))
-
-
-def _int_xy_to_float(frame: int, v: int) -> float:
-    scale = 1e7 if frame in _GLOBAL_FRAMES else 1e4 if frame in _LOCAL_FRAMES else 1.0
-    return v / scale
 
 
 def mission_id_of(items: tuple[MissionItem, ...]) -> int:
@@ -388,7 +254,7 @@ class MissionServer:
         item = items[msg.seq]
         if msg.get_type() == "MISSION_REQUEST":
             return [(origin, item.to_float_msg(*ids))]
-        return [(origin, item.to_int_msg(*ids))]
+        return [(origin, item.to_msg(*ids))]
 
     def _on_ack(
         self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float

@@ -1,0 +1,159 @@
+"""The one mission-item type: MISSION_ITEM_INT's fields, exactly what is on the wire.
+
+The vehicle stores these, the mission protocol client (GCS and agent) moves them, and the formation
+mission format (:mod:`mission.items`) encodes formations into them. ``x``/``y`` are integers as in
+MISSION_ITEM_INT; the legacy float MISSION_ITEM is converted by frame (degrees·1e7 for global frames,
+metres·1e4 for local ones, unscaled otherwise), as the MAVLink mission protocol specifies.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+MISSION_TYPE_MISSION = mavlink2.MAV_MISSION_TYPE_MISSION
+
+_GLOBAL_FRAMES = frozenset(
+    {
+        mavlink2.MAV_FRAME_GLOBAL,
+        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        mavlink2.MAV_FRAME_GLOBAL_INT,
+        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+        mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    }
+)
+_LOCAL_FRAMES = frozenset(
+    {
+        mavlink2.MAV_FRAME_LOCAL_NED,
+        mavlink2.MAV_FRAME_LOCAL_ENU,
+        mavlink2.MAV_FRAME_LOCAL_OFFSET_NED,
+        mavlink2.MAV_FRAME_BODY_NED,
+        mavlink2.MAV_FRAME_BODY_OFFSET_NED,
+        mavlink2.MAV_FRAME_BODY_FRD,
+        mavlink2.MAV_FRAME_LOCAL_FRD,
+        mavlink2.MAV_FRAME_LOCAL_FLU,
+    }
+)
+_PACKED = struct.Struct("<HHBBBffffiifB")
+
+
+def xy_scale(frame: int) -> float:
+    """MISSION_ITEM_INT x/y units per MISSION_ITEM unit in ``frame``."""
+    return 1e7 if frame in _GLOBAL_FRAMES else 1e4 if frame in _LOCAL_FRAMES else 1.0
+
+
+def float_xy_to_int(frame: int, v: float) -> int:
+    """A legacy MISSION_ITEM x/y as MISSION_ITEM_INT's integer (non-finite → 0, clamped to int32)."""
+    if not math.isfinite(v):
+        return 0
+    return max(-(2**31), min(2**31 - 1, round(v * xy_scale(frame))))
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One MISSION_ITEM_INT without its target ids (floats hold float32 values)."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    mission_type: int = MISSION_TYPE_MISSION
+
+    @classmethod
+    def from_msg(cls, msg: Any) -> MissionItem:
+        """From a MISSION_ITEM_INT, or a legacy MISSION_ITEM (x/y converted by frame)."""
+        if msg.get_type() == "MISSION_ITEM":
+            x, y = float_xy_to_int(msg.frame, msg.x), float_xy_to_int(msg.frame, msg.y)
+        else:
+            x, y = int(msg.x), int(msg.y)
+        return cls(
+            msg.seq,
+            msg.frame,
+            msg.command,
+            msg.current,
+            msg.autocontinue,
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            x,
+            y,
+            msg.z,
+            msg.mission_type,
+        )
+
+    def to_msg(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
+        """As MISSION_ITEM_INT addressed to ``target_system``/``target_component``."""
+        return mavlink2.MAVLink_mission_item_int_message(
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            self.mission_type,
+        )
+
+    def to_float_msg(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
+        """As the legacy MISSION_ITEM (for a client that asked with MISSION_REQUEST)."""
+        scale = xy_scale(self.frame)
+        return mavlink2.MAVLink_mission_item_message(
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x / scale,
+            self.y / scale,
+            self.z,
+            self.mission_type,
+        )
+
+    def packed(self) -> bytes:
+        """Canonical bytes (NaNs unified): what mission CRCs and ids cover, and how items compare."""
+
+        def f(v: float) -> float:
+            return math.nan if math.isnan(v) else v
+
+        return _PACKED.pack(
+            self.seq & 0xFFFF,
+            self.command & 0xFFFF,
+            self.frame & 0xFF,
+            self.current & 0xFF,
+            self.autocontinue & 0xFF,
+            f(self.param1),
+            f(self.param2),
+            f(self.param3),
+            f(self.param4),
+            self.x,
+            self.y,
+            f(self.z),
+            self.mission_type & 0xFF,
+        )
