@@ -154,6 +154,12 @@ class FormationController:
     _recovered_since_ns: int | None = field(default=None, repr=False)
     _next_timeline: int = 0
     _P: np.ndarray = field(default_factory=lambda: NOMINAL.packed(), repr=False)
+    feedforward_tau_s: float = 0.0
+    """Time constant of a first-order low-pass on each leader's acceleration and angular acceleration, over
+    its records' timestamps [s] (0: used raw). They are feed-forward terms of the law, computed by the leader
+    from its own command: on lossy, jittery links that command is noisy, and each follower of a follower
+    would pass the noise on, amplified, down the chain."""
+    _ff: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         self._P = self.params.packed()
@@ -309,6 +315,26 @@ class FormationController:
         else:
             self._recovered_since_ns = None
 
+    def _filtered(self, rec: NeighbourState) -> NeighbourState:
+        """``rec`` with its accelerations low-passed over the sender's records (see ``feedforward_tau_s``)."""
+        tau = self.feedforward_tau_s
+        if tau <= 0.0:
+            return rec
+        acc = np.array(rec.state[6:9] + rec.state[15:18])
+        old = self._ff.get(rec.sysid)
+        if old is None or rec.stamp_ns < old[0] or (rec.stamp_ns - old[0]) * 1e-9 > 4.0 * tau + 0.5:
+            filt = acc  # first record, or after a gap: start from it
+        elif rec.stamp_ns == old[0]:
+            filt = old[1]
+        else:
+            a = 1.0 - math.exp(-(rec.stamp_ns - old[0]) * 1e-9 / tau)
+            filt = old[1] + a * (acc - old[1])
+        self._ff[rec.sysid] = (rec.stamp_ns, filt)
+        st = list(rec.state)
+        st[6:9] = filt[0:3]
+        st[15:18] = filt[3:6]
+        return NeighbourState(rec.sysid, rec.seq, rec.stamp_ns, tuple(float(v) for v in st), rec.flags)
+
     def _run_timeline(self, t_ns: int) -> None:
         t_s = self.mission_time_s(t_ns)
         tl = self.plan.timeline
@@ -339,7 +365,7 @@ class FormationController:
             ):
                 stale.append(lead)
             else:
-                recs.append(extrapolate(rec, t_ns))
+                recs.append(extrapolate(self._filtered(rec), t_ns))
         if stale:
             return Step(
                 None,

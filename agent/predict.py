@@ -8,6 +8,7 @@ horizon.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,3 +50,37 @@ def predicted_state(
     if last_u is None or horizon <= 0.0:
         return state
     return np.asarray(rk4_step(state, last_u, horizon, _P_NOMINAL, _ZERO_WIND))
+
+
+def replayed_state(
+    state: np.ndarray,
+    sample_age_s: float,
+    sent: Sequence[tuple[float, np.ndarray]],
+    now_s: float,
+    latency_s: float,
+    max_step_s: float = 0.01,
+) -> np.ndarray:
+    """``state`` (12,), sampled ``sample_age_s`` ago, moved to ``now_s + latency_s`` with the commands the
+    vehicle applied meanwhile: each ``(t_sent_s, u)`` of ``sent`` (oldest first, same clock as ``now_s``)
+    from ``t_sent_s + latency_s`` on. A Smith predictor: the law acts on the state its command will meet.
+    """
+    t = now_s - sample_age_s
+    t_end = min(now_s + latency_s, t + MAX_HORIZON_S)
+    if not sent or t_end <= t:
+        return state
+    x = np.asarray(state, dtype=float)
+    # The command in force at t: the newest sent at or before t - latency (else the oldest known).
+    k = 0
+    while k + 1 < len(sent) and sent[k + 1][0] + latency_s <= t:
+        k += 1
+    while t < t_end - 1e-9:
+        t_next = sent[k + 1][0] + latency_s if k + 1 < len(sent) else t_end
+        t_next = min(max(t_next, t), t_end)
+        while t < t_next - 1e-9:
+            h = min(max_step_s, t_next - t)
+            x = np.asarray(rk4_step(x, sent[k][1], h, _P_NOMINAL, _ZERO_WIND))
+            t += h
+        if k + 1 < len(sent):
+            k += 1
+        t = t_next
+    return x

@@ -29,12 +29,11 @@ from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
-from heliform_core.model import rk4_step
 from heliform_core.neighbour import NeighbourTable, encode
-from heliform_core.params import NOMINAL
 
 from .control import FormationController, Plan, leaders_of
 from .mavio import BadOdometry, odometry_to_state, param_int, setpoint
+from .predict import replayed_state
 from .zenoh_link import NeighbourLink, ZenohConfig
 
 log = logging.getLogger("heliform.agent")
@@ -47,7 +46,14 @@ MODE_TAKEOFF = 5
 STATE_MAX_AGE_S = 0.1
 #: Typical time from our setpoint to its use by the vehicle (it wakes every 5 ms) [s].
 SETPOINT_LATENCY_S = 0.0025
-_ZERO_WIND = np.zeros(3)
+#: Assumed age of an ODOMETRY when it is read (sampled at the vehicle's 100 Hz, read at our tick: half a
+#: period on average) until a clock estimate gives its real age [s].
+ODOMETRY_AGE_S = 0.005
+#: Low-pass time constant of the leaders' acceleration feed-forward (FormationController.feedforward_tau_s;
+#: keeps lossy, jittery links from shaking the tail of a chain, benchmarks/bench_robustness.py) [s].
+FEEDFORWARD_TAU_S = 0.1
+#: Interval between OFFBOARD_FORMATION requests until the vehicle's HEARTBEAT shows the mode [s].
+OFFBOARD_RETRY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -152,11 +158,14 @@ class Agent:
         self.last_error: np.ndarray | None = None
         self.status = "waiting for the vehicle"
         self._offboard_requested = False
+        """True once the vehicle reports OFFBOARD_FORMATION after our request (asked again until then)."""
+        self._offboard_retry_at = -math.inf
         self._pending: list[fc.FleetCommand] = []
         self.peer_status: dict[int, dict[str, Any]] = {}
         self.rejoined = False
         self._last_u: np.ndarray | None = None
-        self._P_nominal = NOMINAL.packed()
+        self._sent: deque[tuple[float, np.ndarray]] = deque(maxlen=16)
+        """(monotonic time [s], u) of the recent setpoints: what the vehicle applies while we predict."""
         self.series: deque[tuple[float, ...]] = deque(maxlen=36_000)
         """(mission time [s], output errors...) at 10 Hz: the formation errors over the flight."""
         self._next_series_s = -math.inf
@@ -238,7 +247,7 @@ class Agent:
             return
         try:
             plan = self.plan_source(d.items)
-            ctl = FormationController(self.cfg.sysid, plan)
+            ctl = FormationController(self.cfg.sysid, plan, feedforward_tau_s=FEEDFORWARD_TAU_S)
         except (ValueError, KeyError) as exc:
             log.error("mission %s unusable: %s", self.mission_id, exc)
             self.status = f"mission unusable: {exc}"
@@ -404,25 +413,28 @@ class Agent:
             self._next_series_s = math.floor(t_mission * 10.0 + 1.0) / 10.0
             self.series.append((round(t_mission, 3), *(float(v) for v in step.error)))
         self.send(setpoint(step.u, t_ns // 1000, self.cfg.sysid))
+        self._sent.append((now, step.u))
         self.link.publish(encode(step.record))
         self.stats.commands += 1
         if self.cfg.auto_offboard and not self._offboard_requested and self.stats.commands > 20:
-            if self.vehicle_mode in (MODE_ARMED_IDLE, MODE_TAKEOFF, MODE_FAILSAFE):
-                self._request_offboard()
-            elif self.vehicle_mode == MODE_OFFBOARD:
+            if self.vehicle_mode == MODE_OFFBOARD:
                 self._offboard_requested = True
+            elif (
+                self.vehicle_mode in (MODE_ARMED_IDLE, MODE_TAKEOFF, MODE_FAILSAFE)
+                and now >= self._offboard_retry_at
+            ):
+                # Asked again until the vehicle reports the mode: on a lossy link one request may be lost.
+                self._request_offboard()
+                self._offboard_retry_at = now + OFFBOARD_RETRY_S
 
     def _predicted_state(self, now: float) -> np.ndarray:
-        """Own state moved from its ODOMETRY's arrival to the control instant plus the setpoint's trip
-        to the vehicle, with the last command and the nominal model: the loop's own delay compensated."""
+        """Own state moved from its ODOMETRY's sampling to the instant our setpoint will be applied, with the
+        setpoints sent meanwhile and the nominal model (a Smith predictor): the loop's delay compensated."""
         assert self.state is not None
-        horizon = min(now - self.state_at + SETPOINT_LATENCY_S, STATE_MAX_AGE_S)
-        if self._last_u is None or horizon <= 0.0:
-            return self.state
-        return np.asarray(rk4_step(self.state, self._last_u, horizon, self._P_nominal, _ZERO_WIND))
+        age = now - self.state_at + ODOMETRY_AGE_S
+        return replayed_state(self.state, age, self._sent, now, SETPOINT_LATENCY_S)
 
     def _request_offboard(self) -> None:
-        self._offboard_requested = True
         self.send(
             mavlink2.MAVLink_command_long_message(
                 self.cfg.sysid,

@@ -8,8 +8,8 @@ minimum separation, crashes and failsafes.
 
     python benchmarks/bench_robustness.py                          # line-4 and paper-cube, default grid
     python benchmarks/bench_robustness.py --missions line-4 --seeds 4 --grid 0.1,10,10 0,5,5
-    python benchmarks/bench_robustness.py --chaos                  # issue #7: cube, 10 % + 0-20 ms, agent 3 restarted
-    python benchmarks/bench_robustness.py --variant today          # the controller as it was (no robustness options)
+    python benchmarks/bench_robustness.py --chaos          # also kill agent 3 mid-change, restart it 2 s on
+    python benchmarks/bench_robustness.py --variant before # the agent before the robustness changes
 """
 
 from __future__ import annotations
@@ -36,7 +36,9 @@ def fly(mission_name: str, spec: str, scope: str, seed: int, variant: str, chaos
     mission = load_file(MISSIONS[mission_name])
     imp = parse_impairment_spec(spec)
     outages = (AgentOutage(3, 3.0, 5.0),) if chaos else ()
-    cfg = LoopConfig(LinkImpairments.every(imp, SCOPES[scope]), seed=seed, outages=outages, **VARIANTS[variant])
+    cfg = LoopConfig(
+        LinkImpairments.every(imp, SCOPES[scope]), seed=seed, outages=outages, **VARIANTS[variant]
+    )
     t = time.perf_counter()
     r = run(mission, cfg)
     err_m, err_rad = r.worst()
@@ -95,8 +97,10 @@ def main(argv: list[str] | None = None) -> int:
                 groups.append(rows)
                 print(table([rows]).splitlines()[-1], flush=True)
     print()
-    print(f"variant {args.variant}{', agent 3 killed at 3 s, restarted at 5 s' if args.chaos else ''}; "
-          f"{args.seeds} seeds per row; {time.perf_counter() - t0:.0f} s")
+    print(
+        f"variant {args.variant}{', agent 3 killed at 3 s, restarted at 5 s' if args.chaos else ''}; "
+        f"{args.seeds} seeds per row; {time.perf_counter() - t0:.0f} s"
+    )
     print(table(groups))
     if args.json:
         args.json.write_text(json.dumps([r for g in groups for r in g], indent=1))

@@ -31,19 +31,22 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from agent.control import FormationController, Plan, leaders_of
+from agent.control import FormationController, leaders_of
 from agent.plan import plan_from_mission
-from agent.predict import PredictOptions, predicted_state
+from agent.predict import PredictOptions, predicted_state, replayed_state
+from agent.runner import FEEDFORWARD_TAU_S, ODOMETRY_AGE_S, OFFBOARD_RETRY_S, SETPOINT_LATENCY_S
 from heliform_core.impair import Impairment, ImpairmentScheduler
 from heliform_core.mesh import output_names
 from heliform_core.neighbour import NeighbourTable
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
+from heliform_core.smc import Gains
 from heliform_core.trim import trim
 from mission.model import Mission, SimulationSpec
 from vehicle_sim.config import WindProfile
@@ -97,17 +100,45 @@ class AgentOutage:
 
 @dataclass(frozen=True)
 class LoopConfig:
+    """One modelled flight. The agent-side defaults are ``agent.runner``'s."""
+
     impairments: LinkImpairments = LinkImpairments()
     seed: int = 1
     duration_s: float | None = None
     """Mission time flown [s]; None: the mission's simulation.duration_s (or 35 s)."""
-    predict: PredictOptions = PredictOptions()
-    """How the agents predict their own state (see :mod:`agent.predict`)."""
-    controller: dict[str, Any] = field(default_factory=dict)
-    """Extra keyword arguments of every :class:`FormationController` (robustness options)."""
+    feedforward_tau_s: float = FEEDFORWARD_TAU_S
+    """The controllers' leader-acceleration low-pass (:attr:`FormationController.feedforward_tau_s`) [s]."""
+    predictor: str = "replay"
+    """Own-state prediction: ``replay`` (:func:`agent.predict.replayed_state`, the runner's) or
+    ``last-command`` (:func:`agent.predict.predicted_state`: from the ODOMETRY's arrival, last command)."""
+    setpoint_latency_s: float = SETPOINT_LATENCY_S
+    age_known: bool = False
+    """The agent knows each ODOMETRY's sampling instant (a clock estimate); else it takes the sample to be
+    ``assumed_age_s`` old when read (the runner's :data:`agent.runner.ODOMETRY_AGE_S`)."""
+    assumed_age_s: float = ODOMETRY_AGE_S
+    offboard_retry_s: float = OFFBOARD_RETRY_S
+    """The agent asks for OFFBOARD_FORMATION again after this until the vehicle reports it (inf: once)."""
+    gains: dict[str, Gains] | None = None
+    """Gains per scheme instead of the mission's."""
     outages: tuple[AgentOutage, ...] = ()
     tick_jitter_s: float = 0.0
     """Agents' scheduling lateness, uniform in [0, tick_jitter_s] per tick (CPU load) [s]."""
+
+    def __post_init__(self) -> None:
+        if self.predictor not in ("replay", "last-command"):
+            raise ValueError(f"predictor {self.predictor!r}: expected 'replay' or 'last-command'")
+
+
+#: Named agent variants: the agent before this work, each robustness change alone, and the shipped one
+#: (LoopConfig's defaults) with and without a known ODOMETRY age.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "before": {"feedforward_tau_s": 0.0, "predictor": "last-command", "offboard_retry_s": math.inf},
+    "retry": {"feedforward_tau_s": 0.0, "predictor": "last-command"},
+    "retry+filter": {"predictor": "last-command"},
+    "retry+replay": {"feedforward_tau_s": 0.0},
+    "robust": {},
+    "robust+age": {"age_known": True},
+}
 
 
 @dataclass
@@ -118,6 +149,8 @@ class HeliResult:
     max_error_last_s: dict[str, float]
     crashed: bool
     failsafes: int
+    mode: str
+    """The vehicle's mode at the end (OFFBOARD_FORMATION unless something went wrong)."""
     converged: bool
 
 
@@ -209,14 +242,13 @@ class _AgentIO:
     offboard_asked_at: float = -math.inf
     last_error: np.ndarray | None = None
     alive: bool = True
+    sent: deque[tuple[float, np.ndarray]] = field(default_factory=lambda: deque(maxlen=16))
 
 
 def _wind(mission: Mission, sysid: int, knots_t0_s: float) -> WindProfile:
     sim = mission.simulation or SimulationSpec()
     gain = next((v.wind_gain for v in sim.vehicles if v.sysid == sysid), 1.0)
-    knots = tuple(
-        (k.t_s, *(gain * c for c in k.velocity_mps)) for k in sorted(sim.wind, key=lambda w: w.t_s)
-    )
+    knots = tuple((k.t_s, *(gain * c for c in k.velocity_mps)) for k in sorted(sim.wind, key=lambda w: w.t_s))
     return WindProfile(knots=knots, knots_t0_s=knots_t0_s)  # type: ignore[arg-type]
 
 
@@ -226,6 +258,8 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
     duration = cfg.duration_s if cfg.duration_s is not None else (sim_spec.duration_s or 35.0)
     rng = np.random.default_rng(cfg.seed)
     plan = plan_from_mission(mission)
+    if cfg.gains is not None:
+        plan = replace(plan, gains={k: cfg.gains.get(k, g) for k, g in plan.gains.items()})
     period = 1.0 / plan.rate_hz
     imps = cfg.impairments
     v0 = tuple(plan.path.sample(np.array([0.0]))[0][1, 0:3])
@@ -239,7 +273,7 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
     subscribers: dict[int, list[int]] = {f.sysid: [] for f in mission.fleet}
 
     def new_agent(sysid: int) -> _AgentIO:
-        ctl = FormationController(sysid, plan, **cfg.controller)
+        ctl = FormationController(sysid, plan, feedforward_tau_s=cfg.feedforward_tau_s)
         depth = ctl.depth
         return _AgentIO(ctl, (3e-3 * depth) % period)
 
@@ -363,13 +397,22 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                     a._cmd_done = t_cmd  # type: ignore[attr-defined]
             if a.state is None or now - a.state_at > 0.1:
                 continue
-            x = predicted_state(
-                a.state, a.last_u, now - a.state_at, now - a.state_sample_s, cfg.predict
-            )
+            age = now - a.state_sample_s if cfg.age_known else now - a.state_at + cfg.assumed_age_s
+            if cfg.predictor == "replay":
+                x = replayed_state(a.state, age, a.sent, now, cfg.setpoint_latency_s)
+            else:
+                x = predicted_state(
+                    a.state,
+                    a.last_u,
+                    now - a.state_at,
+                    age,
+                    PredictOptions(cfg.age_known, cfg.setpoint_latency_s),
+                )
             step = a.ctl.step(t_ns, x, a.table.newest)
             if step.u is None or step.record is None:
                 continue
             a.last_u = step.u
+            a.sent.append((now, step.u))
             a.last_error = step.error
             if step.error is not None:
                 tm = a.ctl.mission_time_s(t_ns)
@@ -385,12 +428,14 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                 push(r, 2, sysid, step.record)
             a.commands += 1
             if a.commands > 20 and not a.offboard_requested:
-                if a.vehicle_mode in (1, 5, 3):
+                if a.vehicle_mode == 2:
                     a.offboard_requested = True
+                elif a.vehicle_mode in (1, 5, 3) and (
+                    a.offboard_asked_at == -math.inf or now >= a.offboard_asked_at + cfg.offboard_retry_s
+                ):
+                    a.offboard_asked_at = now
                     for r in links_up[sysid].send(now, 40):
                         vehicles[sysid].up.put(r, ("mode",))
-                elif a.vehicle_mode == 2:
-                    a.offboard_requested = True
         elif kind == 2:
             for sub in subscribers[sysid]:
                 for r in zen_down[sub].send(t, RECORD_BYTES):
@@ -415,11 +460,17 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             else {n: math.inf for n in names}
         )
         scheme = a.ctl.slot.scheme
-        ok = not v.crashed and (
-            scheme == "leader"
-            or all(abs(val) < (CONVERGED_RAD if _is_angle(n) else CONVERGED_M) for n, val in final.items())
+        ok = (
+            not v.crashed
+            and v.flight.mode == Mode.OFFBOARD_FORMATION
+            and (
+                scheme == "leader"
+                or all(
+                    abs(val) < (CONVERGED_RAD if _is_angle(n) else CONVERGED_M) for n, val in final.items()
+                )
+            )
         )
-        results[s] = HeliResult(s, scheme, final, worst, v.crashed, v.failsafes, ok)
+        results[s] = HeliResult(s, scheme, final, worst, v.crashed, v.failsafes, v.flight.mode.name, ok)
     converged = all(h.converged for h in results.values())
     return LoopResult(results, min_sep, converged, series)
 
@@ -427,10 +478,3 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
 def with_duration(mission: Mission, duration_s: float) -> Mission:
     sim = mission.simulation or SimulationSpec()
     return replace(mission, simulation=replace(sim, duration_s=duration_s))
-
-
-#: Named option sets for the benchmark: the agent as it was, and with the robustness options.
-VARIANTS: dict[str, dict[str, Any]] = {
-    "today": {},
-    "robust": {},
-}
