@@ -431,8 +431,13 @@ class Agent:
         """Own state moved from its ODOMETRY's sampling to the instant our setpoint will be applied, with the
         setpoints sent meanwhile and the nominal model (a Smith predictor): the loop's delay compensated."""
         assert self.state is not None
-        age = now - self.state_at + ODOMETRY_AGE_S
-        return replayed_state(self.state, age, self._sent, now, SETPOINT_LATENCY_S)
+        return replayed_state(self.state, self._odometry_age_s(now), self._sent, now, SETPOINT_LATENCY_S)
+
+    def _odometry_age_s(self, now: float) -> float:
+        """Age of the held ODOMETRY at ``now`` [s]: since it was read, plus :data:`ODOMETRY_AGE_S` for its
+        trip and its wait for our tick. (An estimate of the vehicle's clock, with the ODOMETRY's time_usec,
+        gives it exactly; benchmarks/bench_robustness.py shows what that buys on a jittery link.)"""
+        return now - self.state_at + ODOMETRY_AGE_S
 
     def _request_offboard(self) -> None:
         self.send(

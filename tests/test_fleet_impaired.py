@@ -1,4 +1,9 @@
-"""line-4 in a real SITL fleet with an impairing relay on every link still reaches its formation."""
+"""line-4 in a real SITL fleet with an impairing relay on every link still reaches its formation.
+
+The chain's tail used to go unstable here; what keeps it (the leaders' feed-forward low-pass, the Smith
+predictor of the agent's own state, OFFBOARD requests repeated until granted) is measured in-process by
+benchmarks/bench_robustness.py (heliform.loopsim).
+"""
 
 from __future__ import annotations
 
@@ -6,8 +11,6 @@ import asyncio
 import json
 import math
 from pathlib import Path
-
-import pytest
 
 from gcs.impaired import LINKS, impaired_fleet_up
 from heliform_core.impair import Impairment
@@ -46,10 +49,6 @@ def test_line4_converges_with_loss_and_jitter_on_every_link(tmp_path: Path) -> N
         if not abs(err) < (0.05 if name.startswith(("alpha", "psi")) else 0.10)
     ]
     crashed = [s for s in doc["vehicles"] if "crashed" in (tmp_path / f"vehicle-{s}.log").read_text()]
-    if bad or crashed:
-        # Known limit (benchmarks/bench_impairment.py): with any impairment on every link some flights lose
-        # a follower of a follower (3 or 4) to an attitude or thrust divergence; others converge to ~1 cm.
-        pytest.xfail(
-            f"line-4 did not converge under {IMPAIRMENT.describe()}: crashed {crashed}, errors {bad}"
-        )
+    assert not crashed, f"vehicles {crashed} crashed under {IMPAIRMENT.describe()}"
+    assert not bad, f"line-4 did not converge under {IMPAIRMENT.describe()}: {bad}"
     assert doc["min_separation_m"] > 2.5

@@ -1,0 +1,52 @@
+"""The in-process model of the SITL loop (heliform.loopsim): the envelope it shows and issue #7's chaos case.
+
+Each flight is the whole 35 s mission through the modelled loop (real controller, neighbour table,
+vehicle physics and flight modes, impaired links); a few seconds each.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from heliform.loopsim import VARIANTS, AgentOutage, LinkImpairments, LoopConfig, run
+from heliform_core.impair import Impairment
+from mission.load import load_file
+
+ROOT = Path(__file__).resolve().parent.parent
+#: Issue #7: 10 % loss and 20 ms of jitter (delay uniform in 0..20 ms, order kept) on every link.
+CHAOS = LinkImpairments.every(Impairment(loss=0.1, delay_s=0.010, jitter_s=0.010))
+
+
+def test_unimpaired_line4_flies_its_formations_to_the_millimetre() -> None:
+    r = run(load_file(ROOT / "examples" / "line-4.yaml"), LoopConfig())
+    assert r.converged and r.worst()[0] < 0.005 and r.worst()[1] < 0.002, r.helicopters
+    assert r.min_separation_m > 4.5
+    assert all(h.mode == "OFFBOARD_FORMATION" and not h.failsafes for h in r.helicopters.values())
+
+
+def test_the_agent_before_loses_the_tail_of_line4_and_the_robust_one_does_not() -> None:
+    mission = load_file(ROOT / "examples" / "line-4.yaml")
+    before = run(mission, LoopConfig(CHAOS, seed=1, **VARIANTS["before"]))
+    assert not before.converged
+    assert not all(before.helicopters[s].converged for s in (3, 4))  # the chain's tail
+    robust = run(mission, LoopConfig(CHAOS, seed=1))
+    assert robust.converged and robust.worst()[0] < 0.05, robust.helicopters
+    assert not any(h.crashed for h in robust.helicopters.values())
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_cube_chaos_formation_reached_with_an_agent_restarted_mid_change(seed: int) -> None:
+    # Agent 3 (l-l, leader of 4 and 8) dies 3 s into the 8 s grid -> cube change and restarts 2 s later.
+    mission = load_file(ROOT / "examples" / "paper-cube.yaml")
+    r = run(mission, LoopConfig(CHAOS, seed=seed, outages=(AgentOutage(3, 3.0, 5.0),)))
+    assert r.helicopters[3].failsafes == 1  # its vehicle really held on its own meanwhile
+    assert all(not h.crashed and h.mode == "OFFBOARD_FORMATION" for h in r.helicopters.values())
+    assert r.worst()[0] < 0.20 and r.worst()[1] < 0.05, r.helicopters  # issue #7: within 20 cm
+    assert r.min_separation_m > 2.0
+
+
+def test_a_bad_predictor_name_is_refused() -> None:
+    with pytest.raises(ValueError, match="predictor 'smith'"):
+        LoopConfig(predictor="smith")
