@@ -243,6 +243,8 @@ class _AgentIO:
     last_error: np.ndarray | None = None
     alive: bool = True
     sent: deque[tuple[float, np.ndarray]] = field(default_factory=lambda: deque(maxlen=16))
+    commands_done: set[float] = field(default_factory=set)
+    """Mission times of the fleet commands (formation changes) already applied."""
 
 
 def _wind(mission: Mission, sysid: int, knots_t0_s: float) -> WindProfile:
@@ -294,7 +296,7 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             "land_speed_mps": 0.5,
         }
         flight = FlightManager(sim, DEFAULT_LIMITS.full_scale(), settings)
-        flight.start_in_flight(v0)  # type: ignore[arg-type]
+        flight.start_in_flight(v0)
         vehicles[f.sysid] = _Vehicle(f.sysid, sim, flight, phase)
         agents[f.sysid] = new_agent(f.sysid)
         links_up[f.sysid] = _Link(imps.onboard, rng, stream=False)
@@ -392,9 +394,10 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                 a.offboard_requested = False
             for t_cmd, name, dur in commands:
                 at_ns = t0_ns + int(t_cmd * 1e9)
-                if at_ns <= t_ns and a.ctl.formation != name and getattr(a, "_cmd_done", None) != t_cmd:
-                    a.ctl.switch(name, at_ns, dur)
-                    a._cmd_done = t_cmd  # type: ignore[attr-defined]
+                if at_ns <= t_ns and t_cmd not in a.commands_done:
+                    a.commands_done.add(t_cmd)
+                    if a.ctl.formation != name:
+                        a.ctl.switch(name, at_ns, dur)
             if a.state is None or now - a.state_at > 0.1:
                 continue
             age = now - a.state_sample_s if cfg.age_known else now - a.state_at + cfg.assumed_age_s
@@ -473,8 +476,3 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
         results[s] = HeliResult(s, scheme, final, worst, v.crashed, v.failsafes, v.flight.mode.name, ok)
     converged = all(h.converged for h in results.values())
     return LoopResult(results, min_sep, converged, series)
-
-
-def with_duration(mission: Mission, duration_s: float) -> Mission:
-    sim = mission.simulation or SimulationSpec()
-    return replace(mission, simulation=replace(sim, duration_s=duration_s))
