@@ -31,6 +31,8 @@ from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, Helico
 from heliform_core.smc import ANGLE_MASK, Gains, smc_law
 
 _ZERO3 = np.zeros(3)
+#: Least horizontal distance [m] to an ancestor a leader-loss fallback flies an l-alpha link to.
+FALLBACK_MIN_L_M = 1.0
 
 
 class Path(Protocol):
@@ -274,7 +276,10 @@ class FormationController:
             seen.add(h)
             if int(h) not in lost and self._fresh(int(h), neighbours, t_ns):
                 params = params_from_positions(Slot(me, "l-alpha", (h,)), shape, yaws)
-                return Slot(me, "l-alpha", (h,), params), None
+                # An ancestor (nearly) straight above or below is no l-alpha leader: alpha is undefined at
+                # l = 0 and the law's gain on it grows as 1/l (the cube's 8 sits 5 m above 2).
+                if params[0] >= FALLBACK_MIN_L_M:
+                    return Slot(me, "l-alpha", (h,), params), None
             queue += list(f.slot(h).leaders)
         offset = shape[me]
         slot = Slot(me, "leader", (), (float(offset[0]), float(offset[1]), float(offset[2]), yaws[me]))

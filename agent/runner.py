@@ -16,7 +16,7 @@ import socket
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
-from heliform_core.neighbour import NeighbourTable, encode
+from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
 
 from .control import FormationController, Plan, leaders_of
 from .mavio import BadOdometry, odometry_to_state, param_int, setpoint
@@ -414,7 +414,12 @@ class Agent:
             self.series.append((round(t_mission, 3), *(float(v) for v in step.error)))
         self.send(setpoint(step.u, t_ns // 1000, self.cfg.sysid))
         self._sent.append((now, step.u))
-        self.link.publish(encode(step.record))
+        rec = step.record
+        if self.vehicle_mode == MODE_FAILSAFE:
+            # Our vehicle holds on its own and ignores these commands (until it grants OFFBOARD again): the
+            # record would describe a flight that is not happening, so followers fly around us meanwhile.
+            rec = replace(rec, flags=rec.flags | FLAG_FAILSAFE)
+        self.link.publish(encode(rec))
         self.stats.commands += 1
         if self.cfg.auto_offboard and not self._offboard_requested and self.stats.commands > 20:
             if self.vehicle_mode == MODE_OFFBOARD:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
+import logging
 import time
 from pathlib import Path
 from typing import Any
@@ -88,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--chaos", action="store_true", help="also kill agent 3 at 3 s and restart it at 5 s")
     p.add_argument("--json", type=Path, help="write every flight here")
     args = p.parse_args(argv)
+    logging.getLogger("vehicle_sim").setLevel(logging.CRITICAL)  # crashes are counted in the table
     groups: list[list[dict[str, Any]]] = []
     t0 = time.perf_counter()
     for name in args.missions:
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table(groups))
     if args.json:
         args.json.write_text(json.dumps([r for g in groups for r in g], indent=1))
-    return 0 if all(math.isfinite(r["max_error_m"]) or True for g in groups for r in g) else 1
+    return 0
 
 
 if __name__ == "__main__":

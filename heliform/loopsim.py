@@ -44,7 +44,7 @@ from agent.predict import PredictOptions, predicted_state, replayed_state
 from agent.runner import FEEDFORWARD_TAU_S, ODOMETRY_AGE_S, OFFBOARD_RETRY_S, SETPOINT_LATENCY_S
 from heliform_core.impair import Impairment, ImpairmentScheduler
 from heliform_core.mesh import output_names
-from heliform_core.neighbour import NeighbourTable
+from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.smc import Gains
 from heliform_core.trim import trim
@@ -118,6 +118,8 @@ class LoopConfig:
     assumed_age_s: float = ODOMETRY_AGE_S
     offboard_retry_s: float = OFFBOARD_RETRY_S
     """The agent asks for OFFBOARD_FORMATION again after this until the vehicle reports it (inf: once)."""
+    flag_failsafe: bool = True
+    """Records are flagged failsafe while the vehicle reports FAILSAFE_HOLD (followers fly around them)."""
     gains: dict[str, Gains] | None = None
     """Gains per scheme instead of the mission's."""
     outages: tuple[AgentOutage, ...] = ()
@@ -132,7 +134,12 @@ class LoopConfig:
 #: Named agent variants: the agent before this work, each robustness change alone, and the shipped one
 #: (LoopConfig's defaults) with and without a known ODOMETRY age.
 VARIANTS: dict[str, dict[str, Any]] = {
-    "before": {"feedforward_tau_s": 0.0, "predictor": "last-command", "offboard_retry_s": math.inf},
+    "before": {
+        "feedforward_tau_s": 0.0,
+        "predictor": "last-command",
+        "offboard_retry_s": math.inf,
+        "flag_failsafe": False,
+    },
     "retry": {"feedforward_tau_s": 0.0, "predictor": "last-command"},
     "retry+filter": {"predictor": "last-command"},
     "retry+replay": {"feedforward_tau_s": 0.0},
@@ -427,8 +434,11 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             controls = [float(np.clip(step.u[i] / fs[i], -1.0, 1.0)) for i in range(4)]
             for r in links_up[sysid].send(now, SETPOINT_BYTES):
                 vehicles[sysid].up.put(r, ("sp", controls))
+            rec = step.record
+            if cfg.flag_failsafe and a.vehicle_mode == int(Mode.FAILSAFE_HOLD):
+                rec = replace(rec, flags=rec.flags | FLAG_FAILSAFE)  # as agent.runner does
             for r in zen_up[sysid].send(now, RECORD_BYTES):
-                push(r, 2, sysid, step.record)
+                push(r, 2, sysid, rec)
             a.commands += 1
             if a.commands > 20 and not a.offboard_requested:
                 if a.vehicle_mode == 2:

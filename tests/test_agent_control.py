@@ -258,3 +258,16 @@ def test_blend_from_a_moving_start_meets_every_boundary_condition() -> None:
     np.testing.assert_allclose(
         (b.ref(mid + eps)[1] - b.ref(mid - eps)[1]) / (2 * eps), b.ref(mid)[2], atol=1e-4
     )
+
+
+def test_a_fallback_skips_an_ancestor_straight_below_for_one_it_can_follow_by_l_alpha() -> None:
+    # The cube: 8 follows 3 and sits 5 m straight above 2 (3's leader); 1 is 5 m to the side.
+    sc = replace(paper.cube(rate_hz=RATE, gains=dict(PRESET_100HZ)), log_hz=RATE)
+    plan = _plan(sc)
+    c = FormationController(8, plan)
+    c.start(0)
+    c.switch("cube", 0, 0.0)
+    recs = {n: decode(encode(_record_of(sc, n, 0))) for n in (1, 2)}
+    slot, _ = c.fallback_slot({3}, recs, 0)
+    assert slot.scheme == "l-alpha" and slot.leaders == ("1",), slot
+    assert slot.params[0] == pytest.approx(5.0) and slot.params[2] == pytest.approx(-5.0)
