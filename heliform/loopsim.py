@@ -11,7 +11,9 @@ one deterministic discrete-event simulation that flies a 35 s mission in seconds
 * **agents** — the real :class:`agent.control.FormationController` and
   :class:`heliform_core.neighbour.NeighbourTable`, ticking at the mission's rate on the fleet-clock grid
   (3 ms per mesh level, as ``agent.runner``), with the runner's own-state prediction
-  (:func:`agent.predict.predicted_state`), its OFFBOARD request and its record publishing.
+  (:func:`agent.predict.replayed_state`, or the earlier :func:`agent.predict.predicted_state`), its
+  OFFBOARD requests, its failsafe flag and its record publishing. ODOMETRY is read at the ticks, as the
+  runner drains its socket.
 * **links** — :class:`heliform_core.impair.ImpairmentScheduler` per link direction, as the relays of
   :mod:`gcs.impaired` place them: the onboard link (UDP: loss, delay, jitter, order kept) each way, and
   every Zenoh record crossing two TCP hops (sender → router, router → subscriber: delay and jitter
