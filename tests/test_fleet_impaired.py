@@ -55,7 +55,7 @@ def test_line4_converges_with_loss_and_jitter_on_every_link(tmp_path: Path) -> N
         if not abs(err) < (0.05 if name.startswith(("alpha", "psi")) else 0.10)
     ]
     crashed = [s for s in doc["vehicles"] if "crashed" in (tmp_path / f"vehicle-{s}.log").read_text()]
-    ages = [v["neighbour_age_p99_ms"] for v in doc["vehicles"].values() if v["scheme"] != "leader"]
+    ages = [v["neighbour_age_p99_ms"] or 0.0 for v in doc["vehicles"].values() if v["scheme"] != "leader"]
     if (bad or crashed) and max(ages) > OVERLOADED_AGE_P99_MS:
         # Not the condition under test: the machine itself added tens of ms to every record's trip (other
         # processes starving ours), which is past the measured envelope (benchmarks/bench_robustness.py).
