@@ -33,6 +33,7 @@ from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
 
 from .control import FormationController, Plan, leaders_of
 from .mavio import BadOdometry, odometry_to_state, param_int, setpoint
+from .phases import PhaseClock
 from .predict import replayed_state
 from .zenoh_link import NeighbourLink, ZenohConfig
 
@@ -148,6 +149,7 @@ class Agent:
         self.table = NeighbourTable()
         self.link = NeighbourLink(cfg.zenoh, cfg.fleet, cfg.sysid, [])
         self.stats = LoopStats()
+        self.phases = PhaseClock()
         self.controller: FormationController | None = None
         self.mission_id: int | None = None
         self.download: MissionDownload | None = None
@@ -300,6 +302,7 @@ class Agent:
             if c.action == fc.ACTION_START and ctl.t0_ns is None:
                 ctl.start(c.at_ns)
                 self._offboard_requested = False
+                self.phases.reset(skip_ticks=100)  # steady flight: the first ticks load compiled kernels
                 log.info("mission started at fleet time %d", c.at_ns)
             elif c.action == fc.ACTION_FORMATION:
                 name = list(ctl.plan.formations)[c.formation_index]
@@ -399,6 +402,7 @@ class Agent:
         t0 = time.perf_counter()
         step = ctl.step(t_ns, self._predicted_state(now), self.table.newest)
         self.stats.compute_s.append(time.perf_counter() - t0)
+        self.phases.mark("law")
         self.status = step.status
         for lead in ctl.leaders:
             rec = self.table.get(lead)
@@ -491,9 +495,13 @@ class Agent:
                     if late > period:
                         self.stats.misses += 1
                         next_tick = now  # do not try to catch up missed ticks
+                    self.phases.begin()
                     self._read(now)
+                    self.phases.mark("read")
                     self._periodic(now)
+                    self.phases.mark("periodic")
                     self._control(now)
+                    self.phases.mark("send")
                     if self.controller is not None and self.controller.plan.rate_hz != rate:
                         rate = self.controller.plan.rate_hz
                         period = 1.0 / rate
@@ -512,6 +520,7 @@ class Agent:
             doc.update(self.status_doc())
             doc["pid"] = os.getpid()
             doc["dropped_neighbour_records"] = dict(self.table.dropped)
+            doc["tick_cpu_us"] = self.phases.summary()
             if self.controller is not None:
                 names = ("t", *output_names(self.controller.slot))
                 doc["series"] = {n: [row[i] for row in self.series] for i, n in enumerate(names)}
