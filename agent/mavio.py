@@ -3,49 +3,159 @@
 SET_ACTUATOR_CONTROL_TARGET, group 0: ``controls[0:4] = u / full_scale`` with the full-scale values of
 :meth:`heliform_core.params.ActuatorLimits.full_scale` (T / 30 N, M_phi / 5 N m, M_theta / 5 N m,
 T_T / 5 N); the rest 0.
+
+Both run every control tick, so they are plain float arithmetic (a numpy call per 3-vector costs more
+than the math) and the setpoint is packed by :mod:`heliform_core.mavlite`, byte-identical to pymavlink.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+from enum import IntEnum
+from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from heliform_core import mavlite
 from heliform_core.attitude import quaternion_to_euler
-from heliform_core.model import rotation
 from heliform_core.params import DEFAULT_LIMITS, ActuatorLimits
+
+_FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
+_FRAME_BODY_FRD = mavlink2.MAV_FRAME_BODY_FRD
 
 
 class BadOdometry(ValueError):
     """An ODOMETRY that cannot be turned into a state (non-finite, unknown frame)."""
 
 
-def odometry_to_state(msg: mavlink2.MAVLink_message) -> np.ndarray:
+class OdometryLike(Protocol):
+    """A pymavlink ODOMETRY message or a :class:`heliform_core.mavlite.Odometry` (same field names)."""
+
+    x: float
+    y: float
+    z: float
+    q: tuple[float, float, float, float] | list[float]
+    vx: float
+    vy: float
+    vz: float
+    rollspeed: float
+    pitchspeed: float
+    yawspeed: float
+    frame_id: int
+    child_frame_id: int
+
+
+def odometry_to_state(msg: OdometryLike) -> np.ndarray:
     """The 12-state of an ODOMETRY: position NED, velocity (child frame BODY_FRD or LOCAL_NED), q, rates."""
-    vals = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed, msg.yawspeed, *msg.q]
-    if not all(math.isfinite(v) for v in vals):
+    x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
+    p, q, r = msg.rollspeed, msg.pitchspeed, msg.yawspeed
+    quat = tuple(msg.q)
+    isf = math.isfinite
+    if not (
+        isf(x) and isf(y) and isf(z) and isf(vx) and isf(vy) and isf(vz) and isf(p) and isf(q) and isf(r)
+        and all(isf(v) for v in quat)
+    ):  # fmt: skip
         raise BadOdometry("ODOMETRY holds non-finite values")
-    if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+    if msg.frame_id != _FRAME_LOCAL_NED:
         raise BadOdometry(f"ODOMETRY frame_id {msg.frame_id} is not MAV_FRAME_LOCAL_NED")
-    phi, theta, psi = quaternion_to_euler(tuple(msg.q))
-    v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-    if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
-        v = rotation(phi, theta, psi) @ v
-    elif msg.child_frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+    try:
+        phi, theta, psi = quaternion_to_euler(quat)  # type: ignore[arg-type]
+    except ValueError as exc:  # a zero quaternion
+        raise BadOdometry(f"ODOMETRY {exc}") from None
+    if msg.child_frame_id == _FRAME_BODY_FRD:
+        # v_ned = R_0B(phi, theta, psi) v_body (Eq. 1, as heliform_core.model.rotation)
+        cf, sf = math.cos(phi), math.sin(phi)
+        ct, st = math.cos(theta), math.sin(theta)
+        cp, sp = math.cos(psi), math.sin(psi)
+        vx, vy, vz = (
+            cp * ct * vx + (-sp * cf + cp * st * sf) * vy + (sp * sf + cp * st * cf) * vz,
+            sp * ct * vx + (cp * cf + sp * st * sf) * vy + (-cp * sf + sp * st * cf) * vz,
+            -st * vx + ct * sf * vy + ct * cf * vz,
+        )
+    elif msg.child_frame_id != _FRAME_LOCAL_NED:
         raise BadOdometry(f"ODOMETRY child_frame_id {msg.child_frame_id} is not BODY_FRD or LOCAL_NED")
-    return np.array(
-        [msg.x, msg.y, msg.z, v[0], v[1], v[2], phi, theta, psi, msg.rollspeed, msg.pitchspeed, msg.yawspeed]
-    )
+    return np.array([x, y, z, vx, vy, vz, phi, theta, psi, p, q, r])
+
+
+def _clip1(v: float) -> float:
+    # np.clip's semantics on a scalar: NaN stays NaN, infinities go to the bounds.
+    return -1.0 if v < -1.0 else 1.0 if v > 1.0 else v
+
+
+def setpoint_controls(
+    u: np.ndarray, limits: ActuatorLimits = DEFAULT_LIMITS
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """SET_ACTUATOR_CONTROL_TARGET's 8 controls for input u: ``u / full_scale`` clipped to [-1, 1], then 0."""
+    a, b, c, d = (float(v) for v in u[:4])
+    return (
+        _clip1(a / limits.thrust_max_n), _clip1(b / limits.m_phi_max_nm), _clip1(c / limits.m_theta_max_nm),
+        _clip1(d / limits.tail_thrust_max_n), 0.0, 0.0, 0.0, 0.0,
+    )  # fmt: skip
 
 
 def setpoint(
     u: np.ndarray, time_usec: int, target_system: int, limits: ActuatorLimits = DEFAULT_LIMITS
 ) -> mavlink2.MAVLink_message:
-    fs = limits.full_scale()
-    controls = [float(np.clip(u[i] / fs[i], -1.0, 1.0)) for i in range(4)] + [0.0] * 4
+    controls = list(setpoint_controls(u, limits))
     return mavlink2.MAVLink_set_actuator_control_target_message(time_usec, 0, target_system, 1, controls)
+
+
+def setpoint_frame(
+    mav: mavlink2.MAVLink,
+    u: np.ndarray,
+    time_usec: int,
+    target_system: int,
+    limits: ActuatorLimits = DEFAULT_LIMITS,
+) -> bytes:
+    """``setpoint(u, time_usec, target_system, limits).pack(mav)``, without building the message."""
+    return mavlite.set_actuator_control_target(mav, time_usec, 0, target_system, 1, setpoint_controls(u, limits))
+
+
+def _ids(*names: str) -> frozenset[int]:
+    return frozenset(getattr(mavlink2, f"MAVLINK_MSG_ID_{n}") for n in names)
+
+
+#: What the agent decodes with pymavlink and hands to its protocol handling (``Agent._handle``), besides
+#: ODOMETRY (decoded by hand). Every other message from the vehicle (SYS_STATUS, HOME_POSITION,
+#: GLOBAL_POSITION_INT, ACTUATOR_OUTPUT_STATUS, the GCS's forwarded traffic, ...) is checked (CRC,
+#: signature) and dropped without building a message object. A new message the agent handles goes here.
+DECODED = _ids("HEARTBEAT", "PARAM_VALUE", "COMMAND_INT", "COMMAND_LONG", "COMMAND_ACK") | frozenset(
+    getattr(mavlink2, n) for n in dir(mavlink2) if n.startswith("MAVLINK_MSG_ID_MISSION_")
+)
+
+
+class Triage(IntEnum):
+    """What :func:`triage` made of a datagram from the vehicle."""
+
+    DECODE = 0
+    """Not handled here: parse it with :func:`heliform_core.mavframes.parse_datagram`."""
+    DROP = 1
+    """A valid frame the agent does not use."""
+    BAD = 2
+    """A frame refused by the signing check (a bad frame)."""
+    ODOMETRY = 3
+    """The own vehicle's ODOMETRY; the state comes with it."""
+    BAD_ODOMETRY = 4
+    """The own vehicle's ODOMETRY, unusable (non-finite, unknown frame)."""
+
+
+def triage(rx: mavlink2.MAVLink, data: bytes, sysid: int) -> tuple[Triage, np.ndarray | None]:
+    """The fast path of the agent's vehicle link: one datagram holding one MAVLink 2 frame is checked
+    (CRC, and the signature with ``rx``'s signing set-up) and, unless it is in :data:`DECODED`, used or
+    dropped without pymavlink's decoder. Everything else (several frames, MAVLink 1, bad CRC) is DECODE."""
+    fr = mavlite.single_frame(data)
+    if fr is None or fr.msgid in DECODED:
+        return Triage.DECODE, None
+    if not mavlite.accept(rx, data, fr):
+        return Triage.BAD, None
+    if fr.msgid != mavlite.MSG_ODOMETRY or fr.sysid != sysid:
+        return Triage.DROP, None
+    try:
+        return Triage.ODOMETRY, odometry_to_state(mavlite.odometry(fr.payload))
+    except BadOdometry:
+        return Triage.BAD_ODOMETRY, None
 
 
 def param_int(value: float) -> int:

@@ -32,7 +32,7 @@ from heliform_core.mission_item import MissionItem
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
 
 from .control import FormationController, Plan, leaders_of
-from .mavio import BadOdometry, odometry_to_state, param_int, setpoint
+from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
 from .predict import replayed_state
 from .zenoh_link import NeighbourLink, ZenohConfig
@@ -178,10 +178,14 @@ class Agent:
 
     # --- I/O edges -----------------------------------------------------------------------------
     def send(self, msg: mavlink2.MAVLink_message) -> None:
+        if self.peer is not None:
+            self.send_frame(msg.pack(self.mav))
+
+    def send_frame(self, frame: bytes) -> None:
         if self.peer is None:
             return
         try:
-            self.sock.sendto(msg.pack(self.mav), self.peer)
+            self.sock.sendto(frame, self.peer)
         except OSError as exc:  # the vehicle may not be up yet
             log.debug("send failed: %s", exc)
 
@@ -195,6 +199,17 @@ class Agent:
                 return
             if self.peer is None:
                 self.peer = addr
+            kind, state = triage(self.rx, data, self.cfg.sysid)  # ODOMETRY without pymavlink objects
+            if kind is Triage.ODOMETRY:
+                self.state = state
+                self.state_at = now
+                continue
+            if kind is Triage.BAD:
+                self.stats.bad_frames += 1
+            elif kind is Triage.BAD_ODOMETRY:
+                self.stats.bad_odometry += 1
+            if kind is not Triage.DECODE:
+                continue
             msgs, bad = parse_datagram(self.rx, data)  # never raises
             self.stats.bad_frames += bad
             for m in msgs:
@@ -416,7 +431,7 @@ class Agent:
         if step.error is not None and t_mission >= self._next_series_s:
             self._next_series_s = math.floor(t_mission * 10.0 + 1.0) / 10.0
             self.series.append((round(t_mission, 3), *(float(v) for v in step.error)))
-        self.send(setpoint(step.u, t_ns // 1000, self.cfg.sysid))
+        self.send_frame(setpoint_frame(self.mav, step.u, t_ns // 1000, self.cfg.sysid))
         self._sent.append((now, step.u))
         rec = step.record
         if self.vehicle_mode == MODE_FAILSAFE:
