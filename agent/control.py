@@ -100,6 +100,9 @@ class _Blend:
 
     def ref(self, t_s: float) -> np.ndarray:
         out = np.zeros((3, 4))
+        if t_s >= self.t0_s + self.duration_s:
+            out[0] = self.target  # over (the usual case, every tick in steady flight): at rest on target
+            return out
         if self.start_rate is None or self.duration_s <= 0.0:
             for j in range(4):
                 out[:, j] = smooth_blend(
@@ -414,17 +417,17 @@ class FormationController:
         u_cmd, _s, e = smc_law(
             y, yd, f, b, ref, self.plan.gains[slot.scheme].packed(), ANGLE_MASK[slot.scheme]
         )
-        if not np.all(np.isfinite(u_cmd)):
+        if not np.isfinite(u_cmd).all():
             return Step(None, "non-finite command refused")
         u = saturate(u_cmd, self._lo, self._hi)
         self.seq = (self.seq + 1) & 0xFFFFFFFF
         rec_vec = kinematics(x, u, self._P, _ZERO3)
-        record = NeighbourState(self.sysid, self.seq, t_ns, tuple(float(v) for v in rec_vec))
+        record = NeighbourState(self.sysid, self.seq, t_ns, tuple(rec_vec.tolist()))
         return Step(
             u=u,
             status="ok",
             u_cmd=u_cmd,
-            saturated=bool(np.any(u != u_cmd)),
+            saturated=bool((u != u_cmd).any()),
             y=y,
             error=e,
             record=record,

@@ -309,7 +309,7 @@ class Agent:
 
     def _apply_pending(self, t_ns: int) -> None:
         ctl = self.controller
-        if ctl is None:
+        if ctl is None or not self._pending:
             return
         due = [c for c in self._pending if c.at_ns <= t_ns]
         self._pending = [c for c in self._pending if c.at_ns > t_ns]

@@ -56,16 +56,18 @@ class Formation:
     slots: tuple[Slot, ...]
     min_separation_m: float = DEFAULT_MIN_SEPARATION_M
     _by_id: dict[str, Slot] = field(default_factory=dict, compare=False, repr=False)
+    _ids: tuple[str, ...] = field(default=(), compare=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_by_id", {s.helicopter: s for s in self.slots})
+        object.__setattr__(self, "_ids", tuple(s.helicopter for s in self.slots))
 
     def slot(self, helicopter: str) -> Slot:
         return self._by_id[helicopter]
 
     @property
     def ids(self) -> tuple[str, ...]:
-        return tuple(s.helicopter for s in self.slots)
+        return self._ids  # computed once: agents ask every control tick
 
 
 def topological_order(formation: Formation) -> list[str]:

@@ -67,10 +67,17 @@ class NeighbourState:
         return np.array(self.state, dtype=np.float64)
 
 
+def _all_finite(vals: tuple[float, ...] | list[float]) -> bool:
+    total = sum(vals)
+    # One sum instead of 18 isfinite calls (every record, 100 Hz per leader); exact: a finite sum means
+    # every value is finite, and a non-finite one (an overflow, or an inf/NaN) is checked value by value.
+    return total - total == 0.0 or all(math.isfinite(v) for v in vals)
+
+
 def encode(rec: NeighbourState) -> bytes:
     if len(rec.state) != 18:
         raise ValueError(f"a neighbour state has 18 values, got {len(rec.state)}")
-    if not all(math.isfinite(v) for v in rec.state):
+    if not _all_finite(rec.state):
         raise ValueError("refusing to encode a non-finite neighbour state")
     return _FMT.pack(MAGIC, VERSION, rec.flags, rec.sysid, 0, rec.seq & 0xFFFFFFFF, rec.stamp_ns, *rec.state)
 
@@ -84,7 +91,7 @@ def decode(payload: bytes | bytearray | memoryview) -> NeighbourState:
         raise NeighbourDecodeError("magic", f"bad magic {magic!r} (expected {MAGIC!r})")
     if version != VERSION:
         raise NeighbourDecodeError("version", f"unsupported neighbour record version {version}")
-    if not all(math.isfinite(v) for v in vals):
+    if not _all_finite(vals):
         raise NeighbourDecodeError("non-finite", f"record from sysid {sysid} holds non-finite values")
     return NeighbourState(sysid=sysid, seq=seq, stamp_ns=stamp_ns, state=tuple(vals), flags=flags)
 
@@ -147,19 +154,27 @@ def extrapolate(rec: NeighbourState, t_ns: int, max_s: float = MAX_EXTRAPOLATION
     """The record's state vector moved from its timestamp to ``t_ns`` (constant accelerations).
 
     The horizon is clipped to ``[0, max_s]``: a record from the future (clock offset) is used as is.
+    Plain float arithmetic on the record's tuple: it runs every control tick, and a numpy operation on
+    a 3-vector costs more than its arithmetic.
     """
     tau = min(max(0.0, (t_ns - rec.stamp_ns) * 1e-9), max_s)
-    s = rec.vector()
+    s = rec.state
     if tau == 0.0:
-        return s
-    out = s.copy()
-    out[0:3] = s[0:3] + s[3:6] * tau + 0.5 * s[6:9] * tau * tau
-    out[3:6] = s[3:6] + s[6:9] * tau
-    w_mid = s[12:15] + 0.5 * s[15:18] * tau
-    phi, theta = s[9], s[10]
+        return np.array(s, dtype=np.float64)
+    px, py, pz, vx, vy, vz, ax, ay, az, phi, theta, psi, wx, wy, wz, dwx, dwy, dwz = s
+    h = 0.5 * tau * tau
+    # Body rates at mid-horizon drive the Euler angles (Eq. 2); rates and accelerations held otherwise.
+    mx, my, mz = wx + 0.5 * dwx * tau, wy + 0.5 * dwy * tau, wz + 0.5 * dwz * tau
     cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta)
-    out[9] = phi + (w_mid[0] + sf * tt * w_mid[1] + cf * tt * w_mid[2]) * tau
-    out[10] = theta + (cf * w_mid[1] - sf * w_mid[2]) * tau
-    out[11] = s[11] + (sf * w_mid[1] + cf * w_mid[2]) / ct * tau
-    out[12:15] = s[12:15] + s[15:18] * tau
-    return out
+    return np.array(
+        [
+            px + vx * tau + ax * h, py + vy * tau + ay * h, pz + vz * tau + az * h,
+            vx + ax * tau, vy + ay * tau, vz + az * tau,
+            ax, ay, az,
+            phi + (mx + sf * tt * my + cf * tt * mz) * tau,
+            theta + (cf * my - sf * mz) * tau,
+            psi + (sf * my + cf * mz) / ct * tau,
+            wx + dwx * tau, wy + dwy * tau, wz + dwz * tau,
+            dwx, dwy, dwz,
+        ]
+    )  # fmt: skip

@@ -129,3 +129,33 @@ def test_extrapolation_horizon_is_clipped() -> None:
     rec = _rec(state=(0.0,) * 3 + (1.0, 0.0, 0.0) + (0.0,) * 12, stamp_ns=0)
     assert extrapolate(rec, t_ns=-5_000_000)[0] == 0.0  # from the future: as is
     assert extrapolate(rec, t_ns=10_000_000_000)[0] == pytest.approx(0.5)  # at most 0.5 s ahead
+
+
+def _extrapolate_vectorised(rec: NeighbourState, t_ns: int) -> np.ndarray:
+    """The numpy formulation extrapolate() had before it became plain float arithmetic (the reference)."""
+    tau = min(max(0.0, (t_ns - rec.stamp_ns) * 1e-9), 0.5)
+    s = rec.vector()
+    out = s.copy()
+    out[0:3] = s[0:3] + s[3:6] * tau + 0.5 * s[6:9] * tau * tau
+    out[3:6] = s[3:6] + s[6:9] * tau
+    w_mid = s[12:15] + 0.5 * s[15:18] * tau
+    phi, theta = s[9], s[10]
+    cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta)
+    out[9] = phi + (w_mid[0] + sf * tt * w_mid[1] + cf * tt * w_mid[2]) * tau
+    out[10] = theta + (cf * w_mid[1] - sf * w_mid[2]) * tau
+    out[11] = s[11] + (sf * w_mid[1] + cf * w_mid[2]) / ct * tau
+    out[12:15] = s[12:15] + s[15:18] * tau
+    return out
+
+
+@settings(max_examples=300)
+@given(
+    state=st.lists(st.floats(-100, 100), min_size=18, max_size=18),
+    dt_ns=st.integers(-10**9, 10**9),
+)
+def test_extrapolation_matches_its_vectorised_formulation(state: list[float], dt_ns: int) -> None:
+    state[10] = max(-1.4, min(1.4, state[10]))  # pitch away from the Euler singularity
+    rec = _rec(state=tuple(state), stamp_ns=10**12)
+    got = extrapolate(rec, 10**12 + dt_ns)
+    assert got.shape == (18,) and got.dtype == np.float64
+    np.testing.assert_allclose(got, _extrapolate_vectorised(rec, 10**12 + dt_ns), rtol=1e-12, atol=1e-9)
