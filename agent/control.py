@@ -448,3 +448,17 @@ def leaders_of(plan: Plan, sysid: int) -> set[int]:
                 out.add(int(h))
                 queue += list(f.slot(h).leaders)
     return out
+
+
+def direct_leaders_of(plan: Plan, sysid: int) -> set[int]:
+    """The helicopters ``sysid`` follows directly in any of the plan's formations (the records its
+    law uses; :func:`leaders_of` adds the ancestors it only watches for the leader-loss fallback)."""
+    return {
+        int(h) for f in plan.formations.values() if str(sysid) in f.ids for h in f.slot(str(sysid)).leaders
+    }
+
+
+def direct_followers_of(plan: Plan, sysid: int) -> set[int]:
+    """The helicopters that follow ``sysid`` directly in any of the plan's formations."""
+    me = str(sysid)
+    return {int(s.helicopter) for f in plan.formations.values() for s in f.slots if me in s.leaders}

@@ -110,7 +110,9 @@ def setpoint_frame(
     limits: ActuatorLimits = DEFAULT_LIMITS,
 ) -> bytes:
     """``setpoint(u, time_usec, target_system, limits).pack(mav)``, without building the message."""
-    return mavlite.set_actuator_control_target(mav, time_usec, 0, target_system, 1, setpoint_controls(u, limits))
+    return mavlite.set_actuator_control_target(
+        mav, time_usec, 0, target_system, 1, setpoint_controls(u, limits)
+    )
 
 
 def _ids(*names: str) -> frozenset[int]:

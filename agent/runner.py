@@ -31,7 +31,7 @@ from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
 
-from .control import FormationController, Plan, leaders_of
+from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
 from .predict import replayed_state
@@ -150,6 +150,10 @@ class Agent:
         self.link = NeighbourLink(cfg.zenoh, cfg.fleet, cfg.sysid, [])
         self.stats = LoopStats()
         self.phases = PhaseClock()
+        self._direct_leaders: set[int] = set()
+        self._flown_leaders: tuple[int, ...] = ()
+        self._status_neighbours: set[int] = set()
+        self._status_flying: bool | None = False  # the link starts out hearing the whole fleet
         self.controller: FormationController | None = None
         self.mission_id: int | None = None
         self.download: MissionDownload | None = None
@@ -272,9 +276,21 @@ class Agent:
         if self.controller is not None and self.controller.t0_ns is not None:
             ctl.start(self.controller.t0_ns)  # a new mission mid-flight keeps the fleet's clock
         self.controller = ctl
-        self.link.follow(sorted(leaders_of(plan, self.cfg.sysid)))
+        self._direct_leaders = direct_leaders_of(plan, self.cfg.sysid)
+        self._follow(ctl)
+        # In flight, the status of the mesh neighbours is enough: the lead's anchor reaches every
+        # follower through its ancestors, and a lead hears its followers' echo of it.
+        self._status_neighbours = leaders_of(plan, self.cfg.sysid) | direct_followers_of(plan, self.cfg.sysid)
+        self._status_flying = None  # choose the status subscriptions again
         self.status = "mission loaded"
         log.info("mission %s loaded: formations %s", self.mission_id, list(plan.formations))
+
+    def _follow(self, ctl: FormationController) -> None:
+        """Full-rate records of the direct leaders and of whoever the law flies on now (a leader-loss
+        fallback's ancestor), the slow stream of the other ancestors."""
+        self._flown_leaders = ctl.leaders
+        full = self._direct_leaders | set(self._flown_leaders)
+        self.link.follow(sorted(full), sorted(leaders_of(ctl.plan, self.cfg.sysid) - full))
 
     def _on_fleet_command(self, m: mavlink2.MAVLink_message) -> None:
         try:
@@ -361,6 +377,10 @@ class Agent:
             if sysid != self.cfg.sysid and isinstance(doc, dict):
                 self.peer_status[sysid] = doc
         self._maybe_rejoin()
+        flying = self.controller is not None and self.controller.t0_ns is not None
+        if flying is not self._status_flying:
+            self._status_flying = flying
+            self.link.watch_status(sorted(self._status_neighbours) if flying else None)
         if now >= self._next_status:
             self._next_status = now + 0.5
             self.link.publish_status(self.status_doc())
@@ -419,6 +439,8 @@ class Agent:
         self.stats.compute_s.append(time.perf_counter() - t0)
         self.phases.mark("law")
         self.status = step.status
+        if ctl.leaders != self._flown_leaders:  # a fallback began or ended, or the formation changed
+            self._follow(ctl)
         for lead in ctl.leaders:
             rec = self.table.get(lead)
             if rec is not None and step.u is not None:

@@ -3,8 +3,16 @@
 Key space (``<fleet>`` a name, ``<sysid>`` the MAVLink system id in decimal):
 
 * ``heliform/<fleet>/<sysid>/state``  — neighbour-state records (binary, :mod:`heliform_core.neighbour`)
+* ``heliform/<fleet>/<sysid>/state/slow`` — every :data:`SLOW_EVERY`-th of those records (10 Hz at a
+  100 Hz control rate), for helicopters that only *watch* this one: ancestors beyond their direct
+  leaders, kept for the leader-loss fallback (a follower switches to the full stream when it flies
+  around one). A subscriber's receive costs ~1 % of a core per 100 Hz stream on the reference machine,
+  and in a deep mesh most of a follower's streams are ancestors'.
 * ``heliform/<fleet>/<sysid>/alive``  — liveliness token while the agent runs
-* ``heliform/<fleet>/<sysid>/status`` — JSON status at ~2 Hz (mode, formation, errors, loop figures)
+* ``heliform/<fleet>/<sysid>/status`` — JSON status at ~2 Hz (mode, formation, errors, loop figures);
+  an agent hears every member's until its mission starts (a restarted agent looks for the flying
+  fleet), then only its mesh neighbours' (:meth:`NeighbourLink.watch_status`): all of them would cost
+  every agent O(fleet size), 62 documents a second in a fleet of 32.
 
 Defaults are the embedded set-up: peer mode, multicast scouting off, explicit endpoints only.
 Subscriber callbacks run on Zenoh's threads: they only append bytes to a deque the loop drains.
@@ -70,8 +78,16 @@ def read_credentials(path: str) -> tuple[str, str]:
     return user, password
 
 
+#: One record in this many also goes to the slow stream.
+SLOW_EVERY = 10
+
+
 def state_key(fleet: str, sysid: int) -> str:
     return f"heliform/{fleet}/{sysid}/state"
+
+
+def slow_state_key(fleet: str, sysid: int) -> str:
+    return f"heliform/{fleet}/{sysid}/state/slow"
 
 
 def alive_key(fleet: str, sysid: int) -> str:
@@ -93,24 +109,37 @@ class NeighbourLink:
         self.liveliness: deque[tuple[int, bool]] = deque(maxlen=1024)
         self.session = zenoh.open(cfg.build())
         self._pub = self.session.declare_publisher(state_key(fleet, sysid))
+        self._slow_pub = self.session.declare_publisher(slow_state_key(fleet, sysid))
+        self._published = 0
         self._status = self.session.declare_publisher(status_key(fleet, sysid))
         self._token = self.session.liveliness().declare_token(alive_key(fleet, sysid))
-        self._subs: list[Any] = []
+        self._subs: dict[tuple[int, bool], Any] = {}
+        """Subscribers by (leader sysid, slow stream)."""
         self.follow(leaders)
         self.status_inbox: deque[tuple[str, bytes]] = deque(maxlen=256)
-        self._status_sub = self.session.declare_subscriber(f"heliform/{fleet}/*/status", self._on_status)
+        self._status_subs: dict[int | None, Any] = {}
+        """Status subscribers by sysid; None: the whole fleet's (the wildcard)."""
+        self.watch_status(None)
         self._live_sub = self.session.liveliness().declare_subscriber(
             f"heliform/{fleet}/*/alive", self._on_alive, history=True
         )
 
-    def follow(self, leaders: Sequence[int]) -> None:
-        """Subscribe to exactly these leaders' state keys."""
-        for s in self._subs:
-            s.undeclare()
-        self._subs = [
-            self.session.declare_subscriber(state_key(self.fleet, lead), self._on_state)
-            for lead in sorted(set(leaders))
-        ]
+    def follow(self, leaders: Sequence[int], watched: Sequence[int] = ()) -> None:
+        """Subscribe to exactly these leaders' records, and to the slow stream of the ``watched`` ones
+        (not also in ``leaders``). Subscriptions that stay are kept; new ones are declared before the
+        ones they replace go, so a helicopter moving from watched to followed is never unheard."""
+        full = set(leaders)
+        want = {(lead, False) for lead in full} | {(w, True) for w in watched if w not in full}
+        for lead, slow in sorted(want - set(self._subs)):
+            key = slow_state_key(self.fleet, lead) if slow else state_key(self.fleet, lead)
+            self._subs[(lead, slow)] = self.session.declare_subscriber(key, self._on_state)
+        for k in set(self._subs) - want:
+            self._subs.pop(k).undeclare()
+
+    @property
+    def following(self) -> tuple[set[int], set[int]]:
+        """(leaders heard at the full rate, leaders heard on the slow stream)."""
+        return {k for k, slow in self._subs if not slow}, {k for k, slow in self._subs if slow}
 
     def _on_state(self, sample: Any) -> None:
         try:
@@ -118,6 +147,21 @@ class NeighbourLink:
         except (IndexError, ValueError):
             sysid = -1
         self.inbox.append((bytes(sample.payload.to_bytes()), time.time_ns(), sysid))
+
+    def watch_status(self, sysids: Sequence[int] | None) -> None:
+        """Hear the status of exactly these members (None: the whole fleet); kept ones stay declared,
+        new ones are declared before the ones they replace go."""
+        want: set[int | None] = {None} if sysids is None else {s for s in sysids if s != self.sysid}
+        for s in sorted(want - set(self._status_subs), key=lambda v: -1 if v is None else v):
+            key = f"heliform/{self.fleet}/*/status" if s is None else status_key(self.fleet, s)
+            self._status_subs[s] = self.session.declare_subscriber(key, self._on_status)
+        for s in set(self._status_subs) - want:
+            self._status_subs.pop(s).undeclare()
+
+    @property
+    def status_watched(self) -> set[int] | None:
+        """The members whose status this link hears (None: all)."""
+        return None if None in self._status_subs else {s for s in self._status_subs if s is not None}
 
     def _on_status(self, sample: Any) -> None:
         self.status_inbox.append((str(sample.key_expr), bytes(sample.payload.to_bytes())))
@@ -131,16 +175,21 @@ class NeighbourLink:
 
     def publish(self, payload: bytes) -> None:
         self._pub.put(payload)
+        self._published += 1
+        if self._published % SLOW_EVERY == 0:
+            self._slow_pub.put(payload)
 
     def publish_status(self, doc: dict[str, Any]) -> None:
         self._status.put(json.dumps(doc).encode())
 
     def close(self) -> None:
-        for s in self._subs:
+        for s in self._subs.values():
             s.undeclare()
         self._live_sub.undeclare()
-        self._status_sub.undeclare()
+        for s in self._status_subs.values():
+            s.undeclare()
         self._token.undeclare()
         self._pub.undeclare()
+        self._slow_pub.undeclare()
         self._status.undeclare()
         self.session.close()

@@ -121,7 +121,8 @@ class FakeLeader:
         self.base = kinematics(x, u, NOMINAL.packed(), np.zeros(3))
         self.pub = session.declare_publisher(state_key(FLEET, LEADER))
         self.status_pubs = [
-            session.declare_publisher(status_key(FLEET, s)) for s in range(LEADER, LEADER + 1 + peers)
+            session.declare_publisher(status_key(FLEET, s))
+            for s in range(LEADER, LEADER + 1 + peers)
             if s != FOLLOWER
         ]
         self.t0_ns: int | None = None
@@ -134,10 +135,18 @@ class FakeLeader:
         # the start instant, so the agent under test does not try to rejoin a flying fleet.
         started = self.t0_ns is not None and time.time_ns() >= self.t0_ns
         doc = {
-            "sysid": sysid, "status": "ok" if started else "mission loaded", "vehicle_mode": 2,
-            "mission_id": None, "formation": "tight", "started": started,
-            "t0_ns": self.t0_ns if started else None, "rejoined": False, "role": "l-alpha",
-            "leaders": [1], "lost_leaders": [], "path_offset": None,
+            "sysid": sysid,
+            "status": "ok" if started else "mission loaded",
+            "vehicle_mode": 2,
+            "mission_id": None,
+            "formation": "tight",
+            "started": started,
+            "t0_ns": self.t0_ns if started else None,
+            "rejoined": False,
+            "role": "l-alpha",
+            "leaders": [1],
+            "lost_leaders": [],
+            "path_offset": None,
             "error": {"l12": 0.001, "alpha12": 0.0001, "z12": 0.0002, "psi2": 0.0},
         }
         return json.dumps(doc).encode()
@@ -179,7 +188,10 @@ def spawn(args: list[str], log_path: Path, profile: str | None = None) -> subpro
     prof = ["-m", "cProfile", "-o", profile] if profile else []
     with log_path.open("wb") as out:
         return subprocess.Popen(
-            [sys.executable, *prof, *args], env=env, stdout=out, stderr=subprocess.STDOUT,
+            [sys.executable, *prof, *args],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
         )
 
@@ -228,7 +240,9 @@ async def run(args: argparse.Namespace, tmp: Path) -> dict[str, object]:
 
         return on_sample
 
-    follower_subs = [f.declare_subscriber(state_key(FLEET, FOLLOWER), counter(i)) for i, f in enumerate(followers)]
+    follower_subs = [
+        f.declare_subscriber(state_key(FLEET, FOLLOWER), counter(i)) for i, f in enumerate(followers)
+    ]
     vehicle = agent = None
     leader: FakeLeader | None = None
     client = await FleetClient.open(port=0)
@@ -237,8 +251,14 @@ async def run(args: argparse.Namespace, tmp: Path) -> dict[str, object]:
         vlog = tmp / "vehicle.log"
         vehicle = spawn(
             [
-                "-m", "vehicle_sim", "--sysid", str(FOLLOWER), f"--gcs=udpout:127.0.0.1:{client.link.port}",
-                "--onboard=udpin:127.0.0.1:0", f"--ready-file={ready}", "--init-pos=0,6,-10",
+                "-m",
+                "vehicle_sim",
+                "--sysid",
+                str(FOLLOWER),
+                f"--gcs=udpout:127.0.0.1:{client.link.port}",
+                "--onboard=udpin:127.0.0.1:0",
+                f"--ready-file={ready}",
+                "--init-pos=0,6,-10",
                 f"--init-vel={SPEED_MPS},0,0",
             ],
             vlog,
@@ -250,9 +270,20 @@ async def run(args: argparse.Namespace, tmp: Path) -> dict[str, object]:
         stats_path = tmp / "agent.json"
         agent = spawn(
             [
-                "-m", "agent", "--sysid", str(FOLLOWER), "--fleet", FLEET,
-                "--vehicle", info["onboard"].replace("udpin:", "udpout:", 1),
-                "--zenoh-listen", agent_ep, "--zenoh-connect", bench_ep, "--stats-file", str(stats_path),
+                "-m",
+                "agent",
+                "--sysid",
+                str(FOLLOWER),
+                "--fleet",
+                FLEET,
+                "--vehicle",
+                info["onboard"].replace("udpin:", "udpout:", 1),
+                "--zenoh-listen",
+                agent_ep,
+                "--zenoh-connect",
+                bench_ep,
+                "--stats-file",
+                str(stats_path),
                 *(a for ep in follower_eps for a in ("--zenoh-connect", ep)),
             ],
             alog,
@@ -307,7 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="measured flight time [s]")
     ap.add_argument("--settle-s", type=float, default=3.0, help="flight time before measuring [s]")
     ap.add_argument("--status-peers", type=int, default=31, help="further fleet members' status at 2 Hz")
-    ap.add_argument("--followers", type=int, default=1, help="Zenoh sessions subscribed to the agent's records")
+    ap.add_argument(
+        "--followers", type=int, default=1, help="Zenoh sessions subscribed to the agent's records"
+    )
     ap.add_argument("--profile", metavar="FILE", help="run the agent under cProfile, stats to FILE")
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args(argv)
@@ -325,7 +358,9 @@ def main(argv: list[str] | None = None) -> int:
         ("agent CPU (one core = 100 %)", f"{100 * total:.2f} %"),
         ("target", "<= 3 %"),
     ]
-    rows += [(f"  thread {k}", f"{100 * v:.2f} %") for k, v in sorted(by_thread.items(), key=lambda kv: -kv[1])]
+    rows += [
+        (f"  thread {k}", f"{100 * v:.2f} %") for k, v in sorted(by_thread.items(), key=lambda kv: -kv[1])
+    ]
     rows += [
         ("agent CPU per tick", f"{total / rate * 1e6:.0f} us"),
     ]
@@ -334,18 +369,29 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in phases.items():
         rows.append((f"  loop phase {k} (main-thread CPU)", f"{v:.1f} us"))
     if phases:
-        rows.append(("  main thread outside the phases (sleep, loop)", f"{main_us - sum(phases.values()):.1f} us"))
+        rows.append(
+            ("  main thread outside the phases (sleep, loop)", f"{main_us - sum(phases.values()):.1f} us")
+        )
     rows += [
         ("agent RSS / PSS / private", f"{mem['rss']:.1f} / {mem['pss']:.1f} / {mem['uss']:.1f} MiB"),
-        ("import agent.runner+plan: CPU, max RSS", f"{doc['import_cpu_s']:.2f} s, {doc['import_rss_mib']:.1f} MiB"),
+        (
+            "import agent.runner+plan: CPU, max RSS",
+            f"{doc['import_cpu_s']:.2f} s, {doc['import_rss_mib']:.1f} MiB",
+        ),
         ("control rate achieved", f"{rate:.1f} Hz"),
         ("deadline misses", f"{100 * float(stats.get('deadline_miss_fraction', 0.0)):.2f} %"),  # type: ignore[arg-type]
         ("law compute p99", f"{stats.get('compute_p99_ms', float('nan')):.3f} ms"),
         ("leader records sent to the agent", f"{doc['records_per_s']:.1f} /s"),
         ("agent records received per follower", f"{doc['follower_records_per_s']:.1f} /s"),
-        ("neighbour age p50 / p99", f"{stats.get('neighbour_age_p50_ms', 0):.1f} / {stats.get('neighbour_age_p99_ms', 0):.1f} ms"),
+        (
+            "neighbour age p50 / p99",
+            f"{stats.get('neighbour_age_p50_ms', 0):.1f} / {stats.get('neighbour_age_p99_ms', 0):.1f} ms",
+        ),
         ("agent status at the end", f"{stats.get('status')} (vehicle mode {doc['vehicle_mode']})"),
-        ("formation error at the end", json.dumps({k: round(v, 3) for k, v in dict(stats.get('error') or {}).items()})),  # type: ignore[call-overload]
+        (
+            "formation error at the end",
+            json.dumps({k: round(v, 3) for k, v in dict(stats.get("error") or {}).items()}),
+        ),  # type: ignore[call-overload]
         ("vehicle process CPU (for reference)", f"{100 * float(doc['vehicle_cpu']):.2f} %"),  # type: ignore[arg-type]
         ("load average (1 min) at the end", f"{os.getloadavg()[0]:.2f}"),
     ]

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agent.control import FormationController, Plan, TimelineEntry, leaders_of
+from agent.control import FormationController, Plan, TimelineEntry, direct_leaders_of, leaders_of
 from heliform_core import model, paper
 from heliform_core.mesh import Formation, Slot, topological_order
 from heliform_core.neighbour import decode, encode
@@ -271,3 +271,12 @@ def test_a_fallback_skips_an_ancestor_straight_below_for_one_it_can_follow_by_l_
     slot, _ = c.fallback_slot({3}, recs, 0)
     assert slot.scheme == "l-alpha" and slot.leaders == ("1",), slot
     assert slot.params[0] == pytest.approx(5.0) and slot.params[2] == pytest.approx(-5.0)
+
+
+def test_direct_leaders_are_followed_ancestors_only_watched() -> None:
+    sc = replace(paper.cube(rate_hz=RATE, gains=dict(PRESET_100HZ), duration_s=1.0), log_hz=RATE)
+    plan = _plan(sc)
+    # Fig. 16: 4 follows 3 and 1 by l-l; 3 follows 2 and 1; 2 follows 1. 8 follows 3 by l-alpha.
+    assert direct_leaders_of(plan, 4) == {3, 1} and leaders_of(plan, 4) == {3, 2, 1}
+    assert direct_leaders_of(plan, 8) == {3} and leaders_of(plan, 8) == {3, 2, 1}
+    assert direct_leaders_of(plan, 1) == set() == leaders_of(plan, 1)

@@ -50,8 +50,9 @@ def test_setpoint_frame_is_the_pymavlink_setpoint(
 def _odometry(x: np.ndarray, child: int = mavlink2.MAV_FRAME_BODY_FRD) -> mavlink2.MAVLink_message:
     phi, theta, psi = (float(v) for v in x[6:9])
     v = x[3:6] if child == mavlink2.MAV_FRAME_LOCAL_NED else rotation(phi, theta, psi).T @ x[3:6]
+    q = list(euler_to_quaternion(phi, theta, psi))
     return mavlink2.MAVLink_odometry_message(
-        123, mavlink2.MAV_FRAME_LOCAL_NED, child, *map(float, x[0:3]), list(euler_to_quaternion(phi, theta, psi)),
+        123, mavlink2.MAV_FRAME_LOCAL_NED, child, *map(float, x[0:3]), q,
         *map(float, v), *map(float, x[9:12]), [math.nan] * 21, [math.nan] * 21, 0, 1, 100,
     )  # fmt: skip
 
@@ -101,6 +102,13 @@ def test_triage_drops_refuses_and_defers() -> None:
 
 
 def test_decoded_covers_what_the_agent_handles() -> None:
-    for name in ("HEARTBEAT", "PARAM_VALUE", "COMMAND_INT", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK"):
+    for name in (
+        "HEARTBEAT",
+        "PARAM_VALUE",
+        "COMMAND_INT",
+        "MISSION_COUNT",
+        "MISSION_ITEM_INT",
+        "MISSION_ACK",
+    ):
         assert getattr(mavlink2, f"MAVLINK_MSG_ID_{name}") in DECODED
     assert mavlink2.MAVLINK_MSG_ID_ODOMETRY not in DECODED

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from agent.zenoh_link import NeighbourLink, ZenohConfig
+from agent.zenoh_link import SLOW_EVERY, NeighbourLink, ZenohConfig
 from heliform_core.neighbour import NeighbourState, NeighbourTable, encode
 
 
@@ -72,6 +72,82 @@ def test_peers_exchange_records_and_see_liveliness(peers: tuple[NeighbourLink, N
         table.receive(payload, rx_ns, expect_sysid=key_sysid)
     assert table.get(1) is not None and table.accepted >= 1
     _wait(lambda: (1, True) in b.liveliness, 5.0, "liveliness of 1")
+
+
+def test_a_watched_ancestor_is_heard_on_the_slow_stream_until_it_is_followed(
+    peers: tuple[NeighbourLink, NeighbourLink],
+) -> None:
+    a, b = peers
+    b.follow([], watched=[1])
+    assert b.following == (set(), {1})
+    seqs: list[int] = []
+    seq = 0
+
+    def heard(n: int) -> Callable[[], bool]:
+        def cond() -> bool:
+            nonlocal seq
+            for _ in range(SLOW_EVERY):
+                seq += 1
+                a.publish(_rec(1, seq))
+            while b.inbox:
+                payload, rx_ns, key_sysid = b.inbox.popleft()
+                table = NeighbourTable()
+                rec = table.receive(payload, rx_ns, expect_sysid=key_sysid)
+                assert rec is not None and key_sysid == 1
+                seqs.append(rec.seq)
+            return len(seqs) >= n
+
+        return cond
+
+    _wait(heard(5), 10.0, "five records on the slow stream")
+    assert all(s % SLOW_EVERY == 0 for s in seqs)  # only every SLOW_EVERY-th record
+    b.follow([1], watched=[1])  # followed now: the full stream (and no slow duplicate)
+    assert b.following == ({1}, set())
+    seqs.clear()
+    _wait(heard(3 * SLOW_EVERY), 10.0, "the full stream")
+    tail = seqs[-2 * SLOW_EVERY :]
+    assert tail == list(range(tail[0], tail[0] + len(tail)))  # every record, once
+
+
+def test_status_is_heard_from_the_watched_members_only() -> None:
+    pb = _port()
+    b = NeighbourLink(ZenohConfig("peer", (f"tcp/127.0.0.1:{pb}",)), "t", 2, [])
+    links = [b]
+    try:
+        for sysid in (1, 3):
+            links.append(NeighbourLink(ZenohConfig("peer", (), (f"tcp/127.0.0.1:{pb}",)), "t", sysid, []))
+        a, c = links[1], links[2]
+        assert b.status_watched is None  # the whole fleet, at first
+
+        def heard(sysid: int, link: NeighbourLink) -> Callable[[], bool]:
+            def cond() -> bool:
+                link.publish_status({"sysid": sysid})
+                return any(key.split("/")[2] == str(sysid) for key, _raw in b.status_inbox)
+
+            return cond
+
+        _wait(heard(1, a), 10.0, "a's status")
+        _wait(heard(3, c), 10.0, "c's status")
+        b.watch_status([3, 2])  # c, not a (and b itself, which is never watched)
+        assert b.status_watched == {3}
+        b.status_inbox.clear()
+        # a and c publish alike; once c has been heard ten times, a would have been too.
+        n = 0
+
+        def c_heard_ten_times() -> bool:
+            nonlocal n
+            a.publish_status({"sysid": 1})
+            c.publish_status({"sysid": 3})
+            n = sum(key.split("/")[2] == "3" for key, _raw in b.status_inbox)
+            return n >= 10
+
+        _wait(c_heard_ten_times, 10.0, "c's status ten times")
+        assert not [key for key, _raw in b.status_inbox if key.split("/")[2] == "1"]
+        b.watch_status([1])
+        _wait(heard(1, a), 10.0, "a's status once watched by name")
+    finally:
+        for link in reversed(links):
+            link.close()
 
 
 def test_forged_and_garbled_payloads_are_counted_not_used(peers: tuple[NeighbourLink, NeighbourLink]) -> None:

@@ -16,7 +16,9 @@ KEY = st.binary(min_size=32, max_size=32)
 NOW_S = 1.8e9  # a signing clock well after 2015
 
 
-def _mav(sysid: int, compid: int, seq: int, key: bytes | None, link_id: int = 0, stamp: int = 0) -> mavlink2.MAVLink:
+def _mav(
+    sysid: int, compid: int, seq: int, key: bytes | None, link_id: int = 0, stamp: int = 0
+) -> mavlink2.MAVLink:
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     mav.seq = seq
     if key is not None:
@@ -51,7 +53,9 @@ def test_set_actuator_control_target_is_pymavlink_byte_for_byte(
         expected = mavlink2.MAVLink_set_actuator_control_target_message(
             time_usec, group, target[0], target[1], controls
         ).pack(theirs)
-        got = mavlite.set_actuator_control_target(ours, time_usec, group, target[0], target[1], tuple(controls))  # type: ignore[arg-type]
+        got = mavlite.set_actuator_control_target(
+            ours, time_usec, group, target[0], target[1], tuple(controls)
+        )  # type: ignore[arg-type]
         assert got == expected
         assert ours.signing.timestamp == theirs.signing.timestamp
 
@@ -85,7 +89,11 @@ def test_odometry_split_and_fields_match_pymavlink_decode(
     fr = mavlite.single_frame(data)
     assert fr is not None
     assert (fr.msgid, fr.sysid, fr.compid, fr.seq, fr.signed) == (
-        mavlink2.MAVLINK_MSG_ID_ODOMETRY, source[0], source[1], source[2], key is not None
+        mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+        source[0],
+        source[1],
+        source[2],
+        key is not None,
     )
     ref = mavlink2.MAVLink(None).decode(bytearray(data))  # no key: signatures are not checked
     got = mavlite.odometry(fr.payload)

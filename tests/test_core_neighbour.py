@@ -151,7 +151,7 @@ def _extrapolate_vectorised(rec: NeighbourState, t_ns: int) -> np.ndarray:
 @settings(max_examples=300)
 @given(
     state=st.lists(st.floats(-100, 100), min_size=18, max_size=18),
-    dt_ns=st.integers(-10**9, 10**9),
+    dt_ns=st.integers(-(10**9), 10**9),
 )
 def test_extrapolation_matches_its_vectorised_formulation(state: list[float], dt_ns: int) -> None:
     state[10] = max(-1.4, min(1.4, state[10]))  # pitch away from the Euler singularity
