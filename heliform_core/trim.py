@@ -1,9 +1,15 @@
-"""Trim: the steady, unaccelerated flight state of a helicopter (used for initial conditions)."""
+"""Trim: the steady, unaccelerated flight state of a helicopter (used for initial conditions).
+
+Three equations in three unknowns (roll, pitch, thrust), solved by Newton's method with a
+central-difference Jacobian: every agent and vehicle process trims at start-up, and SciPy's solver
+would cost each of them ~35 MiB of memory and ~0.3 s of CPU to import.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
-from scipy.optimize import fsolve
 
 from .model import derivatives
 from .params import HelicopterParams
@@ -32,12 +38,34 @@ def trim(
         return np.asarray(derivatives(x, u, P, wind)[3:6])
 
     z0 = np.array([0.0, 0.0, params.mass_kg * params.g_mps2])
-    z, _info, ok, msg = fsolve(residual, z0, full_output=True, xtol=1e-13)
-    if ok != 1:
-        raise RuntimeError(f"trim failed: {msg}")
-    phi, theta, thrust = z
+    phi, theta, thrust = _newton3(residual, z0)
     x = np.zeros(12)
     x[3:6] = v
     x[6:9] = (phi, theta, yaw_rad)
     u = np.array([thrust, 0.0, -thrust * params.l_r_m, -params.k_m_m * thrust / params.l_t_m])
     return x, u
+
+
+def _newton3(
+    residual: Callable[[np.ndarray], np.ndarray], z0: np.ndarray, xtol: float = 1e-13, max_iter: int = 50
+) -> np.ndarray:
+    """A root of ``residual`` near ``z0``; raises RuntimeError("trim failed: ...") if there is none."""
+    z = np.array(z0, dtype=float)
+    for _ in range(max_iter):
+        r = residual(z)
+        if not np.all(np.isfinite(r)):
+            raise RuntimeError(f"trim failed: non-finite residual at {z}")
+        J = np.empty((3, 3))
+        for i in range(3):
+            h = 1e-6 * max(1.0, abs(z[i]))
+            dz = np.zeros(3)
+            dz[i] = h
+            J[:, i] = (residual(z + dz) - residual(z - dz)) / (2.0 * h)
+        try:
+            step = np.linalg.solve(J, r)
+        except np.linalg.LinAlgError:
+            raise RuntimeError(f"trim failed: singular Jacobian at {z}") from None
+        z = z - step
+        if np.all(np.abs(step) <= xtol * (1.0 + np.abs(z))):
+            return z
+    raise RuntimeError(f"trim failed: no convergence in {max_iter} iterations (last {z})")

@@ -97,3 +97,27 @@ def test_saturation_clips_and_never_passes_nan() -> None:
     lo, hi = DEFAULT_LIMITS.lower(), DEFAULT_LIMITS.upper()
     out = model.saturate(np.array([45.0, -9.0, np.nan, 0.3]), lo, hi)
     assert out.tolist() == [30.0, -5.0, -5.0, 0.3]
+
+
+@pytest.mark.parametrize(
+    ("velocity", "yaw", "wind"),
+    [((0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0)), ((1.0, 0.0, 0.0), 0.0, (0.0, -10.0, 0.0)),
+     ((3.0, -2.0, 0.5), 1.2, (2.0, 1.0, 0.0)), ((0.0, 5.0, 0.0), -2.5, (0.0, 0.0, 0.0))],
+)  # fmt: skip
+def test_trim_finds_scipys_root(
+    velocity: tuple[float, float, float], yaw: float, wind: tuple[float, float, float]
+) -> None:
+    from scipy.optimize import fsolve  # the reference only: heliform itself no longer needs SciPy
+
+    x, u = trim(NOMINAL, velocity, yaw, wind)
+    P, w = NOMINAL.packed(), np.array(wind)
+    np.testing.assert_allclose(model.derivatives(x, u, P, w)[0:9], [*velocity, 0, 0, 0, 0, 0, 0], atol=1e-10)
+
+    def residual(z: np.ndarray) -> np.ndarray:
+        xx = x.copy()
+        xx[6:8] = z[0:2]
+        uu = np.array([z[2], 0.0, -z[2] * NOMINAL.l_r_m, -NOMINAL.k_m_m * z[2] / NOMINAL.l_t_m])
+        return np.asarray(model.derivatives(xx, uu, P, w)[3:6])
+
+    ref = fsolve(residual, np.array([0.0, 0.0, NOMINAL.mass_kg * NOMINAL.g_mps2]), xtol=1e-13)
+    np.testing.assert_allclose([x[6], x[7], u[0]], ref, rtol=1e-11, atol=1e-13)
