@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import sys
@@ -95,5 +96,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    # What start-up made (modules, compiled kernels, ~120k objects) lives as long as the process: frozen,
+    # the collector's full passes skip it instead of stalling the loop for ~30 ms to scan it.
+    gc.freeze()
     agent.run(args.duration)
     return 0

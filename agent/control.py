@@ -22,13 +22,13 @@ from typing import Protocol
 
 import numpy as np
 
+from heliform_core import law
 from heliform_core.fleetsim import smooth_blend
 from heliform_core.io import lalpha_io, ll_io, tracker_io
 from heliform_core.mesh import Formation, Slot, formation_shape, params_from_positions, topological_order
-from heliform_core.model import kinematics, saturate
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, extrapolate
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
-from heliform_core.smc import ANGLE_MASK, Gains, smc_law
+from heliform_core.smc import ANGLE_MASK, Gains
 
 _ZERO3 = np.zeros(3)
 #: Least horizontal distance [m] to an ancestor a leader-loss fallback flies an l-alpha link to.
@@ -169,6 +169,7 @@ class FormationController:
     def __post_init__(self) -> None:
         self._P = self.params.packed()
         self._lo, self._hi = self.limits.lower(), self.limits.upper()
+        self._gains_packed = {k: g.packed() for k, g in self.plan.gains.items()}
         self.formation = self.plan.initial
         self._slot = self._slot_in(self.plan.initial)
         p = np.array(self._slot.params, dtype=float)
@@ -414,22 +415,21 @@ class FormationController:
                 self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target, rate)
                 self._measure_start = False
             ref = self._blend.ref(t_s)
-        u_cmd, _s, e = smc_law(
-            y, yd, f, b, ref, self.plan.gains[slot.scheme].packed(), ANGLE_MASK[slot.scheme]
-        )
-        if not np.isfinite(u_cmd).all():
+        # Eq. (74), saturation and the own record in one compiled call (heliform_core.law).
+        out = np.empty(law.OUT_SIZE)
+        mask, gains = ANGLE_MASK[slot.scheme], self._gains_packed[slot.scheme]
+        code = law.law_tail(y, yd, f, b, ref, gains, mask, self._lo, self._hi, x, self._P, _ZERO3, out)
+        if code == law.NON_FINITE:
             return Step(None, "non-finite command refused")
-        u = saturate(u_cmd, self._lo, self._hi)
         self.seq = (self.seq + 1) & 0xFFFFFFFF
-        rec_vec = kinematics(x, u, self._P, _ZERO3)
-        record = NeighbourState(self.sysid, self.seq, t_ns, tuple(rec_vec.tolist()))
+        record = NeighbourState(self.sysid, self.seq, t_ns, tuple(out[law.RECORD].tolist()))
         return Step(
-            u=u,
+            u=out[law.U],
             status="ok",
-            u_cmd=u_cmd,
-            saturated=bool((u != u_cmd).any()),
+            u_cmd=out[law.U_CMD],
+            saturated=code == law.SATURATED,
             y=y,
-            error=e,
+            error=out[law.ERROR],
             record=record,
         )
 

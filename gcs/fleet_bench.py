@@ -15,6 +15,7 @@ import json
 import statistics
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from pymavlink import mavutil
 
@@ -102,14 +103,21 @@ def run_size(n: int, flight_s: float) -> dict[str, float]:
         "age_p99_ms": max(a["neighbour_age_p99_ms"] for a in agents[1:]),
         "latency_p50_ms": statistics.median(a["neighbour_latency_p50_ms"] for a in agents[1:]),
         "latency_p99_ms": max(a["neighbour_latency_p99_ms"] for a in agents[1:]),
-        "vehicle_cpu_pct": 100
-        * statistics.mean(v["processes"]["vehicle"].get("cpu_s", 0) for v in vs)
-        / flight_s,
-        "agent_cpu_pct": 100 * statistics.mean(a["cpu_s"] for a in agents) / flight_s,
+        # During the flight only: start-up (imports, compiled kernels, the mission download) is ~1 s of
+        # CPU per process, a sizeable share of a short flight that a long one would not pay.
+        "vehicle_cpu_pct": statistics.mean(_flight_cpu_pct(v, "vehicle", flight_s) for v in vs),
+        "agent_cpu_pct": statistics.mean(_flight_cpu_pct(v, "agent", flight_s) for v in vs),
         "vehicle_rss_mb": statistics.mean(v["processes"]["vehicle"].get("rss_mb", 0) for v in vs),
         "agent_rss_mb": statistics.mean(a["rss_mb"] for a in agents),
         "max_final_error_m": max(errs) if errs else 0.0,
     }
+
+
+def _flight_cpu_pct(vehicle: dict[str, Any], kind: str, flight_s: float) -> float:
+    proc = vehicle["processes"][kind]
+    if "cpu_pct_flight" in proc:
+        return float(proc["cpu_pct_flight"])
+    return 100.0 * float(proc.get("cpu_s") or 0.0) / flight_s  # no start snapshot: whole life
 
 
 def is_realtime(row: dict[str, float]) -> bool:
