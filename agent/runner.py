@@ -439,9 +439,10 @@ class Agent:
         self.stats.compute_s.append(time.perf_counter() - t0)
         self.phases.mark("law")
         self.status = step.status
-        if ctl.leaders != self._flown_leaders:  # a fallback began or ended, or the formation changed
+        leaders = ctl.leaders
+        if leaders != self._flown_leaders:  # a fallback began or ended, or the formation changed
             self._follow(ctl)
-        for lead in ctl.leaders:
+        for lead in leaders:
             rec = self.table.get(lead)
             if rec is not None and step.u is not None:
                 self.stats.neighbour_age_s.append((t_ns - rec.stamp_ns) * 1e-9)
