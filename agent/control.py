@@ -164,7 +164,7 @@ class FormationController:
     its records' timestamps [s] (0: used raw). They are feed-forward terms of the law, computed by the leader
     from its own command: on lossy, jittery links that command is noisy, and each follower of a follower
     would pass the noise on, amplified, down the chain."""
-    _ff: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict, repr=False)
+    _ff: dict[int, tuple[int, tuple[float, ...]]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         self._P = self.params.packed()
@@ -329,7 +329,8 @@ class FormationController:
         tau = self.feedforward_tau_s
         if tau <= 0.0:
             return rec
-        acc = np.array(rec.state[6:9] + rec.state[15:18])
+        s = rec.state
+        acc = s[6:9] + s[15:18]  # plain floats: this runs per leader every tick
         old = self._ff.get(rec.sysid)
         if old is None or rec.stamp_ns < old[0] or (rec.stamp_ns - old[0]) * 1e-9 > 4.0 * tau + 0.5:
             filt = acc  # first record, or after a gap: start from it
@@ -337,12 +338,10 @@ class FormationController:
             filt = old[1]
         else:
             a = 1.0 - math.exp(-(rec.stamp_ns - old[0]) * 1e-9 / tau)
-            filt = old[1] + a * (acc - old[1])
+            filt = tuple(f + a * (v - f) for f, v in zip(old[1], acc, strict=True))
         self._ff[rec.sysid] = (rec.stamp_ns, filt)
-        st = list(rec.state)
-        st[6:9] = filt[0:3]
-        st[15:18] = filt[3:6]
-        return NeighbourState(rec.sysid, rec.seq, rec.stamp_ns, tuple(float(v) for v in st), rec.flags)
+        st = s[0:6] + filt[0:3] + s[9:15] + filt[3:6]
+        return NeighbourState(rec.sysid, rec.seq, rec.stamp_ns, st, rec.flags)
 
     def _run_timeline(self, t_ns: int) -> None:
         t_s = self.mission_time_s(t_ns)
