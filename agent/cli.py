@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import math
 import signal
 import sys
 from dataclasses import replace
@@ -46,6 +47,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats-file", type=Path, help="write loop and formation figures here as JSON on exit")
     p.add_argument("--signing-key", type=Path, help="MAVLink 2 signing key file (64 hex digits)")
     p.add_argument("--no-offboard", action="store_true", help="never ask the vehicle for offboard mode")
+    p.add_argument(
+        "--clock-sync",
+        choices=("on", "off"),
+        default="on",
+        help="agree on the fleet clock (the lead's) with the peers over Zenoh (default on); off: take "
+        "this host's clock as the fleet's",
+    )
+    p.add_argument(
+        "--clock-offset-ms",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="fault injection: shift every clock reading of this agent by MS milliseconds",
+    )
     p.add_argument("--duration", type=float, help="exit after this many seconds")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -60,6 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= args.sysid <= 254:
         print(f"heliform agent: --sysid must be 1..254, got {args.sysid}", file=sys.stderr)
         return 2
+    if not math.isfinite(args.clock_offset_ms) or abs(args.clock_offset_ms) > 3.6e6:
+        print(
+            f"heliform agent: --clock-offset-ms must be within ±1 h, got {args.clock_offset_ms}",
+            file=sys.stderr,
+        )
+        return 2
     from .plan import plan_from_items
     from .runner import Agent, AgentConfig
 
@@ -73,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         stats_file=args.stats_file,
         auto_offboard=not args.no_offboard,
         signing_key=None,
+        clock_offset_ns=round(args.clock_offset_ms * 1e6),
+        clock_sync=args.clock_sync == "on",
     )
     if args.signing_key is not None:
         from heliform_core.signing import SigningKeyError, load_key

@@ -1,8 +1,8 @@
 """The agent's real-time loop: MAVLink to its vehicle, Zenoh to its neighbours, the law in between.
 
 One thread runs everything, waking once per control tick to drain the vehicle socket, run the law and
-publish; Zenoh callbacks only queue bytes. Time is the host's wall clock (``time.time_ns``) for
-fleet timestamps and ``time.monotonic`` for the loop's schedule.
+publish; Zenoh callbacks only queue bytes. Fleet timestamps are on the fleet clock (:mod:`agent.clock`:
+the lead's wall clock as estimated over Zenoh), the loop's schedule on ``time.monotonic``.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
 
+from .clock import AgentClock
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
@@ -69,6 +70,10 @@ class AgentConfig:
     """Ask the vehicle for OFFBOARD_FORMATION once the mission starts and setpoints flow."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key of the vehicle link (None: unsigned)."""
+    clock_offset_ns: int = 0
+    """Fault injection: every clock reading of this agent is shifted by this much [ns]."""
+    clock_sync: bool = True
+    """Agree on the fleet clock with the peers (off: the local clock is taken as the fleet's)."""
 
     def vehicle_address(self) -> tuple[str, int, bool]:
         url = self.vehicle or f"udpout:127.0.0.1:{14540 + self.sysid}"
@@ -147,7 +152,8 @@ class Agent:
             signing.apply(self.mav, cfg.signing_key, link_id=3)
             signing.apply(self.rx, cfg.signing_key, link_id=3)
         self.table = NeighbourTable()
-        self.link = NeighbourLink(cfg.zenoh, cfg.fleet, cfg.sysid, [])
+        self.clock = AgentClock(cfg.sysid, cfg.clock_offset_ns, cfg.clock_sync)
+        self.link = NeighbourLink(cfg.zenoh, cfg.fleet, cfg.sysid, [], local_ns=self.clock.local_ns)
         self.stats = LoopStats()
         self.phases = PhaseClock()
         self._direct_leaders: set[int] = set()
@@ -309,6 +315,9 @@ class Agent:
         if cmd.action == fc.ACTION_FORMATION and self.controller.t0_ns is None:
             self._ack(m, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)
             return
+        if cmd.action == fc.ACTION_START and not self.clock.ready:
+            self._ack(m, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)  # its instant is on a clock we lack
+            return
         # A newer start replaces a pending one (the GCS re-times the start until every agent is ready).
         same = (
             (lambda c: c.action == fc.ACTION_START) if cmd.action == fc.ACTION_START else (lambda c: c == cmd)
@@ -362,11 +371,13 @@ class Agent:
             for out in self.download.poll(now):
                 self.send(out)
             self._finish_download()
+        self.clock.poll(self.link, self.controller)
         while self.link.inbox:
             payload, rx_ns, key_sysid = self.link.inbox.popleft()
             rec = self.table.receive(payload, rx_ns, expect_sysid=key_sysid)
             if rec is not None:
-                self.stats.latency_s.append((rx_ns - rec.stamp_ns) * 1e-9)
+                stamp = rec.stamp_ns + self.clock.corrections.get(rec.sysid, 0)
+                self.stats.latency_s.append((self.clock.to_fleet(rx_ns) - stamp) * 1e-9)
         while self.link.status_inbox:
             key, raw = self.link.status_inbox.popleft()
             try:
@@ -390,13 +401,15 @@ class Agent:
         ctl = self.controller
         if ctl is None or ctl.t0_ns is not None or any(c.action == fc.ACTION_START for c in self._pending):
             return
+        if not self.clock.ready:  # the peers' start instant is on the fleet clock
+            return
         flying = [d for d in self.peer_status.values() if d.get("started") and d.get("t0_ns")]
         if not flying or ctl.slot.scheme == "leader" and not any(d.get("path_offset") for d in flying):
             return
         doc = max(flying, key=lambda d: d.get("formation_since_ns") or 0)
         if doc.get("mission_id") != self.mission_id or doc.get("formation") not in ctl.plan.formations:
             return
-        ctl.rejoin(int(doc["t0_ns"]), str(doc["formation"]), time.time_ns())
+        ctl.rejoin(int(doc["t0_ns"]), str(doc["formation"]), self.clock.now_ns())
         offsets = [d["path_offset"] for d in flying if d.get("path_offset")]
         if ctl.slot.scheme == "leader" and offsets:
             ctl.set_path_offset(np.array(offsets[0], dtype=float))
@@ -415,6 +428,7 @@ class Agent:
             "started": bool(ctl and ctl.t0_ns is not None),
             "t0_ns": ctl.t0_ns if ctl else None,
             "rejoined": self.rejoined,
+            "clock": self.clock.status(),
         }
         if ctl is not None:
             doc["role"] = ctl.slot.scheme
@@ -430,12 +444,13 @@ class Agent:
 
     def _control(self, now: float) -> None:
         ctl = self.controller
-        t_ns = time.time_ns()
+        t_ns = self.clock.now_ns()
         self._apply_pending(t_ns)
         if ctl is None or self.state is None or now - self.state_at > STATE_MAX_AGE_S:
             return
         t0 = time.perf_counter()
-        step = ctl.step(t_ns, self._predicted_state(now), self.table.newest)
+        neighbours = self.clock.convert(self.table.newest)
+        step = ctl.step(t_ns, self._predicted_state(now), neighbours)
         self.stats.compute_s.append(time.perf_counter() - t0)
         self.phases.mark("law")
         self.status = step.status
@@ -443,7 +458,7 @@ class Agent:
         if leaders != self._flown_leaders:  # a fallback began or ended, or the formation changed
             self._follow(ctl)
         for lead in leaders:
-            rec = self.table.get(lead)
+            rec = neighbours.get(lead)
             if rec is not None and step.u is not None:
                 self.stats.neighbour_age_s.append((t_ns - rec.stamp_ns) * 1e-9)
         if step.u is None or step.record is None:
@@ -511,7 +526,7 @@ class Agent:
         """
         depth = self.controller.depth if self.controller is not None else 0
         phase = (3e-3 * depth) % period
-        wall = time.time() - time.monotonic() + mono
+        wall = self.clock.now_ns() * 1e-9 - time.monotonic() + mono
         k = math.ceil((wall - phase) / period)
         return mono + (k * period + phase - wall)
 

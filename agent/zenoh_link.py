@@ -13,9 +13,14 @@ Key space (``<fleet>`` a name, ``<sysid>`` the MAVLink system id in decimal):
   an agent hears every member's until its mission starts (a restarted agent looks for the flying
   fleet), then only its mesh neighbours' (:meth:`NeighbourLink.watch_status`): all of them would cost
   every agent O(fleet size), 62 documents a second in a fleet of 32.
+* ``heliform/<fleet>/<sysid>/clock``  — queryable: answers a clock query (:mod:`heliform_core.clocksync`)
+  with the agent's clock; followers ask their leaders a few times a second
 
 Defaults are the embedded set-up: peer mode, multicast scouting off, explicit endpoints only.
-Subscriber callbacks run on Zenoh's threads: they only append bytes to a deque the loop drains.
+Subscriber callbacks run on Zenoh's threads: they only append bytes to a deque the loop drains. Every
+arrival is stamped there with ``local_ns`` (the agent's local clock), so a clock exchange's receive
+times do not include the wait for the loop; the loop answers clock queries on its next tick (the
+server's hold time t3 - t2 does not count in the round trip).
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from __future__ import annotations
 import json
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -98,14 +103,37 @@ def status_key(fleet: str, sysid: int) -> str:
     return f"heliform/{fleet}/{sysid}/status"
 
 
+def clock_key(fleet: str, sysid: int) -> str:
+    return f"heliform/{fleet}/{sysid}/clock"
+
+
+def _key_sysid(key: Any) -> int:
+    try:
+        return int(str(key).split("/")[2])
+    except (IndexError, ValueError):
+        return -1
+
+
 class NeighbourLink:
     """Publishes this helicopter's records and collects its leaders' (newest-first is the table's job)."""
 
-    def __init__(self, cfg: ZenohConfig, fleet: str, sysid: int, leaders: Sequence[int]) -> None:
+    def __init__(
+        self,
+        cfg: ZenohConfig,
+        fleet: str,
+        sysid: int,
+        leaders: Sequence[int],
+        local_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
         self.fleet = fleet
         self.sysid = sysid
+        self.local_ns = local_ns
         self.inbox: deque[tuple[bytes, int, int]] = deque(maxlen=1024)
-        """(payload, fleet-clock receive time [ns], sysid in the key) triples, stamped on arrival."""
+        """(payload, local receive time [ns], sysid in the key) triples, stamped on arrival."""
+        self.clock_queries: deque[tuple[Any, bytes, int]] = deque(maxlen=256)
+        """(query, payload, local receive time [ns]) of peers' clock queries, for the loop to answer."""
+        self.clock_replies: deque[tuple[bytes, int, int]] = deque(maxlen=256)
+        """(payload, local receive time [ns], sysid in the key) of replies to our clock queries."""
         self.liveliness: deque[tuple[int, bool]] = deque(maxlen=1024)
         self.session = zenoh.open(cfg.build())
         self._pub = self.session.declare_publisher(state_key(fleet, sysid))
@@ -123,6 +151,7 @@ class NeighbourLink:
         self._live_sub = self.session.liveliness().declare_subscriber(
             f"heliform/{fleet}/*/alive", self._on_alive, history=True
         )
+        self._clock = self.session.declare_queryable(clock_key(fleet, sysid), self._on_clock_query)
 
     def follow(self, leaders: Sequence[int], watched: Sequence[int] = ()) -> None:
         """Subscribe to exactly these leaders' records, and to the slow stream of the ``watched`` ones
@@ -142,11 +171,32 @@ class NeighbourLink:
         return {k for k, slow in self._subs if not slow}, {k for k, slow in self._subs if slow}
 
     def _on_state(self, sample: Any) -> None:
+        self.inbox.append((bytes(sample.payload.to_bytes()), self.local_ns(), _key_sysid(sample.key_expr)))
+
+    def _on_clock_query(self, query: Any) -> None:
+        t2 = self.local_ns()
+        payload = query.payload
+        self.clock_queries.append((query, bytes(payload.to_bytes()) if payload is not None else b"", t2))
+
+    def _on_clock_reply(self, reply: Any) -> None:
+        t4 = self.local_ns()
+        sample = reply.ok
+        if sample is not None:
+            self.clock_replies.append((bytes(sample.payload.to_bytes()), t4, _key_sysid(sample.key_expr)))
+
+    def query_clock(self, peer: int, payload: bytes, timeout_s: float = 1.0) -> None:
+        """Send a clock query to ``peer``; its reply lands in :attr:`clock_replies`."""
+        self.session.get(
+            clock_key(self.fleet, peer), self._on_clock_reply, payload=payload, timeout=timeout_s
+        )
+
+    def answer_clock(self, query: Any, payload: bytes | None) -> None:
+        """Answer a query from :attr:`clock_queries` (None: refuse it) and finish it."""
         try:
-            sysid = int(str(sample.key_expr).split("/")[2])
-        except (IndexError, ValueError):
-            sysid = -1
-        self.inbox.append((bytes(sample.payload.to_bytes()), time.time_ns(), sysid))
+            if payload is not None:
+                query.reply(clock_key(self.fleet, self.sysid), payload)
+        finally:
+            query.drop()
 
     def watch_status(self, sysids: Sequence[int] | None) -> None:
         """Hear the status of exactly these members (None: the whole fleet); kept ones stay declared,
@@ -188,6 +238,9 @@ class NeighbourLink:
         self._live_sub.undeclare()
         for s in self._status_subs.values():
             s.undeclare()
+        self._clock.undeclare()
+        while self.clock_queries:
+            self.clock_queries.popleft()[0].drop()
         self._token.undeclare()
         self._pub.undeclare()
         self._slow_pub.undeclare()

@@ -1,0 +1,123 @@
+"""Clock agreement over real Zenoh peers: agents with ±50 ms host-clock errors agree on the lead's clock."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from agent.clock import AgentClock, reference_of
+from agent.control import FormationController, Plan
+from agent.zenoh_link import NeighbourLink, ZenohConfig
+from heliform_core import paper
+from heliform_core.mesh import Formation, Slot
+from heliform_core.neighbour import NeighbourState
+from heliform_core.smc import PRESET_100HZ
+
+MS = 1_000_000
+OFFSETS_MS = {1: 0.0, 2: 50.0, 3: -50.0}
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _plan() -> Plan:
+    sc = paper.l_alpha(rate_hz=100.0, gains=dict(PRESET_100HZ), duration_s=1.0)
+    line = Formation(
+        "line",
+        (
+            Slot("1", "leader"),
+            Slot("2", "l-alpha", ("1",), (5.0, math.pi, 0.0, 0.0)),
+            Slot("3", "l-alpha", ("2",), (5.0, math.pi, 0.0, 0.0)),
+        ),
+    )
+    return Plan({"line": line}, "line", sc.path, sc.gains, 100.0)
+
+
+Agents = dict[int, tuple[NeighbourLink, AgentClock, FormationController]]
+
+
+def _agents(sync: bool) -> Iterator[Agents]:
+    ports = {s: _port() for s in OFFSETS_MS}
+    plan = _plan()
+    out: Agents = {}
+    try:
+        for s, off in OFFSETS_MS.items():
+            clock = AgentClock(s, int(off * MS), sync=sync)
+            cfg = ZenohConfig(
+                "peer",
+                (f"tcp/127.0.0.1:{ports[s]}",),
+                tuple(f"tcp/127.0.0.1:{p}" for o, p in ports.items() if o != s),
+            )
+            out[s] = (
+                NeighbourLink(cfg, "clk", s, [], local_ns=clock.local_ns),
+                clock,
+                FormationController(s, plan),
+            )
+        yield out
+    finally:
+        for link, _, _ in out.values():
+            link.close()
+
+
+@pytest.fixture
+def agents() -> Iterator[Agents]:
+    yield from _agents(sync=True)
+
+
+@pytest.fixture
+def unsynced_agents() -> Iterator[Agents]:
+    yield from _agents(sync=False)
+
+
+def _run_until(agents: Agents, cond, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(
+                f"timed out waiting for {what}: " + str({s: c.status() for s, (_, c, _) in agents.items()})
+            )
+        for link, clock, ctl in agents.values():
+            clock.poll(link, ctl)
+        time.sleep(0.01)
+
+
+def test_followers_agree_on_the_leads_clock(agents: Agents) -> None:
+    assert reference_of(agents[1][2]) == 1
+    _run_until(agents, lambda: all(c.fleet.synced for _, c, _ in agents.values()), 20.0, "every clock synced")
+    # A few more seconds of exchanges so that the min-RTT filter has clean samples.
+    t_end = time.monotonic() + 2.0
+    _run_until(agents, lambda: time.monotonic() > t_end, 10.0, "2 s more")
+    c1, c2, c3 = (agents[s][1] for s in (1, 2, 3))
+    assert c1.fleet.reference and c1.fleet.fleet_offset_ns == 0
+    assert c2.fleet.parent == 1 and c3.fleet.parent == 2 and c3.fleet.stratum == 2
+    # Fleet offset = the lead's clock minus one's own: -50 ms for 2, +50 ms for 3.
+    assert abs(c2.fleet.fleet_offset_ns + 50 * MS) < 2 * MS, c2.status()
+    assert abs(c3.fleet.fleet_offset_ns - 50 * MS) < 2 * MS, c3.status()
+    # Read at (nearly) the same instant, all three fleet clocks agree; the estimate's bound holds.
+    reads = [(c.now_ns(), c) for c in (c1, c2, c3)]
+    for t, c in reads[1:]:
+        assert abs(t - reads[0][0]) < 2 * MS
+        assert abs(t - reads[0][0]) <= c.fleet.uncertainty_ns + 1 * MS
+    # 3 converts records of its fallback ancestor 1 (stamped on 1's fleet clock) to its own.
+    rec = NeighbourState(1, 1, 10**18, tuple(0.0 for _ in range(18)))
+    conv = c3.convert({1: rec, 2: rec})
+    assert abs(conv[1].stamp_ns - rec.stamp_ns) < 2 * MS
+    status = c3.status()
+    assert status["injected_offset_ms"] == -50.0 and status["peers"]["2"]["samples"] >= 3
+
+
+def test_without_sync_every_agent_keeps_its_own_clock(unsynced_agents: Agents) -> None:
+    agents = unsynced_agents
+    t_end = time.monotonic() + 1.0
+    _run_until(agents, lambda: time.monotonic() > t_end, 10.0, "1 s")
+    for s, (_, c, _) in agents.items():
+        assert c.ready and c.fleet.fleet_offset_ns == 0 and not c.fleet.peers, s
+    t1, t2 = agents[1][1].now_ns(), agents[2][1].now_ns()
+    assert 45 * MS < t2 - t1 < 55 * MS  # the injected error, unfiltered
