@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .impaired import add_arguments as add_impair_arguments
 
     add_impair_arguments(up)
+    from .clock_faults import add_arguments as add_clock_arguments
+
+    add_clock_arguments(up)
     b = sub.add_parser("bench", help="fleets of growing size: real-time factor, misses, latencies, CPU, RSS")
     b.add_argument("--max", type=int, default=32, help="largest fleet to try (sizes 4, 8, 16, ... up to it)")
     b.add_argument("--flight-s", type=float, default=15.0, help="seconds of flight per size (default 15)")
@@ -119,6 +122,14 @@ def main(argv: list[str] | None = None) -> int:
     except ImpairmentError as exc:
         print(f"heliform fleet: {exc}", file=sys.stderr)
         return 2
+    from .clock_faults import ClockFaultError, clock_faults_from_args
+
+    try:
+        clocks = clock_faults_from_args(args)
+        clocks.check({f.sysid for f in mission.fleet})
+    except ClockFaultError as exc:
+        print(f"heliform fleet: {exc}", file=sys.stderr)
+        return 2
     try:
         if impaired is None:
             doc = asyncio.run(
@@ -131,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
                     gcs_port=args.gcs_port,
                     forward=args.forward,
                     signing_key_file=args.signing_key,
+                    clocks=clocks,
                 )
             )
         else:
@@ -146,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
                     gcs_port=args.gcs_port,
                     forward=args.forward,
                     links=impaired[1],
+                    clocks=clocks,
                 )
             )
     except (RuntimeError, TimeoutError) as exc:

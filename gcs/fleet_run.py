@@ -34,6 +34,7 @@ from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import initial_velocity_mps
 
+from .clock_faults import ClockFaults
 from .fleet import FleetClient
 from .forward import Forwarder, parse_target
 
@@ -82,8 +83,11 @@ class FleetRun:
         fleet_name: str = "sitl",
         speed: float = 1.0,
         signing_key_file: Path | None = None,
+        clocks: ClockFaults | None = None,
     ) -> None:
         self.mission = mission
+        self.clocks = clocks or ClockFaults()
+        """Injected host-clock errors per agent and whether the agents agree on a fleet clock."""
         self.run_dir = run_dir
         self.fleet_name = fleet_name
         self.speed = speed
@@ -177,6 +181,7 @@ class FleetRun:
             "--stats-file",
             str(self.run_dir / f"agent-{m.sysid}.json"),
             *(["--signing-key", str(self.signing_key_file)] if self.signing_key_file else []),
+            *self.clocks.agent_args(m.sysid),
         ]
         for other in self.members.values():
             if other.sysid != m.sysid:
@@ -200,6 +205,7 @@ class FleetRun:
     def write_fleet_json(self, gcs_port: int) -> None:
         doc = {
             "fleet": self.fleet_name,
+            "clocks": self.clocks.doc(),
             "gcs": {
                 "pid": os.getpid(),
                 "url": f"udpin:127.0.0.1:{gcs_port}",
@@ -448,6 +454,7 @@ class FleetRun:
                 "deadline_miss_fraction": stats.get("deadline_miss_fraction"),
                 "neighbour_age_p50_ms": stats.get("neighbour_age_p50_ms"),
                 "neighbour_age_p99_ms": stats.get("neighbour_age_p99_ms"),
+                "clock": _clock_figures(stats.get("clock")),
                 "processes": {
                     "vehicle": figures.get(s, {}).get("vehicle", {}),
                     "agent": {
@@ -463,8 +470,17 @@ class FleetRun:
             "duration_s": None,
             "start_ns": self.started_at_ns,
             "min_separation_m": self.min_separation_m,
+            "clocks": self.clocks.doc(),
             "vehicles": vehicles,
         }
+
+
+def _clock_figures(doc: Any) -> dict[str, Any] | None:
+    """An agent's fleet-clock figures at its exit (from its status' ``clock``)."""
+    if not isinstance(doc, dict):
+        return None
+    keys = ("sync", "synced", "parent", "stratum", "fleet_offset_ms", "uncertainty_ms", "injected_offset_ms")
+    return {k: doc.get(k) for k in keys}
 
 
 def _error_at(stats: dict[str, Any], t_s: float) -> dict[str, float]:
@@ -498,9 +514,10 @@ async def fleet_up(
     gcs_port: int = 0,
     forward: Sequence[str] = (),
     signing_key_file: Path | None = None,
+    clocks: ClockFaults | None = None,
 ) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
-    run = FleetRun(mission, run_dir, speed=speed, signing_key_file=signing_key_file)
+    run = FleetRun(mission, run_dir, speed=speed, signing_key_file=signing_key_file, clocks=clocks)
     figures: dict[int, dict[str, dict[str, float]]] = {}
     try:
         await run.bring_up(gcs_port, forward)

@@ -33,6 +33,7 @@ from typing import Any
 from heliform_core.impair import Impairment, ImpairmentError, parse_impairment_spec
 from mission.model import Mission
 
+from .clock_faults import ClockFaults
 from .fleet_run import FleetRun, free_tcp_port
 
 log = logging.getLogger("heliform.fleet")
@@ -84,8 +85,9 @@ class ImpairedFleetRun(FleetRun):
         fleet_name: str = "sitl",
         speed: float = 1.0,
         links: Sequence[str] = LINKS,
+        clocks: ClockFaults | None = None,
     ) -> None:
-        super().__init__(mission, run_dir, fleet_name, speed)
+        super().__init__(mission, run_dir, fleet_name, speed, clocks=clocks)
         unknown = set(links) - set(LINKS)
         if unknown:
             raise ImpairmentError(f"unknown link class(es) {sorted(unknown)}; choose from {', '.join(LINKS)}")
@@ -194,6 +196,7 @@ class ImpairedFleetRun(FleetRun):
             args = ["-m", "agent", "--sysid", str(m.sysid), "--fleet", self.fleet_name]
             args += ["--vehicle", self.agent_vehicle_url[m.sysid]]
             args += ["--stats-file", str(self.run_dir / f"agent-{m.sysid}.json")]
+            args += self.clocks.agent_args(m.sysid)
             if self.zenoh_via:
                 args += ["--zenoh-mode", "client", "--zenoh-connect", self.zenoh_via[m.sysid]]
             else:
@@ -241,10 +244,11 @@ async def impaired_fleet_up(
     gcs_port: int = 0,
     forward: Sequence[str] = (),
     links: Sequence[str] = LINKS,
+    clocks: ClockFaults | None = None,
 ) -> dict[str, Any]:
     """:func:`gcs.fleet_run.fleet_up` with the ``links`` impaired; summary.json gains ``impairment``."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed, links=links)
+    run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed, links=links, clocks=clocks)
     figures: dict[int, dict[str, dict[str, float]]] = {}
     log.info("impairment on every link: %s", impairment.describe())
     try:
