@@ -49,6 +49,10 @@ class AgentClock:
         self.fleet = FleetClock(sysid, cfg)
         self.corrections: dict[int, int] = {}
         """Per leader: add to its record stamps to read them on our fleet clock [ns]."""
+        self.instants: list[dict[str, Any]] = []
+        """Fleet instants this agent acted on (start, commanded formation changes), and where they fell
+        on the host's clock by its own reckoning (the injected offset taken out): fleet-wide agreement
+        on these is what clock sync is for, and a test on one host can check it."""
         self._next_update = 0
         self._tracked: tuple[frozenset[int], frozenset[int]] | None = None
 
@@ -107,9 +111,15 @@ class AgentClock:
             out[s] = dataclasses.replace(rec, stamp_ns=rec.stamp_ns + c) if c else rec
         return out
 
+    def note(self, label: str, fleet_ns: int) -> None:
+        """Record that the fleet instant ``fleet_ns`` took effect here (bounded: the latest 32)."""
+        host_ns = fleet_ns - self.fleet.fleet_offset_ns - self.offset_ns
+        self.instants = [*self.instants[-31:], {"label": label, "fleet_ns": fleet_ns, "host_ns": host_ns}]
+
     def status(self) -> dict[str, Any]:
         return {
             "sync": self.sync,
             "injected_offset_ms": self.offset_ns * 1e-6,
             **self.fleet.status(self.local_ns()),
+            "instants": self.instants,
         }

@@ -341,6 +341,7 @@ class Agent:
         for c in due:
             if c.action == fc.ACTION_START and ctl.t0_ns is None:
                 ctl.start(c.at_ns)
+                self.clock.note("start", c.at_ns)
                 self._offboard_requested = False
                 self.phases.reset(skip_ticks=100)  # steady flight: the first ticks load compiled kernels
                 log.info("mission started at fleet time %d", c.at_ns)
@@ -348,6 +349,7 @@ class Agent:
                 name = list(ctl.plan.formations)[c.formation_index]
                 dur = c.duration_s if math.isfinite(c.duration_s) else 5.0
                 ctl.switch(name, c.at_ns, dur)
+                self.clock.note(name, c.at_ns)
                 log.info("formation change to %s over %.1f s", name, dur)
 
     # --- the loop -------------------------------------------------------------------------------
