@@ -21,10 +21,10 @@ A record that has the wrong length, magic or version, or any non-finite value, i
 :class:`NeighbourDecodeError`; never partially used.
 
 Delay compensation (:func:`extrapolate`) moves a record from its timestamp to the follower's control
-instant with the record's own rates and accelerations. It assumes the two clocks agree: an offset ε
-between them becomes a position error of about ``v ε`` (1 mm at 1 m/s per ms of offset), the same order
-as the delay it removes. Hosts on one machine share a clock; across hosts keep them within ~1 ms (NTP on
-a LAN, PTP better) or estimate the offset (see the multi-host notes in the README).
+instant with the record's own rates and accelerations. It assumes the stamp and the instant are on one
+clock: an offset ε between them becomes a position error of about ``v ε`` (1 mm at 1 m/s per ms of
+offset), the same order as the delay it removes. The agents stamp on the fleet clock they agree on
+(:mod:`heliform_core.clocksync`) and convert their leaders' stamps to their own before extrapolating.
 """
 
 from __future__ import annotations
