@@ -8,18 +8,29 @@ queryables (direct leaders 4 Hz, further ancestors 1 Hz) and follows its first s
 a leader are converted from that leader's fleet clock to ours with our own estimate of it
 (:meth:`AgentClock.convert`), so a follower's extrapolation error is its own pairwise uncertainty.
 
+The agent also keeps its vehicle's clock (simulated time since boot in SITL, the clock of ODOMETRY's
+``time_usec``) by MAVLink TIMESYNC through the same filter, its replies stamped with the kernel's
+receive time (SO_TIMESTAMPNS), so each ODOMETRY's age — transport and link jitter included — is known
+and the agent predicts its own state over that age (:meth:`AgentClock.odometry_age`).
+
 ``sync=False`` (``heliform agent --clock-sync off``) reads every time on the local clock, as before
-clock agreement: a host clock error then enters extrapolation and mission time unfiltered.
+clock agreement: a host clock error then enters extrapolation and mission time unfiltered; no TIMESYNC.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import socket
+import struct
 import time
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
-from heliform_core.clocksync import DEFAULT_CONFIG, ClockSyncConfig, FleetClock
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from heliform_core.clocksync import DEFAULT_CONFIG, ClockSyncConfig, FleetClock, TimesyncClient
 from heliform_core.neighbour import NeighbourState
 
 from .control import FormationController, leaders_of
@@ -29,6 +40,36 @@ if TYPE_CHECKING:
 
 #: Re-choose the clock parent and recompute conversions at most this often [ns].
 _UPDATE_NS = 100_000_000
+#: Linux's SO_TIMESTAMPNS (asm-generic/socket.h; Python does not export it): datagram receive times.
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
+_CMSG_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def enable_rx_timestamps(sock: socket.socket) -> bool:
+    """Ask the kernel to stamp every datagram's arrival (CLOCK_REALTIME); False where unsupported."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
+def odometry_time_usec(frame: bytes) -> int:
+    """``time_usec`` of a datagram holding one MAVLink 2 ODOMETRY frame: its first payload field (uint64,
+    right after the 10-byte header; MAVLink 2 truncates only trailing zeros). The agent's fast path
+    decodes ODOMETRY without pymavlink objects and hands over only the state."""
+    return int.from_bytes(frame[10:18], "little")
+
+
+def recv_stamped(sock: socket.socket) -> tuple[bytes, Any, int | None]:
+    """(datagram, address, kernel receive time [ns since the epoch] or None)."""
+    data, anc, _flags, addr = sock.recvmsg(65535, _CMSG_SPACE)
+    for level, kind, cdata in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(cdata)
+            return data, addr, sec * 1_000_000_000 + nsec
+    return data, addr, None
 
 
 def reference_of(ctl: FormationController) -> int | None:
@@ -47,6 +88,10 @@ class AgentClock:
         """Injected error of this host's clock [ns] (fault injection; 0 in service)."""
         self.sync = sync
         self.fleet = FleetClock(sysid, cfg)
+        self.vehicle = TimesyncClient(cfg)
+        """The vehicle's clock (ODOMETRY time_usec) minus our local clock, by TIMESYNC."""
+        self.odometry_age_s: deque[float] = deque(maxlen=2000)
+        """Age of each ODOMETRY when read [s] (once the vehicle clock is known)."""
         self.corrections: dict[int, int] = {}
         """Per leader: add to its record stamps to read them on our fleet clock [ns]."""
         self.instants: list[dict[str, Any]] = []
@@ -67,19 +112,49 @@ class AgentClock:
     def to_fleet(self, local_ns: int) -> int:
         return local_ns + self.fleet.fleet_offset_ns
 
+    def rx_local_ns(self, kernel_ns: int | None) -> int:
+        """A datagram's receive time on the local clock (now, if the kernel gave none)."""
+        return (kernel_ns if kernel_ns is not None else time.time_ns()) + self.offset_ns
+
+    def on_timesync(self, tc1_ns: int, ts1_ns: int, rx_local_ns: int) -> None:
+        """A TIMESYNC from the vehicle (requests, tc1 = 0, are not ours to answer)."""
+        if self.sync and tc1_ns != 0:
+            self.vehicle.on_reply(tc1_ns, ts1_ns, rx_local_ns)
+
+    def odometry_age(self, time_usec: int) -> float:
+        """How old an ODOMETRY read now is [s], by the vehicle's clock: transport and the wait for the
+        tick that reads it. 0 while the vehicle's clock is unknown (not synced yet, or sync off)."""
+        if not self.sync:
+            return 0.0
+        local = self.local_ns()
+        measured = self.vehicle.to_local_ns(time_usec * 1000, local)
+        if measured is None:
+            return 0.0
+        age_s = max(0, local - measured) * 1e-9
+        self.odometry_age_s.append(age_s)
+        return age_s
+
     @property
     def ready(self) -> bool:
         """May this agent take part in fleet-clock instants (a start, a rejoin)?"""
         return not self.sync or self.fleet.synced
 
-    def poll(self, link: NeighbourLink, ctl: FormationController | None) -> None:
-        """Answer peers' clock queries, take in replies, send due queries, follow the clock parent."""
+    def poll(
+        self,
+        link: NeighbourLink,
+        ctl: FormationController | None,
+        send_vehicle: Callable[[mavlink2.MAVLink_message], None] | None = None,
+    ) -> None:
+        """Answer peers' clock queries, take in replies, send due queries (TIMESYNC to the vehicle
+        too), follow the clock parent."""
         while link.clock_queries:
             query, payload, t2 = link.clock_queries.popleft()
             link.answer_clock(query, self.fleet.answer(payload, t2, self.local_ns()))
         if not self.sync:
             link.clock_replies.clear()
             return
+        if send_vehicle is not None and (ts1 := self.vehicle.due(self.local_ns())) is not None:
+            send_vehicle(mavlink2.MAVLink_timesync_message(0, ts1))
         changed = False
         while link.clock_replies:
             payload, t4, key_sysid = link.clock_replies.popleft()
@@ -117,9 +192,21 @@ class AgentClock:
         self.instants = [*self.instants[-31:], {"label": label, "fleet_ns": fleet_ns, "host_ns": host_ns}]
 
     def status(self) -> dict[str, Any]:
+        now = self.local_ns()
+        v = self.vehicle.estimate(now)
+        ages = np.fromiter(self.odometry_age_s, float) * 1e3
         return {
             "sync": self.sync,
             "injected_offset_ms": self.offset_ns * 1e-6,
-            **self.fleet.status(self.local_ns()),
+            **self.fleet.status(now),
             "instants": self.instants,
+            "vehicle": {
+                "synced": v.synced,
+                "offset_ms": v.offset_ns * 1e-6 if v.known else None,
+                "uncertainty_ms": v.uncertainty_ns * 1e-6 if v.known else None,
+                "delay_ms": v.delay_ns * 1e-6 if v.known else None,
+                "replies": self.vehicle.replies,
+                "odometry_age_p50_ms": float(np.percentile(ages, 50)) if ages.size else None,
+                "odometry_age_p99_ms": float(np.percentile(ages, 99)) if ages.size else None,
+            },
         }

@@ -123,9 +123,9 @@ def _ids(*names: str) -> frozenset[int]:
 #: ODOMETRY (decoded by hand). Every other message from the vehicle (SYS_STATUS, HOME_POSITION,
 #: GLOBAL_POSITION_INT, ACTUATOR_OUTPUT_STATUS, the GCS's forwarded traffic, ...) is checked (CRC,
 #: signature) and dropped without building a message object. A new message the agent handles goes here.
-DECODED = _ids("HEARTBEAT", "PARAM_VALUE", "COMMAND_INT", "COMMAND_LONG", "COMMAND_ACK") | frozenset(
-    getattr(mavlink2, n) for n in dir(mavlink2) if n.startswith("MAVLINK_MSG_ID_MISSION_")
-)
+DECODED = _ids(
+    "HEARTBEAT", "PARAM_VALUE", "COMMAND_INT", "COMMAND_LONG", "COMMAND_ACK", "TIMESYNC"
+) | frozenset(getattr(mavlink2, n) for n in dir(mavlink2) if n.startswith("MAVLINK_MSG_ID_MISSION_"))
 
 
 class Triage(IntEnum):

@@ -31,7 +31,7 @@ from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
 
-from .clock import AgentClock
+from .clock import AgentClock, enable_rx_timestamps, odometry_time_usec, recv_stamped
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
@@ -145,6 +145,8 @@ class Agent:
         self.sock.setblocking(False)
         # Room for a burst (a vehicle catching up after a stall) between two 10 ms ticks.
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        enable_rx_timestamps(self.sock)  # TIMESYNC replies' arrival, not the tick that reads them
+        self._rx_ns = 0
         self.mav = mavlink2.MAVLink(None, srcSystem=cfg.sysid, srcComponent=fc.AGENT_COMPONENT)
         self.rx = mavlink2.MAVLink(None)
         self.rx.robust_parsing = True
@@ -167,6 +169,7 @@ class Agent:
         self.vehicle_mode: int | None = None
         self.state: np.ndarray | None = None
         self.state_at = -math.inf
+        self.state_age_s = 0.0
         self.last_error: np.ndarray | None = None
         self.status = "waiting for the vehicle"
         self._offboard_requested = False
@@ -202,17 +205,19 @@ class Agent:
     def _read(self, now: float) -> None:
         while True:
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, addr, kernel_ns = recv_stamped(self.sock)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 return
             if self.peer is None:
                 self.peer = addr
+            self._rx_ns = self.clock.rx_local_ns(kernel_ns)
             kind, state = triage(self.rx, data, self.cfg.sysid)  # ODOMETRY without pymavlink objects
             if kind is Triage.ODOMETRY:
                 self.state = state
                 self.state_at = now
+                self.state_age_s = self.clock.odometry_age(odometry_time_usec(data))
                 continue
             if kind is Triage.BAD:
                 self.stats.bad_frames += 1
@@ -235,8 +240,11 @@ class Agent:
             try:
                 self.state = odometry_to_state(m)
                 self.state_at = now
+                self.state_age_s = self.clock.odometry_age(m.time_usec)  # at reading, by TIMESYNC
             except BadOdometry:
                 self.stats.bad_odometry += 1
+        elif kind == "TIMESYNC":
+            self.clock.on_timesync(m.tc1, m.ts1, self._rx_ns)
         elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
             self.vehicle_mode = int(m.custom_mode)
         elif kind == "PARAM_VALUE" and m.param_id == "HF_MIS_ID":
@@ -373,7 +381,7 @@ class Agent:
             for out in self.download.poll(now):
                 self.send(out)
             self._finish_download()
-        self.clock.poll(self.link, self.controller)
+        self.clock.poll(self.link, self.controller, self.send)
         while self.link.inbox:
             payload, rx_ns, key_sysid = self.link.inbox.popleft()
             rec = self.table.receive(payload, rx_ns, expect_sysid=key_sysid)

@@ -216,6 +216,52 @@ class OffsetFilter:
         )
 
 
+@dataclass
+class TimesyncClient:
+    """MAVLink TIMESYNC with one peer (the agent's vehicle), through the same filter (sans-IO).
+
+    A request carries ``tc1 = 0, ts1 = t1`` (our clock); the peer answers ``tc1`` = its clock when it
+    handled the request (so t2 = t3) and ``ts1`` echoed. The vehicle's clock is the one of its
+    ODOMETRY ``time_usec``, so :meth:`to_local_ns` gives a measurement's instant on our clock: the
+    ODOMETRY's transport age, link jitter included.
+    """
+
+    cfg: ClockSyncConfig = DEFAULT_CONFIG
+    filt: OffsetFilter = field(default_factory=OffsetFilter)
+    _outstanding: deque[int] = field(default_factory=lambda: deque(maxlen=8))
+    _next_ns: int = 0
+    replies: int = 0
+    dropped: int = 0
+
+    def due(self, now_ns: int) -> int | None:
+        """``ts1`` of a request to send now, or None (every ``query_period_s``)."""
+        if now_ns < self._next_ns:
+            return None
+        self._next_ns = now_ns + int(self.cfg.query_period_s * 1e9)
+        self._outstanding.append(now_ns)
+        return now_ns
+
+    def on_reply(self, tc1_ns: int, ts1_ns: int, t4_ns: int) -> bool:
+        """A reply (``tc1`` the peer's clock, ``ts1`` our echoed request time) received at ``t4_ns``."""
+        if ts1_ns not in self._outstanding:
+            self.dropped += 1  # someone else's exchange, a duplicate, or a forged one
+            return False
+        self._outstanding.remove(ts1_ns)
+        ok = self.filt.add(ClockSample(ts1_ns, tc1_ns, tc1_ns, t4_ns))
+        self.replies += ok
+        self.dropped += not ok
+        return ok
+
+    def estimate(self, now_ns: int) -> ClockEstimate:
+        """Peer's clock minus ours [ns]."""
+        return self.filt.estimate(now_ns)
+
+    def to_local_ns(self, remote_ns: int, now_ns: int) -> int | None:
+        """A peer-clock instant on our clock; None until synced."""
+        est = self.filt.estimate(now_ns)
+        return remote_ns - est.offset_ns if est.synced else None
+
+
 # --- codec --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ClockQuery:

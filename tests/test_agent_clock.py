@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from agent.clock import AgentClock, reference_of
+from agent.clock import AgentClock, enable_rx_timestamps, recv_stamped, reference_of
 from agent.control import FormationController, Plan
 from agent.zenoh_link import NeighbourLink, ZenohConfig
 from heliform_core import paper
@@ -121,3 +121,24 @@ def test_without_sync_every_agent_keeps_its_own_clock(unsynced_agents: Agents) -
         assert c.ready and c.fleet.fleet_offset_ns == 0 and not c.fleet.peers, s
     t1, t2 = agents[1][1].now_ns(), agents[2][1].now_ns()
     assert 45 * MS < t2 - t1 < 55 * MS  # the injected error, unfiltered
+
+
+def test_datagrams_carry_their_kernel_receive_time() -> None:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        tx.bind(("127.0.0.1", 0))
+        assert enable_rx_timestamps(rx)
+        before = time.time_ns()
+        tx.sendto(b"hello", rx.getsockname())
+        rx.settimeout(5.0)
+        data, addr, kernel_ns = recv_stamped(rx)
+        after = time.time_ns()
+        assert data == b"hello" and addr == tx.getsockname()
+        assert kernel_ns is not None and before <= kernel_ns <= after
+        clock = AgentClock(1, offset_ns=50 * MS)
+        assert clock.rx_local_ns(kernel_ns) == kernel_ns + 50 * MS
+    finally:
+        rx.close()
+        tx.close()

@@ -19,6 +19,7 @@ from heliform_core.clocksync import (
     ClockSyncConfig,
     FleetClock,
     OffsetFilter,
+    TimesyncClient,
     decode_query,
     decode_reply,
     encode_query,
@@ -335,3 +336,32 @@ def test_unanswered_queries_time_out() -> None:
     assert b.due_queries(100 * MS) == []  # not due yet
     b.due_queries(2000 * MS)
     assert b.dropped.get("timeout") == 1
+
+
+# --- TIMESYNC with the vehicle -------------------------------------------------------------------------
+def test_timesync_maps_vehicle_instants_onto_our_clock() -> None:
+    """The vehicle's clock is its simulated time since boot; t2 = t3 = its tc1."""
+    agent, vehicle = Clock(offset_ns=50 * MS), Clock(offset_ns=-(10**12) + 3 * 10**9)  # booted 3 s ago
+    ts = TimesyncClient()
+    rng = random.Random(3)
+    t = 10**12
+    for _ in range(20):
+        t += 50 * MS
+        ts1 = ts.due(agent.read(t))
+        if ts1 is None:
+            continue
+        up, down = int(rng.uniform(0.05, 5) * MS), int(rng.uniform(0.05, 5) * MS)
+        assert ts.on_reply(vehicle.read(t + up), ts1, agent.read(t + up + down))
+    assert not ts.on_reply(123, 456, agent.read(t))  # not a request of ours
+    now = agent.read(t + 10 * MS)
+    est = ts.estimate(now)
+    assert est.synced and ts.replies >= 3 and ts.dropped == 1
+    # An ODOMETRY stamped 7 ms before now on the vehicle's clock is 7 ms old on ours, within the bound.
+    measured = vehicle.read(t + 3 * MS)
+    local = ts.to_local_ns(measured, now)
+    assert local is not None and abs(local - agent.read(t + 3 * MS)) <= est.uncertainty_ns + 2
+
+
+def test_timesync_is_not_synced_without_replies() -> None:
+    ts = TimesyncClient()
+    assert ts.due(0) == 0 and ts.due(1) is None and ts.to_local_ns(5, 10) is None
