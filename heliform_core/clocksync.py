@@ -232,6 +232,7 @@ class TimesyncClient:
     _next_ns: int = 0
     replies: int = 0
     dropped: int = 0
+    _cache: tuple[int, ClockEstimate] | None = None
 
     def due(self, now_ns: int) -> int | None:
         """``ts1`` of a request to send now, or None (every ``query_period_s``)."""
@@ -248,6 +249,7 @@ class TimesyncClient:
             return False
         self._outstanding.remove(ts1_ns)
         ok = self.filt.add(ClockSample(ts1_ns, tc1_ns, tc1_ns, t4_ns))
+        self._cache = None
         self.replies += ok
         self.dropped += not ok
         return ok
@@ -257,8 +259,11 @@ class TimesyncClient:
         return self.filt.estimate(now_ns)
 
     def to_local_ns(self, remote_ns: int, now_ns: int) -> int | None:
-        """A peer-clock instant on our clock; None until synced."""
-        est = self.filt.estimate(now_ns)
+        """A peer-clock instant on our clock; None until synced. The estimate is refreshed on each
+        reply and at least every 0.1 s (this runs per ODOMETRY, the filter's choice far less often)."""
+        if self._cache is None or now_ns - self._cache[0] > 100_000_000 or self._cache[0] > now_ns:
+            self._cache = (now_ns, self.filt.estimate(now_ns))
+        est = self._cache[1]
         return remote_ns - est.offset_ns if est.synced else None
 
 
