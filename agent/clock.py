@@ -167,10 +167,12 @@ class AgentClock:
         direct = [lead for lead in ctl.leaders if lead not in ctl.lost]
         ancestors = sorted(leaders_of(ctl.plan, self.sysid) - set(direct))
         candidates = [*direct, *ancestors, *([ref] if ref is not None and ref != self.sysid else [])]
-        tracked = (frozenset(candidates), frozenset(direct))
+        # Direct leaders are asked at the fast rate; a lead other than the reference asks the reference.
+        fast = direct or ([ref] if ref is not None and ref != self.sysid else [])
+        tracked = (frozenset(candidates), frozenset(fast))
         if tracked != self._tracked:
             self._tracked = tracked
-            self.fleet.track(candidates, fast=direct)
+            self.fleet.track(candidates, fast=fast)
         self.fleet.update(now, candidates, reference=ref == self.sysid)
         self.corrections = {p: self.fleet.correction_ns(p, now) for p in self.fleet.peers}
         for peer, query in self.fleet.due_queries(now):
