@@ -88,6 +88,8 @@ class AgentClock:
         """Injected error of this host's clock [ns] (fault injection; 0 in service)."""
         self.sync = sync
         self.fleet = FleetClock(sysid, cfg)
+        if not sync:  # its own clock is its fleet clock by declaration: answer peers as a reference
+            self.fleet.update(0, (), reference=True)
         self.vehicle = TimesyncClient(cfg)
         """The vehicle's clock (ODOMETRY time_usec) minus our local clock, by TIMESYNC."""
         self.odometry_age_s: deque[float] = deque(maxlen=2000)

@@ -119,6 +119,7 @@ def test_without_sync_every_agent_keeps_its_own_clock(unsynced_agents: Agents) -
     _run_until(agents, lambda: time.monotonic() > t_end, 10.0, "1 s")
     for s, (_, c, _) in agents.items():
         assert c.ready and c.fleet.fleet_offset_ns == 0 and not c.fleet.peers, s
+        assert c.fleet.synced and c.fleet.stratum == 0  # a peer with sync on may still follow it
     t1, t2 = agents[1][1].now_ns(), agents[2][1].now_ns()
     assert 45 * MS < t2 - t1 < 55 * MS  # the injected error, unfiltered
 
