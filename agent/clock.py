@@ -10,8 +10,11 @@ a leader are converted from that leader's fleet clock to ours with our own estim
 
 The agent also keeps its vehicle's clock (simulated time since boot in SITL, the clock of ODOMETRY's
 ``time_usec``) by MAVLink TIMESYNC through the same filter, its replies stamped with the kernel's
-receive time (SO_TIMESTAMPNS), so each ODOMETRY's age — transport and link jitter included — is known
-and the agent predicts its own state over that age (:meth:`AgentClock.odometry_age`).
+receive time (SO_TIMESTAMPNS), so each ODOMETRY's age when read — transport, link jitter and the wait
+for the tick included — is measured (:meth:`AgentClock.odometry_age`, status ``clock.vehicle``). The
+own-state prediction does not use it yet: on a real autopilot the ODOMETRY clock is a real clock, but a
+SITL vehicle that slips behind the wall clock under CPU load makes the age swing by up to seconds, and
+the fixed horizon was the more robust there.
 
 ``sync=False`` (``heliform agent --clock-sync off``) reads every time on the local clock, as before
 clock agreement: a host clock error then enters extrapolation and mission time unfiltered; no TIMESYNC.

@@ -170,6 +170,9 @@ class Agent:
         self.state: np.ndarray | None = None
         self.state_at = -math.inf
         self.state_age_s = 0.0
+        """The ODOMETRY's age when read [s], by TIMESYNC (0 until known). Measured, not used by the
+        prediction yet (:meth:`_odometry_age_s` assumes :data:`ODOMETRY_AGE_S`): a SITL vehicle slipping
+        behind the wall clock makes it swing by seconds (see agent.clock)."""
         self.last_error: np.ndarray | None = None
         self.status = "waiting for the vehicle"
         self._offboard_requested = False
@@ -240,7 +243,7 @@ class Agent:
             try:
                 self.state = odometry_to_state(m)
                 self.state_at = now
-                self.state_age_s = self.clock.odometry_age(m.time_usec)  # at reading, by TIMESYNC
+                self.state_age_s = self.clock.odometry_age(m.time_usec)
             except BadOdometry:
                 self.stats.bad_odometry += 1
         elif kind == "TIMESYNC":
