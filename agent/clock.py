@@ -213,6 +213,7 @@ class AgentClock:
                 "uncertainty_ms": v.uncertainty_ns * 1e-6 if v.known else None,
                 "delay_ms": v.delay_ns * 1e-6 if v.known else None,
                 "replies": self.vehicle.replies,
+                "steps": self.vehicle.filt.steps,
                 "odometry_age_p50_ms": float(np.percentile(ages, 50)) if ages.size else None,
                 "odometry_age_p99_ms": float(np.percentile(ages, 99)) if ages.size else None,
             },

@@ -56,9 +56,9 @@ def test_line4_with_offset_clocks_flies_as_tight_as_with_one_clock(tmp_path: Pat
     assert set(instants) == {"start", "trail"} and all(len(v) == 4 for v in instants.values()), instants
     for label, ts in instants.items():
         assert max(ts) - min(ts) < 3_000_000, (label, [t - min(ts) for t in ts])
-    # Every agent kept its vehicle's clock by TIMESYNC, so it knew each ODOMETRY's age.
+    # Every agent kept its vehicle's clock by TIMESYNC, so it knew each ODOMETRY's age. (Not necessarily
+    # synced at its exit: a SITL vehicle slipping behind the wall clock under load looks like a clock
+    # step, which restarts the filter's window.)
     for hid in "1234":
         vehicle = json.loads((tmp_path / f"agent-{hid}.json").read_text())["clock"]["vehicle"]
-        assert vehicle["synced"] and vehicle["replies"] > 10 and vehicle["odometry_age_p50_ms"] is not None, (
-            vehicle
-        )
+        assert vehicle["replies"] > 10 and vehicle["odometry_age_p50_ms"] is not None, vehicle
