@@ -26,11 +26,13 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Hashable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from heliform_core.mavfast import ActuatorTarget, Payload
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, HelicopterParams
 from heliform_core.trim import trim
 
@@ -73,15 +75,16 @@ _PARAM_MSGS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"
 _NO_FORWARD = frozenset({"TIMESYNC", "BAD_DATA"})
 
 
-@dataclass(frozen=True)
-class Outgoing:
+class Outgoing(NamedTuple):
     """Something to send: ``msg`` packed by the link, or ``raw`` bytes forwarded unchanged.
 
-    ``peer`` None means every peer of the link (streams); otherwise the peer that asked.
+    ``msg`` is a pymavlink message or a :class:`heliform_core.mavfast.Payload` (the hot streams, packed
+    by hand). ``peer`` None means every peer of the link (streams); otherwise the peer that asked.
+    (A NamedTuple, not a frozen dataclass: several are made per wake-up and it is 2-3x cheaper.)
     """
 
     link: int
-    msg: mavlink2.MAVLink_message | None = None
+    msg: mavlink2.MAVLink_message | Payload | None = None
     peer: Hashable | None = None
     raw: bytes | None = None
 
@@ -180,20 +183,24 @@ class VehicleCore:
         log.info("param %s = %s", name, value)
 
     # --- building messages ------------------------------------------------------------------------
-    def build(self, msg_id: int) -> mavlink2.MAVLink_message | None:
-        """The current value of message ``msg_id``, or None if this vehicle cannot send it."""
+    def build(self, msg_id: int) -> mavlink2.MAVLink_message | Payload | None:
+        """The current value of message ``msg_id``, or None if this vehicle cannot send it.
+
+        The state streams come as :class:`~heliform_core.mavfast.Payload` (packed by hand, the same
+        bytes as pymavlink's), the rest as pymavlink messages.
+        """
         t, x = self.sim.t_s, self.sim.x
         M = mavlink2
         if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
-            return tm.odometry(t, x)
+            return tm.odometry_payload(t, x.tolist())
         if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-            return tm.attitude(t, x)
+            return tm.attitude_payload(t, x.tolist())
         if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return tm.attitude_quaternion(t, x)
+            return tm.attitude_quaternion_payload(t, x.tolist())
         if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return tm.local_position_ned(t, x)
+            return tm.local_position_ned_payload(t, x.tolist())
         if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return tm.global_position_int(t, x, self.origin)
+            return tm.global_position_int_payload(t, x.tolist(), self.origin)
         if msg_id == M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
             return tm.actuator_output_status(t, self.sim.u)
         if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
@@ -216,24 +223,34 @@ class VehicleCore:
     # --- time -------------------------------------------------------------------------------------
     def tick(self, wall_s: float, sim_target_s: float) -> list[Outgoing]:
         """Advance physics to ``sim_target_s`` and emit whatever is due at wall time ``wall_s``."""
-        self.sim.advance_to(sim_target_s)
+        sim = self.sim
+        sim.advance_to(sim_target_s)
         out: list[Outgoing] = []
-        for severity, text in self.flight.update(self.sim.t_s):
+        events = self.flight.update(sim.t_s)
+        for severity, text in events:
             log.log(
                 logging.WARNING if severity <= mavlink2.MAV_SEVERITY_WARNING else logging.INFO, "%s", text
             )
             out += self._to_all(tm.statustext(severity, text))
-        for (link, peer), msg in self.mission.tick(wall_s):
+        mission_out = self.mission.tick(wall_s)
+        for (link, peer), msg in mission_out:
             out.append(Outgoing(link, msg, peer))
-        self._note_mission_change()
+        if self.mission.changes != self._mission_changes:
+            self._note_mission_change()
         if wall_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = (
                 wall_s + 1.0 if wall_s - self._next_heartbeat_s > 1.0 else self._next_heartbeat_s + 1.0
             )
-            out += self._to_all([tm.heartbeat(self.flight.mode, self.sim.landed)])
-        built: dict[int, mavlink2.MAVLink_message | None] = {}
+            out += self._to_all([tm.heartbeat(self.flight.mode, sim.landed)])
+        built: dict[int, mavlink2.MAVLink_message | Payload | None] | None = None
+        t_s = sim.t_s
         for link, sched in enumerate(self.schedules):
-            for mid in sched.due(wall_s, self.sim.t_s):
+            due = sched.due(wall_s, t_s)
+            if not due:  # the usual wake-up: nothing streamed is due
+                continue
+            if built is None:
+                built = {}
+            for mid in due:
                 if mid not in built:
                     built[mid] = self.build(mid)
                 msg = built[mid]
@@ -248,10 +265,16 @@ class VehicleCore:
 
     # --- input ------------------------------------------------------------------------------------
     def handle(
-        self, link: int, peer: Hashable, msg: mavlink2.MAVLink_message, wall_s: float
+        self, link: int, peer: Hashable, msg: mavlink2.MAVLink_message | ActuatorTarget, wall_s: float
     ) -> list[Outgoing]:
-        """Route and process one received message; returns what to send."""
-        t = msg.get_type()
+        """Route and process one received message; returns what to send.
+
+        ``msg`` is a pymavlink message or, for setpoints the link decoded by hand, an
+        :class:`~heliform_core.mavfast.ActuatorTarget` (routed and applied exactly the same way).
+        """
+        if msg.__class__ is ActuatorTarget:
+            return self._handle_actuator_target(link, msg)  # type: ignore[arg-type]
+        t = msg.get_type()  # type: ignore[union-attr]
         if t == "BAD_DATA":
             self.bad_frames += 1
             return []
@@ -267,6 +290,15 @@ class VehicleCore:
         except Exception:  # a malformed but CRC-valid message must not take the vehicle down
             self.unhandled += 1
             log.exception("error handling %s from %s", t, peer)
+        return out
+
+    def _handle_actuator_target(self, link: int, sp: ActuatorTarget) -> list[Outgoing]:
+        route = self.router.route_ids(
+            sp.src_system, sp.src_component, sp.target_system, sp.target_component, link
+        )
+        out = [Outgoing(i, raw=sp.frame) for i in route.forward] if route.forward else []
+        if route.local:
+            self.flight.setpoint(sp.group_mlx, sp.controls, self.sim.t_s)
         return out
 
     def _dispatch(

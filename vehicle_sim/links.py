@@ -8,12 +8,17 @@
 ``udp:`` is accepted as ``udpin:`` and ``udpin://HOST:PORT`` style (MAVSDK's) as well. Every datagram is
 parsed on its own (MAVLink frames never span UDP datagrams), with one parser per peer, so a truncated
 or corrupt frame cannot swallow the next sender's good one.
+
+The hot paths skip pymavlink (:mod:`heliform_core.mavfast`, byte-identical): on a link without a
+signing key an unsigned SET_ACTUATOR_CONTROL_TARGET datagram is decoded by hand, and the state streams
+arrive here as :class:`~heliform_core.mavfast.Payload` and are framed (and signed, with a key) by hand.
 """
 
 from __future__ import annotations
 
 import errno
 import logging
+import math
 import select
 import socket
 from collections import OrderedDict
@@ -22,6 +27,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core import signing
+from heliform_core.mavfast import ActuatorTarget, FrameError, Payload, decode_actuator_target
 from heliform_core.mavframes import parse_datagram
 
 log = logging.getLogger(__name__)
@@ -105,6 +111,10 @@ class UdpLink:
             raise
         self._parsers: OrderedDict[Address, mavlink2.MAVLink] = OrderedDict()
         self._peers: dict[Address, float] = {}
+        self._targets: list[Address] = [self._target] if self.mode == "udpout" else []
+        self._oldest_peer_s = math.inf
+        # Setpoints are decoded by hand only where pymavlink has no signatures to check.
+        self._fast_rx = signing_key is None
         self.bad_frames = 0
         self.send_errors = 0
         self.datagrams_in = 0
@@ -142,11 +152,15 @@ class UdpLink:
             self._parsers.move_to_end(addr)
         return mav
 
-    def receive(self, now_s: float) -> list[tuple[Address, mavlink2.MAVLink_message]]:
+    def receive(self, now_s: float) -> list[tuple[Address, mavlink2.MAVLink_message | ActuatorTarget]]:
         """Read every waiting datagram (bounded); returns (sender, message) pairs."""
-        out: list[tuple[Address, mavlink2.MAVLink_message]] = []
         if not select.select((self.sock,), (), (), 0.0)[0]:
-            return out  # cheaper than a BlockingIOError on an empty socket
+            return []  # cheaper than a BlockingIOError on an empty socket
+        return self.drain(now_s)
+
+    def drain(self, now_s: float) -> list[tuple[Address, mavlink2.MAVLink_message | ActuatorTarget]]:
+        """:meth:`receive` for a socket known to be readable (the caller polled it)."""
+        out: list[tuple[Address, mavlink2.MAVLink_message | ActuatorTarget]] = []
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)
@@ -158,6 +172,16 @@ class UdpLink:
                 continue
             addr = addr[:2]
             self.datagrams_in += 1
+            if self._fast_rx:
+                try:
+                    sp = decode_actuator_target(data)
+                except FrameError:
+                    self.bad_frames += 1
+                    continue
+                if sp is not None:
+                    self._note_peer(addr, now_s)
+                    out.append((addr, sp))
+                    continue
             msgs, bad = parse_datagram(self._parser(addr), data)
             self.bad_frames += bad
             if msgs:
@@ -168,25 +192,41 @@ class UdpLink:
     def _note_peer(self, addr: Address, now_s: float) -> None:
         if self.mode != "udpin":
             return
-        self._peers[addr] = now_s
-        if len(self._peers) > MAX_PEERS:
-            oldest = min(self._peers, key=self._peers.__getitem__)
-            del self._peers[oldest]
+        peers = self._peers
+        known = addr in peers
+        peers[addr] = now_s
+        if known:
+            return
+        if len(peers) > MAX_PEERS:
+            oldest = min(peers, key=peers.__getitem__)
+            del peers[oldest]
+        self._peers_changed()
+
+    def _peers_changed(self) -> None:
+        self._targets = list(self._peers)
+        self._oldest_peer_s = min(self._peers.values(), default=math.inf)
 
     def stream_targets(self, now_s: float) -> list[Address]:
-        """Where streams go: the fixed target (udpout) or the recently heard peers (udpin)."""
-        if self.mode == "udpout":
-            return [self._target]
-        if not self._peers:
-            return []
-        newest = max(self._peers.values())
-        stale = [a for a, t in self._peers.items() if now_s - t > PEER_TIMEOUT_S and t != newest]
-        for a in stale:
-            del self._peers[a]
-        return list(self._peers)
+        """Where streams go: the fixed target (udpout) or the recently heard peers (udpin).
 
-    def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
-        return bytes(msg.pack(self.packer))
+        The list is shared; do not change it.
+        """
+        if now_s - self._oldest_peer_s > PEER_TIMEOUT_S and len(self._peers) > 1:
+            # Some peer may be stale (the oldest time is a lower bound: peers heard again moved on).
+            newest = max(self._peers.values())
+            stale = [a for a, t in self._peers.items() if now_s - t > PEER_TIMEOUT_S and t != newest]
+            for a in stale:
+                del self._peers[a]
+            self._peers_changed()
+        return self._targets
+
+    def pack(self, msg: mavlink2.MAVLink_message | Payload) -> bytes:
+        """The frame of ``msg`` with this link's sysid, compid, sequence number and signing."""
+        p = self.packer
+        if msg.__class__ is Payload:
+            signer = p.signing if p.signing.sign_outgoing else None
+            return msg.codec.frame(msg.data, p.seq, self.sysid, self.compid, signer)  # type: ignore[union-attr]
+        return bytes(msg.pack(p))  # type: ignore[union-attr]
 
     def send_bytes(self, data: bytes, addrs: list[Address]) -> None:
         for a in addrs:

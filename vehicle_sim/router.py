@@ -8,17 +8,20 @@ the link it came from, and never when it claims to come from ourselves (a loop o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 
-@dataclass(frozen=True)
-class Route:
+class Route(NamedTuple):
     """Where a received message goes: handled locally and/or forwarded to ``forward`` link indices."""
 
     local: bool
     forward: tuple[int, ...]
+
+
+_LOCAL_ONLY = Route(True, ())
+_NOWHERE = Route(False, ())
 
 
 class Router:
@@ -29,25 +32,33 @@ class Router:
         self.compid = compid
         self.n_links = n_links
         self._seen: dict[tuple[int, int], int] = {}
+        self._others = [tuple(i for i in range(n_links) if i != link) for link in range(n_links)]
 
     def route(self, msg: mavlink2.MAVLink_message, link: int) -> Route:
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src == (self.sysid, self.compid):
-            return Route(False, ())
-        self._seen[src] = link
-        others = tuple(i for i in range(self.n_links) if i != link)
         ts = getattr(msg, "target_system", None)
+        tc = 0
         if ts is None or "target_system" not in msg.fieldnames:
-            return Route(True, others)
-        tc = getattr(msg, "target_component", 0) if "target_component" in msg.fieldnames else 0
-        if ts == 0:
-            return Route(True, others)
+            ts = None
+        elif "target_component" in msg.fieldnames:
+            tc = getattr(msg, "target_component", 0)
+        return self.route_ids(msg.get_srcSystem(), msg.get_srcComponent(), ts, tc, link)
+
+    def route_ids(
+        self, src_system: int, src_component: int, target_system: int | None, target_component: int, link: int
+    ) -> Route:
+        """:meth:`route` from the header and target fields (``target_system`` None: the message has none)."""
+        if src_system == self.sysid and src_component == self.compid:
+            return _NOWHERE
+        self._seen[(src_system, src_component)] = link
+        ts, tc = target_system, target_component
+        if ts is None or ts == 0:
+            return Route(True, self._others[link])
         if ts == self.sysid and tc in (0, self.compid):
             if tc == 0:
                 # Other components of our own system (e.g. the onboard agent) may want it too.
                 fwd = {lk for (s, _c), lk in self._seen.items() if s == self.sysid and lk != link}
                 return Route(True, tuple(sorted(fwd)))
-            return Route(True, ())
+            return _LOCAL_ONLY
         if tc == 0:
             fwd = {lk for (s, _c), lk in self._seen.items() if s == ts and lk != link}
         else:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import select
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -65,6 +66,11 @@ class VehicleRunner:
             raise
         self.core = VehicleCore(cfg, uid, ["gcs", "onboard"])
         self.messages_out = 0
+        self._poller = select.poll()
+        self._link_of_fd: dict[int, int] = {}
+        for idx, link in enumerate(self.links):  # registration order = link order in poll()'s answer
+            self._poller.register(link.fileno(), select.POLLIN)
+            self._link_of_fd[link.fileno()] = idx
 
     def close(self) -> None:
         for link in self.links:
@@ -84,8 +90,9 @@ class VehicleRunner:
             os.replace(tmp, self.ready_file)
 
     def _send(self, outs: list[Outgoing], now_s: float) -> None:
+        links = self.links
         for o in outs:
-            link = self.links[o.link]
+            link = links[o.link]
             addrs = [o.peer] if o.peer is not None else link.stream_targets(now_s)  # type: ignore[list-item]
             if not addrs:
                 continue
@@ -94,10 +101,16 @@ class VehicleRunner:
             self.messages_out += 1
 
     def _receive_all(self, now_s: float) -> None:
+        ready = self._poller.poll(0)  # one system call for every link
+        if not ready:
+            return
         core = self.core
-        for idx, link in enumerate(self.links):
-            for addr, msg in link.receive(now_s):
-                self._send(core.handle(idx, addr, msg, now_s), now_s)
+        for fd, _events in ready:
+            idx = self._link_of_fd[fd]
+            for addr, msg in self.links[idx].drain(now_s):
+                outs = core.handle(idx, addr, msg, now_s)
+                if outs:
+                    self._send(outs, now_s)
         core.bad_frames = sum(lk.bad_frames for lk in self.links)
 
     def run(self, should_stop: Callable[[], bool]) -> None:
@@ -130,7 +143,8 @@ class VehicleRunner:
                     clock.slip_to(now, target)
                 outs = core.tick(now, target)
                 p2 = time.perf_counter()
-                self._send(outs, now)
+                if outs:
+                    self._send(outs, now)
                 p3 = time.perf_counter()
                 stats[0] += 1
                 stats[1] += p1 - p0

@@ -16,12 +16,14 @@ Units on the wire follow the MAVLink definitions; inside, everything is SI. Time
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core.attitude import euler_to_quaternion, quaternion_to_euler
+from heliform_core.mavfast import MessageCodec, Payload
 
 from . import geo
 from .modes import Mode, base_mode, landed_state, system_status
@@ -112,40 +114,60 @@ def heartbeat(mode: Mode, landed: bool) -> mavlink2.MAVLink_message:
     )
 
 
+def attitude_values(t_s: float, s: list[float]) -> tuple[float, ...]:
+    """ATTITUDE fields (wire order = constructor order) of the state ``s`` (12 floats)."""
+    return (_ms(t_s), s[6], s[7], wrap_pi(s[8]), s[9], s[10], s[11])
+
+
 def attitude(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
-    return mavlink2.MAVLink_attitude_message(_ms(t_s), x[6], x[7], wrap_pi(x[8]), x[9], x[10], x[11])
+    return mavlink2.MAVLink_attitude_message(*attitude_values(t_s, x.tolist()))
+
+
+def attitude_quaternion_values(t_s: float, s: list[float]) -> tuple[float, ...]:
+    """ATTITUDE_QUATERNION fields in wire order (``repr_offset_q`` flattened, zero)."""
+    w, qx, qy, qz = euler_to_quaternion(s[6], s[7], s[8])
+    return (_ms(t_s), w, qx, qy, qz, s[9], s[10], s[11], 0.0, 0.0, 0.0, 0.0)
 
 
 def attitude_quaternion(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
-    w, qx, qy, qz = euler_to_quaternion(x[6], x[7], x[8])
-    return mavlink2.MAVLink_attitude_quaternion_message(
-        _ms(t_s), w, qx, qy, qz, x[9], x[10], x[11], [0.0] * 4
-    )
+    v = attitude_quaternion_values(t_s, x.tolist())
+    return mavlink2.MAVLink_attitude_quaternion_message(*v[:8], list(v[8:]))
+
+
+def local_position_ned_values(t_s: float, s: list[float]) -> tuple[float, ...]:
+    """LOCAL_POSITION_NED fields (wire order = constructor order)."""
+    return (_ms(t_s), s[0], s[1], s[2], s[3], s[4], s[5])
 
 
 def local_position_ned(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
-    return mavlink2.MAVLink_local_position_ned_message(_ms(t_s), x[0], x[1], x[2], x[3], x[4], x[5])
+    return mavlink2.MAVLink_local_position_ned_message(*local_position_ned_values(t_s, x.tolist()))
 
 
-def global_position_int(t_s: float, x: np.ndarray, origin: GeoOrigin) -> mavlink2.MAVLink_message:
-    lat, lon, alt = geo.ned_to_geodetic(x[0], x[1], x[2], origin.lat_deg, origin.lon_deg, origin.alt_m)
-    hdg = _clamp_int(math.degrees(x[8] % (2 * math.pi)) * 100.0, 0, 35999)
-    return mavlink2.MAVLink_global_position_int_message(
+def global_position_int_values(t_s: float, s: list[float], origin: GeoOrigin) -> tuple[int, ...]:
+    """GLOBAL_POSITION_INT fields (wire order = constructor order)."""
+    lat, lon, alt = geo.ned_to_geodetic(s[0], s[1], s[2], origin.lat_deg, origin.lon_deg, origin.alt_m)
+    hdg = _clamp_int(math.degrees(s[8] % (2 * math.pi)) * 100.0, 0, 35999)
+    return (
         _ms(t_s),
         _clamp_int(lat * 1e7, -(2**31), 2**31 - 1),
         _clamp_int(lon * 1e7, -(2**31), 2**31 - 1),
         _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
-        _clamp_int(-x[2] * 1000.0, -(2**31), 2**31 - 1),
-        _clamp_int(x[3] * 100.0, -32768, 32767),
-        _clamp_int(x[4] * 100.0, -32768, 32767),
-        _clamp_int(x[5] * 100.0, -32768, 32767),
+        _clamp_int(-s[2] * 1000.0, -(2**31), 2**31 - 1),
+        _clamp_int(s[3] * 100.0, -32768, 32767),
+        _clamp_int(s[4] * 100.0, -32768, 32767),
+        _clamp_int(s[5] * 100.0, -32768, 32767),
         hdg,
     )
 
 
-def odometry(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
-    phi, theta, psi = float(x[6]), float(x[7]), float(x[8])
-    vx, vy, vz = float(x[3]), float(x[4]), float(x[5])
+def global_position_int(t_s: float, x: np.ndarray, origin: GeoOrigin) -> mavlink2.MAVLink_message:
+    return mavlink2.MAVLink_global_position_int_message(*global_position_int_values(t_s, x.tolist(), origin))
+
+
+def odometry_values(t_s: float, s: list[float]) -> tuple[float, ...]:
+    """The varying ODOMETRY fields in wire order: time_usec, x, y, z, q[4], v_body[3], rates[3]."""
+    phi, theta, psi = s[6], s[7], s[8]
+    vx, vy, vz = s[3], s[4], s[5]
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
@@ -153,12 +175,52 @@ def odometry(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
     vbx = cp * ct * vx + sp * ct * vy - st * vz
     vby = (-sp * cf + cp * st * sf) * vx + (cp * cf + sp * st * sf) * vy + ct * sf * vz
     vbz = (sp * sf + cp * st * cf) * vx + (-cp * sf + sp * st * cf) * vy + ct * cf * vz
+    w, qx, qy, qz = euler_to_quaternion(phi, theta, psi)
+    return (_us(t_s), s[0], s[1], s[2], w, qx, qy, qz, vbx, vby, vbz, s[9], s[10], s[11])
+
+
+def odometry(t_s: float, x: np.ndarray) -> mavlink2.MAVLink_message:
+    v = odometry_values(t_s, x.tolist())
     return mavlink2.MAVLink_odometry_message(
-        _us(t_s), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
-        float(x[0]), float(x[1]), float(x[2]), list(euler_to_quaternion(phi, theta, psi)),
-        vbx, vby, vbz, float(x[9]), float(x[10]), float(x[11]), _NAN_COV, _NAN_COV, 0,
-        mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+        v[0], mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, v[1], v[2], v[3], list(v[4:8]),
+        *v[8:14], _NAN_COV, _NAN_COV, 0, mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
     )  # fmt: skip
+
+
+# --- the same, packed by hand (heliform_core.mavfast; byte-identical, tested) ------------------------
+_ATTITUDE = MessageCodec(mavlink2.MAVLink_attitude_message)
+_ATTITUDE_QUATERNION = MessageCodec(mavlink2.MAVLink_attitude_quaternion_message)
+_LOCAL_POSITION_NED = MessageCodec(mavlink2.MAVLink_local_position_ned_message)
+_GLOBAL_POSITION_INT = MessageCodec(mavlink2.MAVLink_global_position_int_message)
+ODOMETRY = MessageCodec(mavlink2.MAVLink_odometry_message)
+#: ODOMETRY's payload: the varying head, then covariances and flags that never change.
+_ODOMETRY_HEAD = struct.Struct("<Q13f")
+_ODOMETRY_TAIL = struct.pack(
+    "<42fBBBBb", *_NAN_COV, *_NAN_COV, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 0,
+    mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+)  # fmt: skip
+assert _ODOMETRY_HEAD.size + len(_ODOMETRY_TAIL) == ODOMETRY.size
+
+
+def attitude_payload(t_s: float, s: list[float]) -> Payload:
+    return _ATTITUDE.pack(*attitude_values(t_s, s))
+
+
+def attitude_quaternion_payload(t_s: float, s: list[float]) -> Payload:
+    return _ATTITUDE_QUATERNION.pack(*attitude_quaternion_values(t_s, s))
+
+
+def local_position_ned_payload(t_s: float, s: list[float]) -> Payload:
+    return _LOCAL_POSITION_NED.pack(*local_position_ned_values(t_s, s))
+
+
+def global_position_int_payload(t_s: float, s: list[float], origin: GeoOrigin) -> Payload:
+    return _GLOBAL_POSITION_INT.pack(*global_position_int_values(t_s, s, origin))
+
+
+def odometry_payload(t_s: float, s: list[float]) -> Payload:
+    """ODOMETRY of the state ``s`` (12 floats, e.g. ``x.tolist()``), as :func:`odometry` but packed."""
+    return Payload(ODOMETRY, _ODOMETRY_HEAD.pack(*odometry_values(t_s, s)) + _ODOMETRY_TAIL)
 
 
 def odometry_to_state(msg: mavlink2.MAVLink_message) -> np.ndarray:
