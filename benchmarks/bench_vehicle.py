@@ -1,8 +1,12 @@
 """CPU and memory of one vehicle process: 1 kHz physics, ODOMETRY at 100 Hz, setpoints streamed at 100 Hz.
 
-Run: ``python benchmarks/bench_vehicle.py [--seconds 10]``. Prints a table; target <= 3 % of one core.
-The benchmark plays the onboard agent (hover setpoints at 100 Hz in OFFBOARD_FORMATION) and reads the
-vehicle's CPU time from /proc/<pid>/stat and its RSS from /proc/<pid>/status.
+Run: ``python benchmarks/bench_vehicle.py [--seconds 10] [--repeat 3] [--signing]``. Prints a table;
+target <= 3 % of one core. The benchmark plays the onboard agent (hover setpoints at 100 Hz in
+OFFBOARD_FORMATION) and reads the vehicle's CPU time from /proc/<pid>/schedstat (the scheduler's
+nanosecond run time; /proc/<pid>/stat's 10 ms ticks as a fallback) and its RSS from /proc/<pid>/status.
+Other processes on the machine change the figure (cache pollution, wake-up latency): ``--repeat N``
+runs N vehicles one after another and adds the spread (min / median / max). ``--signing`` gives both
+links a signing key (the benchmark's agent signs its setpoints).
 """
 
 from __future__ import annotations
@@ -10,8 +14,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import secrets
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -31,8 +37,12 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 def cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
+    """CPU time [s] the process has run: schedstat's exact figure, else utime + stime in ticks."""
+    try:
+        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[0]) / 1e9
+    except (OSError, ValueError, IndexError):
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
 def rss_mib(pid: int) -> float:
@@ -64,13 +74,8 @@ def physics_step_cost_us(n: int = 20000) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--wake-hz", type=float, default=200.0, help="vehicle loop wake-ups per second")
-    ap.add_argument("--profile", metavar="FILE", help="run the vehicle under cProfile, stats to FILE")
-    args = ap.parse_args(argv)
-
+def run_once(args: argparse.Namespace) -> dict | None:
+    """One vehicle process measured; None if it did not start."""
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
     gcs.setblocking(False)
@@ -79,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     agent.setblocking(False)
     tmp = Path(tempfile.mkdtemp())
     ready = tmp / "ready.json"
+    key = secrets.token_bytes(32) if args.signing else None
+    if key is not None:
+        (tmp / "fleet.key").write_text(key.hex())
     env = dict(os.environ, PYTHONPATH=str(REPO))
     prof = ["-m", "cProfile", "-o", args.profile] if args.profile else []
     cmd = [
@@ -105,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         "0.5",
         "--log-level",
         "INFO",
+        *([f"--signing-key={tmp / 'fleet.key'}"] if key is not None else []),
     ]
     with open(tmp / "vehicle.log", "wb") as log_file:
         proc = subprocess.Popen(cmd, env=env, stderr=log_file)
@@ -113,12 +122,16 @@ def main(argv: list[str] | None = None) -> int:
         while not ready.exists():
             if proc.poll() is not None or time.monotonic() > deadline:
                 print((tmp / "vehicle.log").read_text(), file=sys.stderr)
-                return 1
+                return None
             time.sleep(0.05)
         info = json.loads(ready.read_text())
         host, port = info["onboard"].split(":")[1:]
         dest = (host, int(port))
         mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=191)
+        if key is not None:
+            from heliform_core.signing import apply
+
+            apply(mav, key, link_id=1)
         _x, u = trim(NOMINAL)
         controls = [float(u[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)] + [0.0] * 4
 
@@ -134,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         t_end = t_start + args.seconds
         cpu0 = None
         mode_sent = False
+        gcs_parser = m.MAVLink(None)
+        gcs_parser.robust_parsing = True
+        modes: set[int] = set()  # the vehicle's modes heard while measuring
         while True:
             now = time.monotonic()
             if now >= t_next:
@@ -148,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
                     mode_sent = True
             if cpu0 is None and now >= t_start:
                 cpu0, w0, odometry, gcs_msgs = cpu_seconds(proc.pid), now, 0, 0
+                modes.clear()
             if now >= t_end:
                 cpu1, w1 = cpu_seconds(proc.pid), now
                 break
@@ -166,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
                         odometry += 1
                     elif sock is gcs:
                         gcs_msgs += 1
+                        for msg in gcs_parser.parse_buffer(data) or []:
+                            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                                modes.add(int(msg.custom_mode))
             time.sleep(max(0.0, min(0.002, t_next - time.monotonic())))
         rss = rss_mib(proc.pid)
     finally:
@@ -177,22 +197,63 @@ def main(argv: list[str] | None = None) -> int:
         agent.close()
         gcs.close()
     wall = w1 - w0
-    cpu_pct = 100.0 * (cpu1 - cpu0) / wall
+    loop = ""
+    for line in (tmp / "vehicle.log").read_text(errors="replace").splitlines():
+        if "loop:" in line:
+            loop = line.split("loop:", 1)[1].strip()
+    return {
+        "wall_s": wall,
+        "cpu_pct": 100.0 * (cpu1 - cpu0) / wall,
+        "rss_mib": rss,
+        "odometry_hz": odometry / wall,
+        "gcs_hz": gcs_msgs / wall,
+        "setpoint_hz": 1 / period,
+        "modes": sorted(modes),
+        "loop": loop,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--repeat", type=int, default=1, help="measure N vehicle processes one after another")
+    ap.add_argument("--wake-hz", type=float, default=200.0, help="vehicle loop wake-ups per second")
+    ap.add_argument("--signing", action="store_true", help="both links signed (MAVLink 2 signing key)")
+    ap.add_argument("--profile", metavar="FILE", help="run the vehicle under cProfile, stats to FILE")
+    args = ap.parse_args(argv)
+    runs = []
+    for _ in range(max(1, args.repeat)):
+        r = run_once(args)
+        if r is None:
+            return 1
+        runs.append(r)
+    last = runs[-1]
     ext_us, builtin_us = physics_step_cost_us()
+    cpus = [r["cpu_pct"] for r in runs]
     rows = [
-        ("measured wall time", f"{wall:.1f} s"),
-        ("vehicle CPU (one core = 100 %)", f"{cpu_pct:.2f} %"),
+        ("measured wall time", f"{last['wall_s']:.1f} s"),
+        ("vehicle CPU (one core = 100 %)", f"{last['cpu_pct']:.2f} %"),
+    ]
+    if len(runs) > 1:
+        rows.append(
+            (
+                f"vehicle CPU over {len(runs)} runs",
+                f"min {min(cpus):.2f} / median {statistics.median(cpus):.2f} / max {max(cpus):.2f} %",
+            )
+        )
+    rows += [
         ("target", "<= 3 %"),
-        ("vehicle RSS", f"{rss:.1f} MiB"),
-        ("ODOMETRY received (onboard)", f"{odometry / wall:.1f} /s"),
-        ("messages received (GCS link)", f"{gcs_msgs / wall:.1f} /s"),
-        ("setpoints sent", f"{1 / period:.0f} /s"),
+        ("vehicle RSS", f"{last['rss_mib']:.1f} MiB"),
+        ("links signed", "yes" if args.signing else "no"),
+        ("ODOMETRY received (onboard)", f"{last['odometry_hz']:.1f} /s"),
+        ("messages received (GCS link)", f"{last['gcs_hz']:.1f} /s"),
+        ("setpoints sent", f"{last['setpoint_hz']:.0f} /s"),
+        ("vehicle modes while measured", ", ".join(str(x) for x in last["modes"]) + " (2 = OFFBOARD)"),
         ("physics step, external input", f"{ext_us:.2f} us"),
         ("physics step, built-in SMC", f"{builtin_us:.2f} us"),
     ]
-    for line in (tmp / "vehicle.log").read_text(errors="replace").splitlines():
-        if "loop:" in line:
-            rows.append(("vehicle loop (from its log)", line.split("loop:", 1)[1].strip()))
+    if last["loop"]:
+        rows.append(("vehicle loop (from its log)", last["loop"]))
     width = max(len(r[0]) for r in rows)
     print(f"{f'vehicle_sim benchmark (1 kHz physics, wake {args.wake_hz:g} Hz)':<{width}} | value")
     print("-" * (width + 12))
