@@ -199,5 +199,8 @@ def decode_actuator_target(data: bytes) -> ActuatorTarget | None:
     crc = crc_x25(ACTUATOR_TARGET._extra, crc_x25(data[1 : n - 2]))
     if crc != data[n - 2] | (data[n - 1] << 8):
         raise FrameError(f"SET_ACTUATOR_CONTROL_TARGET: bad CRC {data[n - 2] | (data[n - 1] << 8):#06x}")
-    v = ACTUATOR_TARGET.unpack(data[HEADER_LEN : n - 2])
+    if n == ACTUATOR_TARGET.size + HEADER_LEN + CRC_LEN:  # the usual, untruncated payload
+        v = ACTUATOR_TARGET.payload.unpack_from(data, HEADER_LEN)
+    else:
+        v = ACTUATOR_TARGET.unpack(data[HEADER_LEN : n - 2])
     return ActuatorTarget(data[5], data[6], data[4], v[0], v[1:9], v[9], v[10], v[11], data)

@@ -59,6 +59,7 @@ class FlightManager:
     def __init__(self, sim: Simulator, full_scale: np.ndarray, settings: dict[str, float]) -> None:
         self.sim = sim
         self.full_scale = np.asarray(full_scale, dtype=np.float64)
+        self._fs = tuple(float(v) for v in self.full_scale)  # plain floats: numpy scalars are slow here
         self.settings = settings
         self.mode = Mode.STANDBY
         self.last_setpoint_s: float | None = None
@@ -179,13 +180,12 @@ class FlightManager:
             self.setpoints_dropped += 1
             return False
         c0, c1, c2, c3 = controls[0], controls[1], controls[2], controls[3]
-        for c in (c0, c1, c2, c3):
-            if not (-1.0 <= c <= 1.0):  # also catches NaN
-                self.setpoints_dropped += 1
-                return False
+        if not (-1.0 <= c0 <= 1.0 and -1.0 <= c1 <= 1.0 and -1.0 <= c2 <= 1.0 and -1.0 <= c3 <= 1.0):
+            self.setpoints_dropped += 1  # out of range or NaN
+            return False
         u = self.last_setpoint_u
-        fs = self.full_scale
-        u[0], u[1], u[2], u[3] = c0 * fs[0], c1 * fs[1], c2 * fs[2], c3 * fs[3]
+        fs = self._fs
+        u[:] = (c0 * fs[0], c1 * fs[1], c2 * fs[2], c3 * fs[3])
         self.last_setpoint_s = now_s
         self.setpoints_accepted += 1
         if self.mode == Mode.OFFBOARD_FORMATION:

@@ -162,32 +162,44 @@ class UdpLink:
         """:meth:`receive` for a socket known to be readable (the caller polled it)."""
         out: list[tuple[Address, mavlink2.MAVLink_message | ActuatorTarget]] = []
         for _ in range(MAX_DATAGRAMS_PER_POLL):
-            try:
-                data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)
-            except (BlockingIOError, InterruptedError):
+            got = self.recv_one(now_s)
+            if got is None:
                 break
-            except OSError as exc:  # e.g. ECONNREFUSED reported for an earlier send
-                if exc.errno not in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
-                    log.debug("recvfrom: %s", exc)
-                continue
-            addr = addr[:2]
-            self.datagrams_in += 1
-            if self._fast_rx:
-                try:
-                    sp = decode_actuator_target(data)
-                except FrameError:
-                    self.bad_frames += 1
-                    continue
-                if sp is not None:
-                    self._note_peer(addr, now_s)
-                    out.append((addr, sp))
-                    continue
-            msgs, bad = parse_datagram(self._parser(addr), data)
-            self.bad_frames += bad
-            if msgs:
-                self._note_peer(addr, now_s)
-                out.extend((addr, m) for m in msgs)
+            out += got
         return out
+
+    def recv_one(
+        self, now_s: float
+    ) -> list[tuple[Address, mavlink2.MAVLink_message | ActuatorTarget]] | None:
+        """The (sender, message) pairs of one datagram; None if none was waiting.
+
+        A caller that polls before each call never pays for the exception of an empty socket.
+        """
+        try:
+            data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as exc:  # e.g. ECONNREFUSED reported for an earlier send
+            if exc.errno not in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                log.debug("recvfrom: %s", exc)
+            return []
+        addr = addr[:2]
+        self.datagrams_in += 1
+        if self._fast_rx:
+            try:
+                sp = decode_actuator_target(data)
+            except FrameError:
+                self.bad_frames += 1
+                return []
+            if sp is not None:
+                self._note_peer(addr, now_s)
+                return [(addr, sp)]
+        msgs, bad = parse_datagram(self._parser(addr), data)
+        self.bad_frames += bad
+        if not msgs:
+            return []
+        self._note_peer(addr, now_s)
+        return [(addr, m) for m in msgs]
 
     def _note_peer(self, addr: Address, now_s: float) -> None:
         if self.mode != "udpin":

@@ -30,6 +30,8 @@ log = logging.getLogger(__name__)
 
 MAX_LAG_S = 0.25
 """Largest simulated-time backlog [s] the loop catches up on; beyond it the clock slips."""
+MAX_DATAGRAMS_PER_WAKE = 512
+"""Datagrams read per link and wake-up at most (the rest waits for the next one)."""
 
 
 class SimClock:
@@ -101,17 +103,23 @@ class VehicleRunner:
             self.messages_out += 1
 
     def _receive_all(self, now_s: float) -> None:
-        ready = self._poller.poll(0)  # one system call for every link
+        # One poll for every link, then one datagram per ready link and poll again: no system call
+        # ends in the exception of an empty socket.
+        ready = self._poller.poll(0)
         if not ready:
             return
-        core = self.core
-        for fd, _events in ready:
-            idx = self._link_of_fd[fd]
-            for addr, msg in self.links[idx].drain(now_s):
-                outs = core.handle(idx, addr, msg, now_s)
-                if outs:
-                    self._send(outs, now_s)
-        core.bad_frames = sum(lk.bad_frames for lk in self.links)
+        core, links, link_of_fd = self.core, self.links, self._link_of_fd
+        for _ in range(MAX_DATAGRAMS_PER_WAKE):
+            for fd, _events in ready:
+                idx = link_of_fd[fd]
+                for addr, msg in links[idx].recv_one(now_s) or ():
+                    outs = core.handle(idx, addr, msg, now_s)
+                    if outs:
+                        self._send(outs, now_s)
+            ready = self._poller.poll(0)
+            if not ready:
+                break
+        core.bad_frames = sum(lk.bad_frames for lk in links)
 
     def run(self, should_stop: Callable[[], bool]) -> None:
         cfg, core = self.cfg, self.core
@@ -125,31 +133,34 @@ class VehicleRunner:
             clock = SimClock(cfg.speed, now, core.sim.t_s)
             next_wake = now
             load_wall0, load_cpu0 = now, time.process_time()
-            stats = [0, 0.0, 0.0, 0.0]  # wake-ups, seconds in receive / tick / send
+            # Per-phase wall time of the work (the benchmark reads the summary from the log).
+            wakes, t_rx, t_tick, t_tx = 0, 0.0, 0.0, 0.0
+            max_lag_s = MAX_LAG_S * max(1.0, cfg.speed)
+            sim, monotonic, perf_counter = core.sim, time.monotonic, time.perf_counter
             while not should_stop():
-                delay = next_wake - time.monotonic()
+                delay = next_wake - monotonic()
                 if delay > 0:
                     # One wake-up per period: datagrams wait in the socket buffers until then. The
                     # physics only advances at wake-ups, so handling them earlier would not change it.
                     time.sleep(delay)
-                now = time.monotonic()
-                p0 = time.perf_counter()
+                now = monotonic()
+                p0 = perf_counter()
                 self._receive_all(now)
-                p1 = time.perf_counter()
+                p1 = perf_counter()
                 target = clock.target(now)
-                if target - core.sim.t_s > MAX_LAG_S * max(1.0, cfg.speed):
-                    log.warning("simulation %.3f s behind the clock: slipping", target - core.sim.t_s)
-                    target = core.sim.t_s + period * cfg.speed
+                if target - sim.t_s > max_lag_s:
+                    log.warning("simulation %.3f s behind the clock: slipping", target - sim.t_s)
+                    target = sim.t_s + period * cfg.speed
                     clock.slip_to(now, target)
                 outs = core.tick(now, target)
-                p2 = time.perf_counter()
+                p2 = perf_counter()
                 if outs:
                     self._send(outs, now)
-                p3 = time.perf_counter()
-                stats[0] += 1
-                stats[1] += p1 - p0
-                stats[2] += p2 - p1
-                stats[3] += p3 - p2
+                p3 = perf_counter()
+                wakes += 1
+                t_rx += p1 - p0
+                t_tick += p2 - p1
+                t_tx += p3 - p2
                 next_wake += period
                 if next_wake < now:
                     next_wake = now + period
@@ -157,13 +168,13 @@ class VehicleRunner:
                     cpu = time.process_time()
                     core.load_permille = int(1000.0 * (cpu - load_cpu0) / (now - load_wall0))
                     load_wall0, load_cpu0 = now, cpu
-            n = max(1, stats[0])
+            n = max(1, wakes)
             log.info(
                 "loop: %d wake-ups, per wake-up %.1f us receive, %.1f us tick, %.1f us send; %d messages out",
-                stats[0],
-                stats[1] / n * 1e6,
-                stats[2] / n * 1e6,
-                stats[3] / n * 1e6,
+                wakes,
+                t_rx / n * 1e6,
+                t_tick / n * 1e6,
+                t_tx / n * 1e6,
                 self.messages_out,
             )
         finally:

@@ -97,6 +97,7 @@ class Simulator:
         self.u = np.zeros(4)
         self.u_ext = np.zeros(4)
         self.source = Source.OFF
+        self._source = int(Source.OFF)  # what the kernel gets (an IntEnum would be a new numba signature)
         self.ref = Reference((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0)
         ctx = np.zeros(K.CTX_SIZE)
         ctx[K.CTX_P_PLANT : K.CTX_P_PLANT + K.N_P] = plant.packed()
@@ -125,18 +126,18 @@ class Simulator:
     # --- inputs -----------------------------------------------------------------------------------
     def set_off(self) -> None:
         """Motors off (disarmed): zero input."""
-        self.source = Source.OFF
+        self.source, self._source = Source.OFF, SOURCE_OFF
 
     def set_external(self, u_si: np.ndarray) -> None:
         """Apply ``u_si`` = [T N, M_phi N m, M_theta N m, T_T N] (saturated) until changed."""
         self.u_ext[:] = u_si
-        self.source = Source.EXTERNAL
+        self.source, self._source = Source.EXTERNAL, SOURCE_EXTERNAL
 
     def set_builtin(self, ref: Reference) -> None:
         """Let the built-in controller track ``ref``."""
         self.ref = ref
         self._ctx[K.CTX_REF : K.CTX_REF + K.REF_SIZE] = ref.packed()
-        self.source = Source.BUILTIN
+        self.source, self._source = Source.BUILTIN, SOURCE_BUILTIN
 
     def control_point(self) -> tuple[np.ndarray, np.ndarray]:
         """Control-point position [m; NED] and velocity [m/s; NED] with the nominal offset d."""
@@ -180,7 +181,7 @@ class Simulator:
 
     def step(self, n: int) -> int:
         """Run ``n`` physics steps."""
-        if self.source == Source.OFF and self.landed:
+        if self._source == SOURCE_OFF and self.landed:
             self.u[:] = 0.0
             self.steps += n
             return n
@@ -188,7 +189,7 @@ class Simulator:
             self._ctx[K.CTX_WIND : K.CTX_WIND + 3] = self.wind_profile.at(self.t_s)
         try:
             status = advance(
-                self.x, self.u, self.u_ext, self._ctx, n, self.h_s, self.steps * self.h_s, int(self.source)
+                self.x, self.u, self.u_ext, self._ctx, n, self.h_s, self.steps * self.h_s, self._source
             )
         except (ValueError, ZeroDivisionError) as exc:  # singular input matrix: keep the state, count it
             self.controller_faults += 1
@@ -210,4 +211,4 @@ class Simulator:
         self.x[2] = GROUND_Z_M
         self.u[:] = 0.0
         self.landed = True
-        self.source = Source.OFF
+        self.source, self._source = Source.OFF, SOURCE_OFF
