@@ -107,8 +107,7 @@ def run_once(args: argparse.Namespace) -> dict | None:
         "1000",
         "--odom-hz",
         "100",
-        "--wake-hz",
-        str(args.wake_hz),
+        *([f"--wake-hz={args.wake_hz}"] if args.wake_hz else []),
         "--sp-timeout",
         "0.5",
         "--log-level",
@@ -217,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--repeat", type=int, default=1, help="measure N vehicle processes one after another")
-    ap.add_argument("--wake-hz", type=float, default=200.0, help="vehicle loop wake-ups per second")
+    ap.add_argument("--wake-hz", type=float, help="vehicle loop wake-ups per second (default: the vehicle's)")
     ap.add_argument("--signing", action="store_true", help="both links signed (MAVLink 2 signing key)")
     ap.add_argument("--profile", metavar="FILE", help="run the vehicle under cProfile, stats to FILE")
     args = ap.parse_args(argv)
@@ -255,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     if last["loop"]:
         rows.append(("vehicle loop (from its log)", last["loop"]))
     width = max(len(r[0]) for r in rows)
-    print(f"{f'vehicle_sim benchmark (1 kHz physics, wake {args.wake_hz:g} Hz)':<{width}} | value")
+    wake = f"{args.wake_hz:g} Hz" if args.wake_hz else "default"
+    print(f"{f'vehicle_sim benchmark (1 kHz physics, wake-ups {wake})':<{width}} | value")
     print("-" * (width + 12))
     for k, val in rows:
         print(f"{k:<{width}} | {val}")

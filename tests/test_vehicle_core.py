@@ -383,3 +383,77 @@ def test_command_int_takeoff_frames():
     assert abs(v.core.flight._takeoff_target_z - (-2.0 - 1.0)) < 1e-9  # CoM 2 m up, control point d above
     v.run(6.0)
     assert v.core.mode == Mode.ARMED_IDLE and abs(v.core.sim.x[2] + 2.0) < 0.2
+
+
+# --- physics batches and setpoints between wake-ups ------------------------------------------------
+def _hover_sim():
+    from heliform_core.params import DEFAULT_LIMITS, NOMINAL
+    from heliform_core.trim import trim
+    from vehicle_sim.sim import Simulator
+
+    x0, u0 = trim(NOMINAL, velocity_mps=(1.0, 0.0, 0.0))
+    x0[2] = -10.0
+    sim = Simulator(NOMINAL, NOMINAL, DEFAULT_LIMITS, WindProfile((0.0, -3.0, 0.0)), 1000.0, x0)
+    sim.set_external(u0)
+    return sim, u0
+
+
+def test_physics_batch_matches_reference_rk4_steps():
+    """The vehicle kernel integrates exactly like heliform_core.model.rk4_step with saturation."""
+    from heliform_core.model import rk4_step, saturate
+    from heliform_core.params import DEFAULT_LIMITS, NOMINAL
+
+    sim, u0 = _hover_sim()
+    u = np.array(u0) * [1.05, 0.0, 1.0, 1.2] + [0.0, 0.01, 0.0, 0.0]
+    sim.set_external(u)
+    x = sim.x.copy()
+    sim.advance_to(0.137)
+    us = saturate(u, DEFAULT_LIMITS.lower(), DEFAULT_LIMITS.upper())
+    for _ in range(137):
+        x = rk4_step(x, us, 1e-3, NOMINAL.packed(), np.array([0.0, -3.0, 0.0]))
+    np.testing.assert_allclose(sim.x, x, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(sim.u, us)
+
+
+def test_setpoint_takes_effect_at_its_arrival_inside_one_batch():
+    """A setpoint that arrived at t between two wake-ups acts from t, with one physics batch."""
+    a, u0 = _hover_sim()
+    b, _ = _hover_sim()
+    u1 = tuple(np.array(u0) * 1.02)
+    u2 = tuple(np.array(u0) * 0.98)
+    for sim in (a, b):
+        sim.advance_to(0.010)
+    # a: the reference, stopped exactly at each arrival; b: both arrive while the loop sleeps.
+    a.advance_to(0.0134)
+    a.set_external(u1)
+    a.advance_to(0.0171)
+    a.set_external(u2)
+    a.advance_to(0.020)
+    b.set_external(u1, from_s=0.0134)
+    assert b.steps == 10  # pending, not simulated yet
+    b.set_external(u2, from_s=0.0171)
+    b.advance_to(0.020)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(b.u_ext, u2)
+    # An arrival already simulated applies at once; a mode change drops a pending input.
+    b.set_external(u1, from_s=0.015)
+    np.testing.assert_array_equal(b.u_ext, u1)
+    b.set_external(u2, from_s=0.025)
+    b.set_builtin(b.hold_reference())
+    b.advance_to(0.030)
+    np.testing.assert_array_equal(b.u_ext, u1)
+
+
+def test_wake_period_follows_the_fastest_stream():
+    core = VehicleCore(VehicleConfig(sysid=3), uid=1, link_roles=("gcs", "onboard"))
+    assert core.fastest_stream_s(1.0) == pytest.approx(0.01)  # ODOMETRY 100 Hz on the onboard link
+    assert core.fastest_stream_s(2.0) == pytest.approx(0.005)  # simulated-time streams at --speed 2
+    core.handle(
+        GCS,
+        PEER,
+        wire(
+            m.MAVLink_command_long_message(3, 1, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 32, 2500, 0, 0, 0, 0, 0)
+        ),
+        0.0,
+    )
+    assert core.fastest_stream_s(1.0) == pytest.approx(0.0025)

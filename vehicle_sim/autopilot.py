@@ -258,6 +258,10 @@ class VehicleCore:
                     out.append(Outgoing(link, msg))
         return out
 
+    def fastest_stream_s(self, speed: float) -> float:
+        """Shortest wall-clock interval [s] between two frames of any enabled stream (inf: none)."""
+        return min(min(s.fastest_s[tm.SIM] / speed, s.fastest_s[tm.WALL]) for s in self.schedules)
+
     def _note_mission_change(self) -> None:
         if self.mission.changes != self._mission_changes:
             self._mission_changes = self.mission.changes
@@ -265,15 +269,25 @@ class VehicleCore:
 
     # --- input ------------------------------------------------------------------------------------
     def handle(
-        self, link: int, peer: Hashable, msg: mavlink2.MAVLink_message | ActuatorTarget, wall_s: float
+        self,
+        link: int,
+        peer: Hashable,
+        msg: mavlink2.MAVLink_message | ActuatorTarget,
+        wall_s: float,
+        sim_s: float | None = None,
     ) -> list[Outgoing]:
         """Route and process one received message; returns what to send.
 
         ``msg`` is a pymavlink message or, for setpoints the link decoded by hand, an
         :class:`~heliform_core.mavfast.ActuatorTarget` (routed and applied exactly the same way).
+        ``sim_s``: the simulated time it arrived [s], if known and not yet simulated; a setpoint takes
+        effect then (else at the simulated time reached so far).
         """
+        t_sim = self.sim.t_s
+        if sim_s is not None and sim_s > t_sim:
+            t_sim = sim_s
         if msg.__class__ is ActuatorTarget:
-            return self._handle_actuator_target(link, msg)  # type: ignore[arg-type]
+            return self._handle_actuator_target(link, msg, t_sim)  # type: ignore[arg-type]
         t = msg.get_type()  # type: ignore[union-attr]
         if t == "BAD_DATA":
             self.bad_frames += 1
@@ -286,26 +300,26 @@ class VehicleCore:
         if not route.local:
             return out
         try:
-            out += self._dispatch(t, link, peer, msg, wall_s)
+            out += self._dispatch(t, link, peer, msg, wall_s, t_sim)
         except Exception:  # a malformed but CRC-valid message must not take the vehicle down
             self.unhandled += 1
             log.exception("error handling %s from %s", t, peer)
         return out
 
-    def _handle_actuator_target(self, link: int, sp: ActuatorTarget) -> list[Outgoing]:
+    def _handle_actuator_target(self, link: int, sp: ActuatorTarget, t_sim: float) -> list[Outgoing]:
         route = self.router.route_ids(
             sp.src_system, sp.src_component, sp.target_system, sp.target_component, link
         )
         out = [Outgoing(i, raw=sp.frame) for i in route.forward] if route.forward else []
         if route.local:
-            self.flight.setpoint(sp.group_mlx, sp.controls, self.sim.t_s)
+            self.flight.setpoint(sp.group_mlx, sp.controls, t_sim)
         return out
 
     def _dispatch(
-        self, t: str, link: int, peer: Hashable, msg: mavlink2.MAVLink_message, wall_s: float
+        self, t: str, link: int, peer: Hashable, msg: mavlink2.MAVLink_message, wall_s: float, t_sim: float
     ) -> list[Outgoing]:
         if t == "SET_ACTUATOR_CONTROL_TARGET":
-            self.flight.setpoint(msg.group_mlx, msg.controls, self.sim.t_s)
+            self.flight.setpoint(msg.group_mlx, msg.controls, t_sim)
             return []
         if t in _MISSION_MSGS:
             outs = self.mission.handle(msg, (link, peer), wall_s)

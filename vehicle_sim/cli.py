@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
         help='write {"sysid","pid","gcs","onboard"} as JSON here once listening',
     )
     a("--physics-hz", type=float, help="physics step rate [Hz], >= 500 (default 1000)")
-    a("--wake-hz", type=float, help="real-time loop wake-ups per second (default 200)")
+    a("--wake-hz", type=float, help="real-time loop wake-ups per second, at least (default 100)")
     a("--speed", type=float, help="simulated seconds per wall second (default 1)")
     a(
         "--init-pos",

@@ -97,8 +97,10 @@ class VehicleConfig:
     """Link to the onboard agent; empty means ``udpin:127.0.0.1:<14540 + sysid>``."""
     physics_hz: float = 1000.0
     """Fixed physics step rate [Hz] (>= 500)."""
-    wake_hz: float = 200.0
-    """Rate the real-time loop wakes at to run a batch of physics steps [Hz]."""
+    wake_hz: float = 100.0
+    """Rate the real-time loop wakes at to run a batch of physics steps and send what is due [Hz];
+    faster when a stream needs it (e.g. ODOMETRY above 100 Hz). Setpoints take effect at their
+    arrival whatever the rate (see :mod:`vehicle_sim.runner`)."""
     speed: float = 1.0
     """Simulated seconds per wall-clock second."""
     init_pos: Vec3 = (0.0, 0.0, 0.0)

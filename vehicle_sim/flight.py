@@ -25,7 +25,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .modes import Mode
-from .sim import Reference, Simulator
+from .sim import PACK_4D, Reference, Simulator
 
 ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
 DENIED = mavlink2.MAV_RESULT_DENIED
@@ -175,7 +175,8 @@ class FlightManager:
         return DENIED  # STANDBY/LANDED: disarm instead; FAILSAFE_HOLD: entered only by the failsafe
 
     def setpoint(self, group_mlx: int, controls: Sequence[float], now_s: float) -> bool:
-        """A SET_ACTUATOR_CONTROL_TARGET; returns whether it was valid (and recorded)."""
+        """A SET_ACTUATOR_CONTROL_TARGET that arrived at simulated time ``now_s`` (applied from then on,
+        see :meth:`Simulator.set_external`); returns whether it was valid (and recorded)."""
         if group_mlx != 0 or len(controls) < 4:
             self.setpoints_dropped += 1
             return False
@@ -183,13 +184,13 @@ class FlightManager:
         if not (-1.0 <= c0 <= 1.0 and -1.0 <= c1 <= 1.0 and -1.0 <= c2 <= 1.0 and -1.0 <= c3 <= 1.0):
             self.setpoints_dropped += 1  # out of range or NaN
             return False
-        u = self.last_setpoint_u
         fs = self._fs
-        u[:] = (c0 * fs[0], c1 * fs[1], c2 * fs[2], c3 * fs[3])
+        u = (c0 * fs[0], c1 * fs[1], c2 * fs[2], c3 * fs[3])
+        PACK_4D.pack_into(self.last_setpoint_u, 0, *u)
         self.last_setpoint_s = now_s
         self.setpoints_accepted += 1
         if self.mode == Mode.OFFBOARD_FORMATION:
-            self.sim.set_external(u)
+            self.sim.set_external(u, now_s)
         return True
 
     # --- time -------------------------------------------------------------------------------------

@@ -1,9 +1,12 @@
 """The one numba kernel the vehicle runs per wake-up: a batch of RK4 steps with ground contact.
 
 Calling ``rk4_step`` once per physics step from Python costs more in call overhead than in
-arithmetic; this kernel runs a whole batch (e.g. 4 steps at 1 kHz for a 250 Hz wake-up) in one call,
-including the built-in stabilising controller (paper Eq. 74 on the tracker outputs, every step) and a
-flat ground at ``z = ground_z`` [m; NED] that the centre of mass cannot go below.
+arithmetic; this kernel runs a whole batch (e.g. 10 steps at 1 kHz for a 100 Hz wake-up) in one call,
+including the built-in stabilising controller (paper Eq. 74 on the tracker outputs, every step), a
+flat ground at ``z = ground_z`` [m; NED] that the centre of mass cannot go below, and a change of the
+external input at a given step (a setpoint that arrived between two wake-ups takes effect there).
+The integration is :func:`heliform_core.fastio.rk4_inplace` (the same RK4 as
+:func:`heliform_core.model.rk4_step`, without its allocations).
 """
 
 from __future__ import annotations
@@ -12,9 +15,10 @@ import math
 
 import numpy as np
 
+from heliform_core.fastio import rk4_inplace
 from heliform_core.io import tracker_io
 from heliform_core.jit import njit
-from heliform_core.model import rk4_step, saturate
+from heliform_core.model import saturate
 from heliform_core.smc import smc_law
 
 #: Input sources of :func:`advance`.
@@ -56,7 +60,11 @@ CTX_REF = CTX_HI + 4
 CTX_GAINS = CTX_REF + REF_SIZE
 CTX_MASK = CTX_GAINS + 12
 CTX_GROUND_Z = CTX_MASK + 4
-CTX_SIZE = CTX_GROUND_Z + 1
+#: A pending external input: from step ``ctx[CTX_SWITCH_STEP]`` of the batch on (< 0: none), ``u_ext``
+#: becomes ``ctx[CTX_U_NEXT:CTX_U_NEXT + 4]`` (a setpoint that arrived between two wake-ups).
+CTX_SWITCH_STEP = CTX_GROUND_Z + 1
+CTX_U_NEXT = CTX_SWITCH_STEP + 1
+CTX_SIZE = CTX_U_NEXT + 4
 
 #: Return codes of :func:`advance`.
 AIRBORNE, LANDED, CRASHED = 0, 1, 2
@@ -78,30 +86,40 @@ def advance(
 
     ``u`` (4,) receives the input actually applied (after saturation). ``source`` selects it: motors
     off (zero), ``u_ext`` saturated, or the built-in controller tracking the reference in ``ctx``.
+    If ``0 <= ctx[CTX_SWITCH_STEP] < n_steps``, ``u_ext`` takes the pending input before that step.
     Returns :data:`LANDED` if the vehicle rests on the ground after the last step, :data:`AIRBORNE`
     otherwise, or :data:`CRASHED` (state restored to the start of the batch) if the state became
     non-finite or |roll| or |pitch| exceeded 80 degrees.
     """
     P_plant = ctx[CTX_P_PLANT : CTX_P_PLANT + N_P]
     P_ctrl = ctx[CTX_P_CTRL : CTX_P_CTRL + N_P]
-    wind = ctx[CTX_WIND : CTX_WIND + 3]
+    wind = (ctx[CTX_WIND], ctx[CTX_WIND + 1], ctx[CTX_WIND + 2])
     lo = ctx[CTX_LO : CTX_LO + 4]
     hi = ctx[CTX_HI : CTX_HI + 4]
     ref = ctx[CTX_REF : CTX_REF + REF_SIZE]
     gains = ctx[CTX_GAINS : CTX_GAINS + 12].copy().reshape((3, 4))
     mask = ctx[CTX_MASK : CTX_MASK + 4]
     ground_z = ctx[CTX_GROUND_Z]
+    switch_step = ctx[CTX_SWITCH_STEP]
     x_start = x.copy()
     zero_wind = np.zeros(3)
+    work = np.empty((5, 12))
     status = AIRBORNE
     for k in range(n_steps):
+        if k == switch_step:
+            for i in range(4):
+                u_ext[i] = ctx[CTX_U_NEXT + i]
         if source == SOURCE_OFF:
             for i in range(4):
                 u[i] = 0.0
         elif source == SOURCE_EXTERNAL:
-            us = saturate(u_ext, lo, hi)
-            for i in range(4):
-                u[i] = us[i]
+            for i in range(4):  # saturate (NaN becomes lo), as heliform_core.model.saturate
+                v = u_ext[i]
+                if not (v >= lo[i]):
+                    v = lo[i]
+                elif v > hi[i]:
+                    v = hi[i]
+                u[i] = v
         else:
             r = reference_at(ref, t0 + k * h)
             y, yd, f, b = tracker_io(x, P_ctrl, zero_wind)
@@ -109,17 +127,15 @@ def advance(
             us = saturate(uc, lo, hi)
             for i in range(4):
                 u[i] = us[i]
-        xn = rk4_step(x, u, h, P_plant, wind)
-        ok = abs(xn[6]) <= CRASH_ANGLE_RAD and abs(xn[7]) <= CRASH_ANGLE_RAD
+        rk4_inplace(x, u, h, P_plant, wind, work)  # = model.rk4_step without allocations
+        ok = abs(x[6]) <= CRASH_ANGLE_RAD and abs(x[7]) <= CRASH_ANGLE_RAD
         for i in range(12):
-            if not math.isfinite(xn[i]):
+            if not math.isfinite(x[i]):
                 ok = False
         if not ok:
             for i in range(12):
                 x[i] = x_start[i]
             return CRASHED
-        for i in range(12):
-            x[i] = xn[i]
         if x[2] >= ground_z and x[5] >= 0.0:
             # Resting on the ground: level, no motion, yaw kept.
             x[2] = ground_z

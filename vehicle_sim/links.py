@@ -9,6 +9,10 @@
 parsed on its own (MAVLink frames never span UDP datagrams), with one parser per peer, so a truncated
 or corrupt frame cannot swallow the next sender's good one.
 
+On Linux every datagram carries the kernel's receive time (``SO_TIMESTAMPNS``, in
+:attr:`UdpLink.rx_realtime_ns` after :meth:`UdpLink.recv_one`), so the runner can apply a setpoint at
+the simulated instant it arrived however late the loop reads it.
+
 The hot paths skip pymavlink (:mod:`heliform_core.mavfast`, byte-identical): on a link without a
 signing key an unsigned SET_ACTUATOR_CONTROL_TARGET datagram is decoded by hand, and the state streams
 arrive here as :class:`~heliform_core.mavfast.Payload` and are framed (and signed, with a key) by hand.
@@ -21,6 +25,8 @@ import logging
 import math
 import select
 import socket
+import struct
+import sys
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -38,6 +44,11 @@ MAX_DATAGRAMS_PER_POLL = 512
 RECV_BUFFER_BYTES = 65536
 
 Address = tuple[str, int]
+
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS); the socket module does not name it.
+SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("@qq")
+_ANCILLARY_BYTES = 64
 
 
 class LinkUrlError(ValueError):
@@ -109,6 +120,16 @@ class UdpLink:
         except OSError:
             self.sock.close()
             raise
+        self.stamped = False
+        """Whether datagrams carry the kernel's receive time (Linux)."""
+        if sys.platform.startswith("linux"):
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+                self.stamped = True
+            except OSError:
+                pass
+        self.rx_realtime_ns = 0
+        """Kernel receive time [ns; CLOCK_REALTIME] of the last datagram of :meth:`recv_one` (0: unknown)."""
         self._parsers: OrderedDict[Address, mavlink2.MAVLink] = OrderedDict()
         self._peers: dict[Address, float] = {}
         self._targets: list[Address] = [self._target] if self.mode == "udpout" else []
@@ -176,7 +197,15 @@ class UdpLink:
         A caller that polls before each call never pays for the exception of an empty socket.
         """
         try:
-            data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)
+            if self.stamped:
+                data, ancillary, _flags, addr = self.sock.recvmsg(RECV_BUFFER_BYTES, _ANCILLARY_BYTES)
+                self.rx_realtime_ns = 0
+                for level, kind, raw in ancillary:
+                    if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
+                        sec, nsec = _TIMESPEC.unpack_from(raw)
+                        self.rx_realtime_ns = sec * 1_000_000_000 + nsec
+            else:
+                data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)
         except (BlockingIOError, InterruptedError):
             return None
         except OSError as exc:  # e.g. ECONNREFUSED reported for an earlier send

@@ -1,11 +1,14 @@
 """The real-time loop: wall clock, sockets and the pure core (the only place with time and I/O).
 
-Every ``1 / wake_hz`` seconds of wall time the loop wakes once: it reads every waiting datagram from
-the (non-blocking) link sockets and handles it, advances the physics by whole steps to
-``(wall - wall0) * speed`` and sends what is due. Setpoints therefore reach the plant at the next
-batch of physics steps, exactly as if they had been handled on arrival (the physics only advances at
-wake-ups), and replies leave within one period (5 ms at the default 200 Hz). One wake-up per period
-keeps the CPU cost low: on a VM each wake-up costs tens of microseconds.
+Every ``1 / wake_hz`` seconds of wall time (10 ms at the default 100 Hz; faster if a stream needs it)
+the loop wakes once: it reads every waiting datagram from the (non-blocking) link sockets and handles
+it, advances the physics by whole steps to ``(wall - wall0) * speed`` and sends what is due. A setpoint
+takes effect at the simulated instant the kernel received it (``SO_TIMESTAMPNS`` on Linux; to the
+physics step, inside the same batch of steps), however long it waited in the socket buffer; without
+a receive time, at the previous wake-up's instant as if it had arrived then. Replies leave within one
+period. One wake-up per period
+keeps the CPU cost low: on a VM each wake-up costs tens of microseconds, so the loop never wakes per
+datagram.
 If the simulation falls more than :data:`MAX_LAG_S` behind (a stalled process, a slow machine), the
 clock slips instead of running a burst of catch-up steps, and a warning is logged.
 """
@@ -32,6 +35,10 @@ MAX_LAG_S = 0.25
 """Largest simulated-time backlog [s] the loop catches up on; beyond it the clock slips."""
 MAX_DATAGRAMS_PER_WAKE = 512
 """Datagrams read per link and wake-up at most (the rest waits for the next one)."""
+
+
+def _arrival(item: tuple[int, int, object]) -> int:
+    return item[0]
 
 
 class SimClock:
@@ -102,24 +109,41 @@ class VehicleRunner:
             link.send_bytes(data, addrs)
             self.messages_out += 1
 
-    def _receive_all(self, now_s: float) -> None:
-        # One poll for every link, then one datagram per ready link and poll again: no system call
-        # ends in the exception of an empty socket.
+    def _receive_all(self, now_s: float, clock: SimClock) -> bool:
+        """Read and handle every waiting datagram; True if there was any.
+
+        One poll for every link, then one datagram per ready link and poll again: no system call ends
+        in the exception of an empty socket. Datagrams are handled in the order they arrived, each with
+        the simulated time of its arrival (a setpoint takes effect then, see :meth:`Simulator.set_external`).
+        """
         ready = self._poller.poll(0)
         if not ready:
-            return
+            return False
         core, links, link_of_fd = self.core, self.links, self._link_of_fd
+        realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
         for _ in range(MAX_DATAGRAMS_PER_WAKE):
+            batch = []
             for fd, _events in ready:
                 idx = link_of_fd[fd]
-                for addr, msg in links[idx].recv_one(now_s) or ():
-                    outs = core.handle(idx, addr, msg, now_s)
+                got = links[idx].recv_one(now_s)
+                if got:
+                    batch.append((links[idx].rx_realtime_ns, idx, got))
+            if len(batch) > 1:
+                batch.sort(key=_arrival)
+            for rx_ns, idx, got in batch:
+                sim_s = None
+                if rx_ns:
+                    # The kernel's receive time, never later than now (the realtime clock may step).
+                    sim_s = clock.target(min(now_s, (rx_ns - realtime_to_mono_ns) * 1e-9))
+                for addr, msg in got:
+                    outs = core.handle(idx, addr, msg, now_s, sim_s)
                     if outs:
                         self._send(outs, now_s)
             ready = self._poller.poll(0)
             if not ready:
                 break
         core.bad_frames = sum(lk.bad_frames for lk in links)
+        return True
 
     def run(self, should_stop: Callable[[], bool]) -> None:
         cfg, core = self.cfg, self.core
@@ -128,7 +152,8 @@ class VehicleRunner:
         log.info("physics kernels ready in %.1f s", time.perf_counter() - t0)
         try:
             self._write_ready()
-            period = 1.0 / cfg.wake_hz
+            base_period = 1.0 / cfg.wake_hz
+            period = min(base_period, core.fastest_stream_s(cfg.speed))
             now = time.monotonic()
             clock = SimClock(cfg.speed, now, core.sim.t_s)
             next_wake = now
@@ -140,18 +165,20 @@ class VehicleRunner:
             while not should_stop():
                 delay = next_wake - monotonic()
                 if delay > 0:
-                    # One wake-up per period: datagrams wait in the socket buffers until then. The
-                    # physics only advances at wake-ups, so handling them earlier would not change it.
+                    # One wake-up per period: datagrams wait in the socket buffers until then and are
+                    # applied at their arrival instants (see the module docstring).
                     time.sleep(delay)
                 now = monotonic()
                 p0 = perf_counter()
-                self._receive_all(now)
-                p1 = perf_counter()
                 target = clock.target(now)
                 if target - sim.t_s > max_lag_s:
                     log.warning("simulation %.3f s behind the clock: slipping", target - sim.t_s)
                     target = sim.t_s + period * cfg.speed
                     clock.slip_to(now, target)
+                if self._receive_all(now, clock):
+                    # A command may have changed a stream's rate: wake as often as it needs.
+                    period = min(base_period, core.fastest_stream_s(cfg.speed))
+                p1 = perf_counter()
                 outs = core.tick(now, target)
                 p2 = perf_counter()
                 if outs:

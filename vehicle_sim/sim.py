@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -32,6 +34,8 @@ from .kernels import CRASHED, LANDED, SOURCE_BUILTIN, SOURCE_EXTERNAL, SOURCE_OF
 log = logging.getLogger(__name__)
 
 GROUND_Z_M = 0.0
+#: Four float64 written into numpy memory in one call (numpy's own assignment costs far more here).
+PACK_4D = struct.Struct("=4d")
 
 
 class Source(IntEnum):
@@ -108,7 +112,9 @@ class Simulator:
         ctx[K.CTX_MASK : K.CTX_MASK + 4] = ANGLE_MASK["leader"]
         ctx[K.CTX_GROUND_Z] = GROUND_Z_M
         ctx[K.CTX_WIND : K.CTX_WIND + 3] = wind.at(0.0)
+        ctx[K.CTX_SWITCH_STEP] = -1.0
         self._ctx = ctx
+        self._pending_step = -1  # absolute physics step at which the pending external input applies
         self._P_ctrl = controller.packed()
         self._wind_constant = wind.constant
         self.landed = bool(self.x[2] >= GROUND_Z_M - 1e-9)
@@ -126,15 +132,36 @@ class Simulator:
     # --- inputs -----------------------------------------------------------------------------------
     def set_off(self) -> None:
         """Motors off (disarmed): zero input."""
+        self._cancel_pending()
         self.source, self._source = Source.OFF, SOURCE_OFF
 
-    def set_external(self, u_si: np.ndarray) -> None:
-        """Apply ``u_si`` = [T N, M_phi N m, M_theta N m, T_T N] (saturated) until changed."""
-        self.u_ext[:] = u_si
+    def set_external(self, u_si: Sequence[float], from_s: float | None = None) -> None:
+        """Apply ``u_si`` = [T N, M_phi N m, M_theta N m, T_T N] (saturated) until changed.
+
+        ``from_s``: the simulated time [s] it takes effect, at the last physics step boundary at or
+        before it; None or a time already simulated: now. With the external input already applied, a
+        later time is kept pending and takes effect inside the next :meth:`step` batch that reaches it.
+        """
+        if from_s is not None and self._source == SOURCE_EXTERNAL:
+            step = int(math.floor(from_s * self.physics_hz + 1e-9))
+            if step > self.steps:
+                if self._pending_step >= 0:  # two within one wake-up: the first applies until this one
+                    self.advance_to(from_s)
+                PACK_4D.pack_into(self._ctx, K.CTX_U_NEXT * 8, *u_si)
+                self._pending_step = step
+                return
+        self._cancel_pending()
+        PACK_4D.pack_into(self.u_ext, 0, *u_si)
         self.source, self._source = Source.EXTERNAL, SOURCE_EXTERNAL
+
+    def _cancel_pending(self) -> None:
+        if self._pending_step >= 0:
+            self._pending_step = -1
+            self._ctx[K.CTX_SWITCH_STEP] = -1.0
 
     def set_builtin(self, ref: Reference) -> None:
         """Let the built-in controller track ``ref``."""
+        self._cancel_pending()
         self.ref = ref
         self._ctx[K.CTX_REF : K.CTX_REF + K.REF_SIZE] = ref.packed()
         self.source, self._source = Source.BUILTIN, SOURCE_BUILTIN
@@ -187,6 +214,9 @@ class Simulator:
             return n
         if not self._wind_constant:
             self._ctx[K.CTX_WIND : K.CTX_WIND + 3] = self.wind_profile.at(self.t_s)
+        pending = self._pending_step >= 0
+        if pending:
+            self._ctx[K.CTX_SWITCH_STEP] = float(self._pending_step - self.steps)
         try:
             status = advance(
                 self.x, self.u, self.u_ext, self._ctx, n, self.h_s, self.steps * self.h_s, self._source
@@ -196,6 +226,8 @@ class Simulator:
             log.error("built-in controller fault: %s", exc)
             status = LANDED if self.landed else K.AIRBORNE
         self.steps += n
+        if pending and self._pending_step < self.steps:  # it took effect inside this batch
+            self._cancel_pending()
         if status == CRASHED:
             self._crash()
         else:
@@ -211,4 +243,5 @@ class Simulator:
         self.x[2] = GROUND_Z_M
         self.u[:] = 0.0
         self.landed = True
+        self._cancel_pending()
         self.source, self._source = Source.OFF, SOURCE_OFF

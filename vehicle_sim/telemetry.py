@@ -361,6 +361,7 @@ class StreamSchedule:
         self.interval_s: dict[int, float] = {}
         self._next: dict[int, float] = {}
         self._earliest = {SIM: -math.inf, WALL: -math.inf}
+        self.fastest_s = {SIM: math.inf, WALL: math.inf}
         for mid in STREAM_CLOCK:
             self.set_interval(mid, 0.0)
 
@@ -381,6 +382,12 @@ class StreamSchedule:
         self.interval_s[msg_id] = self._default_interval(msg_id) if interval_s == 0 else interval_s
         self._next[msg_id] = -math.inf
         self._earliest[STREAM_CLOCK[msg_id]] = -math.inf
+        fastest = {SIM: math.inf, WALL: math.inf}
+        for mid, iv in self.interval_s.items():
+            if 0 < iv < fastest[STREAM_CLOCK[mid]]:
+                fastest[STREAM_CLOCK[mid]] = iv
+        self.fastest_s = fastest
+        """Shortest enabled interval [s] per clock (``SIM``, ``WALL``; inf: none)."""
 
     def due(self, wall_s: float, sim_s: float) -> list[int]:
         """Ids due now; each is rescheduled one interval later (no bursts after a stall)."""

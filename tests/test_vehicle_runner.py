@@ -1,0 +1,80 @@
+"""The vehicle's real-time loop with real UDP sockets on 127.0.0.1, driven by hand (no process)."""
+
+from __future__ import annotations
+
+import select
+import socket
+import time
+from collections.abc import Iterator
+
+import pytest
+from pymavlink.dialects.v20 import common as m
+
+from vehicle_sim.config import VehicleConfig
+from vehicle_sim.modes import Mode
+from vehicle_sim.runner import SimClock, VehicleRunner
+
+SYS = 7
+
+
+@pytest.fixture
+def runner() -> Iterator[tuple[VehicleRunner, socket.socket]]:
+    agent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    agent.bind(("127.0.0.1", 0))
+    cfg = VehicleConfig(
+        sysid=SYS, gcs="udpout:127.0.0.1:9", onboard="udpin:127.0.0.1:0", init_pos=(0.0, 0.0, -10.0)
+    )
+    r = VehicleRunner(cfg, uid=1)
+    try:
+        yield r, agent
+    finally:
+        r.close()
+        agent.close()
+
+
+def _send_and_wait(r: VehicleRunner, agent: socket.socket, msg: m.MAVLink_message) -> None:
+    mav = m.MAVLink(None, srcSystem=SYS, srcComponent=191)
+    agent.sendto(bytes(msg.pack(mav)), r.links[1].sock.getsockname())
+    if not select.select([r.links[1].sock], [], [], 5.0)[0]:
+        raise AssertionError("datagram not delivered within 5 s")
+
+
+def _setpoint(c0: float) -> m.MAVLink_message:
+    return m.MAVLink_set_actuator_control_target_message(0, 0, SYS, 1, [c0, 0.0, -0.09, 0.07, 0, 0, 0, 0])
+
+
+def test_datagrams_carry_the_kernel_receive_time(runner) -> None:
+    r, agent = runner
+    if not r.links[1].stamped:
+        pytest.skip("no SO_TIMESTAMPNS on this platform")
+    t0 = time.time_ns()
+    _send_and_wait(r, agent, _setpoint(0.44))
+    t1 = time.time_ns()
+    assert r.links[1].recv_one(0.0)
+    assert t0 - 1_000_000 <= r.links[1].rx_realtime_ns <= t1 + 1_000_000
+
+
+def test_a_setpoint_read_late_takes_effect_at_its_arrival(runner) -> None:
+    r, agent = runner
+    if not r.links[1].stamped:
+        pytest.skip("no SO_TIMESTAMPNS on this platform")
+    core = r.core
+    start = time.monotonic()
+    clock = SimClock(1.0, start, core.sim.t_s)
+    for _ in range(3):  # a stream, then OFFBOARD_FORMATION
+        _send_and_wait(r, agent, _setpoint(0.44))
+        r._receive_all(time.monotonic(), clock)
+    _send_and_wait(
+        r, agent, m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0)
+    )
+    r._receive_all(time.monotonic(), clock)
+    assert core.mode == Mode.OFFBOARD_FORMATION
+    before = clock.target(time.monotonic())
+    _send_and_wait(r, agent, _setpoint(0.46))
+    after = clock.target(time.monotonic())
+    late = time.monotonic() + 0.5  # the loop reads it half a second later
+    r._receive_all(late, clock)
+    arrival = core.flight.last_setpoint_s
+    assert before - 1e-3 <= arrival <= after + 1e-3 < clock.target(late) - 0.4
+    core.tick(late, clock.target(late))
+    assert core.sim.u[0] == pytest.approx(0.46 * 30.0)
