@@ -41,6 +41,27 @@ def test_trimmed_state_is_an_equilibrium() -> None:
     np.testing.assert_allclose(xd[3:], 0.0, atol=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_trim_converges_over_the_flight_envelope(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for _ in range(50):
+        params = NOMINAL.scaled(float(rng.uniform(0.6, 1.8)))
+        v, w = rng.uniform(-8.0, 8.0, 3), rng.uniform(-20.0, 20.0, 3)
+        x, u = trim(params, tuple(v), float(rng.uniform(-3.0, 3.0)), tuple(w))
+        xd = model.derivatives(x, u, params.packed(), w)
+        np.testing.assert_allclose(xd[3:6], 0.0, atol=1e-11)
+        np.testing.assert_allclose(x[3:6], v)
+
+
+def test_trim_needs_no_scipy_optimize() -> None:
+    """A vehicle process trims its start state; scipy.optimize would add ~35 MiB to each one."""
+    import subprocess
+    import sys
+
+    code = "import sys, heliform_core.trim; sys.exit('scipy.optimize' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+
+
 def test_zero_dynamics_pendulum_is_damped_by_rotor_lag() -> None:
     # The tracker holds the control point still; the CoM hangs d below it as a pendulum (period ~2 s)
     # that the controller cannot see. With the rotor-lag damping the swing dies out, without it not.
