@@ -258,6 +258,14 @@ class VehicleCore:
                     out.append(Outgoing(link, msg))
         return out
 
+    @property
+    def stream_changes(self) -> int:
+        """Grows whenever a stream's interval changes (see :meth:`fastest_stream_s`)."""
+        n = 0
+        for s in self.schedules:
+            n += s.changes
+        return n
+
     def fastest_stream_s(self, speed: float) -> float:
         """Shortest wall-clock interval [s] between two frames of any enabled stream (inf: none)."""
         return min(min(s.fastest_s[tm.SIM] / speed, s.fastest_s[tm.WALL]) for s in self.schedules)

@@ -200,7 +200,8 @@ class UdpLink:
             if self.stamped:
                 data, ancillary, _flags, addr = self.sock.recvmsg(RECV_BUFFER_BYTES, _ANCILLARY_BYTES)
                 self.rx_realtime_ns = 0
-                for level, kind, raw in ancillary:
+                if ancillary:  # the only control message asked for: SO_TIMESTAMPNS
+                    level, kind, raw = ancillary[0]
                     if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
                         sec, nsec = _TIMESPEC.unpack_from(raw)
                         self.rx_realtime_ns = sec * 1_000_000_000 + nsec

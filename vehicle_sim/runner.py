@@ -75,6 +75,9 @@ class VehicleRunner:
             raise
         self.core = VehicleCore(cfg, uid, ["gcs", "onboard"])
         self.messages_out = 0
+        # CLOCK_REALTIME - CLOCK_MONOTONIC [ns], to place kernel receive times on the loop's clock;
+        # refreshed every second (a step of the realtime clock is clamped to the wake-up time).
+        self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
         self._poller = select.poll()
         self._link_of_fd: dict[int, int] = {}
         for idx, link in enumerate(self.links):  # registration order = link order in poll()'s answer
@@ -120,7 +123,7 @@ class VehicleRunner:
         if not ready:
             return False
         core, links, link_of_fd = self.core, self.links, self._link_of_fd
-        realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
+        realtime_to_mono_ns = self._realtime_to_mono_ns
         for _ in range(MAX_DATAGRAMS_PER_WAKE):
             batch = []
             for fd, _events in ready:
@@ -142,7 +145,10 @@ class VehicleRunner:
             ready = self._poller.poll(0)
             if not ready:
                 break
-        core.bad_frames = sum(lk.bad_frames for lk in links)
+        bad = 0
+        for lk in links:
+            bad += lk.bad_frames
+        core.bad_frames = bad
         return True
 
     def run(self, should_stop: Callable[[], bool]) -> None:
@@ -154,6 +160,7 @@ class VehicleRunner:
             self._write_ready()
             base_period = 1.0 / cfg.wake_hz
             period = min(base_period, core.fastest_stream_s(cfg.speed))
+            stream_changes = core.stream_changes
             now = time.monotonic()
             clock = SimClock(cfg.speed, now, core.sim.t_s)
             next_wake = now
@@ -175,8 +182,9 @@ class VehicleRunner:
                     log.warning("simulation %.3f s behind the clock: slipping", target - sim.t_s)
                     target = sim.t_s + period * cfg.speed
                     clock.slip_to(now, target)
-                if self._receive_all(now, clock):
-                    # A command may have changed a stream's rate: wake as often as it needs.
+                if self._receive_all(now, clock) and core.stream_changes != stream_changes:
+                    # A command changed a stream's rate: wake as often as it needs.
+                    stream_changes = core.stream_changes
                     period = min(base_period, core.fastest_stream_s(cfg.speed))
                 p1 = perf_counter()
                 outs = core.tick(now, target)
@@ -195,6 +203,7 @@ class VehicleRunner:
                     cpu = time.process_time()
                     core.load_permille = int(1000.0 * (cpu - load_cpu0) / (now - load_wall0))
                     load_wall0, load_cpu0 = now, cpu
+                    self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
             n = max(1, wakes)
             log.info(
                 "loop: %d wake-ups, per wake-up %.1f us receive, %.1f us tick, %.1f us send; %d messages out",

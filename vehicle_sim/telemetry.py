@@ -362,6 +362,7 @@ class StreamSchedule:
         self._next: dict[int, float] = {}
         self._earliest = {SIM: -math.inf, WALL: -math.inf}
         self.fastest_s = {SIM: math.inf, WALL: math.inf}
+        self.changes = 0
         for mid in STREAM_CLOCK:
             self.set_interval(mid, 0.0)
 
@@ -388,6 +389,7 @@ class StreamSchedule:
                 fastest[STREAM_CLOCK[mid]] = iv
         self.fastest_s = fastest
         """Shortest enabled interval [s] per clock (``SIM``, ``WALL``; inf: none)."""
+        self.changes += 1
 
     def due(self, wall_s: float, sim_s: float) -> list[int]:
         """Ids due now; each is rescheduled one interval later (no bursts after a stall)."""
