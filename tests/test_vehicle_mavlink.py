@@ -92,6 +92,14 @@ def test_onboard_odometry_at_100hz_and_replies_on_the_asking_link(v):
     assert not any(x.get_type() == "PARAM_VALUE" for x in v.gcs.collect(0.3))
 
 
+def test_each_link_numbers_its_frames_consecutively(v):
+    """Sequence numbers per link (a GCS counts lost frames by them), wrapping at 256."""
+    msgs = [x for x in v.gcs.collect(1.5) if _from_vehicle(x)]
+    assert len(msgs) > 40
+    gaps = {(b.get_seq() - a.get_seq()) & 0xFF for a, b in zip(msgs, msgs[1:], strict=False)}
+    assert gaps == {1}, gaps
+
+
 def test_timesync(v):
     v.gcs.send(m.MAVLink_timesync_message(0, 123456789))
     ts = v.gcs.wait("TIMESYNC", lambda x: x.ts1 == 123456789)

@@ -263,12 +263,19 @@ class UdpLink:
         return self._targets
 
     def pack(self, msg: mavlink2.MAVLink_message | Payload) -> bytes:
-        """The frame of ``msg`` with this link's sysid, compid, sequence number and signing."""
+        """The frame of ``msg`` with this link's sysid, compid, sequence number and signing.
+
+        Each frame takes the link's next sequence number (pymavlink's ``pack`` does not advance it,
+        only its ``send`` does), so that a receiver can count lost frames.
+        """
         p = self.packer
         if msg.__class__ is Payload:
             signer = p.signing if p.signing.sign_outgoing else None
-            return msg.codec.frame(msg.data, p.seq, self.sysid, self.compid, signer)  # type: ignore[union-attr]
-        return bytes(msg.pack(p))  # type: ignore[union-attr]
+            data = msg.codec.frame(msg.data, p.seq, self.sysid, self.compid, signer)  # type: ignore[union-attr]
+        else:
+            data = bytes(msg.pack(p))  # type: ignore[union-attr]
+        p.seq = (p.seq + 1) & 0xFF
+        return data
 
     def send_bytes(self, data: bytes, addrs: list[Address]) -> None:
         for a in addrs:
