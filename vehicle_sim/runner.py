@@ -6,9 +6,8 @@ it, advances the physics by whole steps to ``(wall - wall0) * speed`` and sends 
 takes effect at the simulated instant the kernel received it (``SO_TIMESTAMPNS`` on Linux; to the
 physics step, inside the same batch of steps), however long it waited in the socket buffer; without
 a receive time, at the previous wake-up's instant as if it had arrived then. Replies leave within one
-period. One wake-up per period
-keeps the CPU cost low: on a VM each wake-up costs tens of microseconds, so the loop never wakes per
-datagram.
+period. One wake-up per period keeps the CPU cost low: on a VM every wake-up finds the caches cold and
+costs a few hundred microseconds, so the loop never wakes per datagram.
 If the simulation falls more than :data:`MAX_LAG_S` behind (a stalled process, a slow machine), the
 clock slips instead of running a burst of catch-up steps, and a warning is logged.
 """
