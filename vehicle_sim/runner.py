@@ -1,11 +1,13 @@
 """The real-time loop: wall clock, sockets and the pure core (the only place with time and I/O).
 
-Every ``1 / wake_hz`` seconds of wall time the loop wakes once: it reads every waiting datagram from
-the (non-blocking) link sockets and handles it, advances the physics by whole steps to
-``(wall - wall0) * speed`` and sends what is due. Setpoints therefore reach the plant at the next
-batch of physics steps, exactly as if they had been handled on arrival (the physics only advances at
-wake-ups), and replies leave within one period (5 ms at the default 200 Hz). One wake-up per period
-keeps the CPU cost low: on a VM each wake-up costs tens of microseconds.
+Every ``1 / wake_hz`` seconds of wall time (10 ms at the default 100 Hz; faster if a stream needs it)
+the loop wakes once: it reads every waiting datagram from the (non-blocking) link sockets and handles
+it, advances the physics by whole steps to ``(wall - wall0) * speed`` and sends what is due. A setpoint
+takes effect at the simulated instant the kernel received it (``SO_TIMESTAMPNS`` on Linux; to the
+physics step, inside the same batch of steps), however long it waited in the socket buffer; without
+a receive time, at the previous wake-up's instant as if it had arrived then. Replies leave within one
+period. One wake-up per period keeps the CPU cost low: on a VM every wake-up finds the caches cold and
+costs a few hundred microseconds, so the loop never wakes per datagram.
 If the simulation falls more than :data:`MAX_LAG_S` behind (a stalled process, a slow machine), the
 clock slips instead of running a burst of catch-up steps, and a warning is logged.
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import select
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -29,6 +32,12 @@ log = logging.getLogger(__name__)
 
 MAX_LAG_S = 0.25
 """Largest simulated-time backlog [s] the loop catches up on; beyond it the clock slips."""
+MAX_DATAGRAMS_PER_WAKE = 512
+"""Datagrams read per link and wake-up at most (the rest waits for the next one)."""
+
+
+def _arrival(item: tuple[int, int, object]) -> int:
+    return item[0]
 
 
 class SimClock:
@@ -65,6 +74,14 @@ class VehicleRunner:
             raise
         self.core = VehicleCore(cfg, uid, ["gcs", "onboard"])
         self.messages_out = 0
+        # CLOCK_REALTIME - CLOCK_MONOTONIC [ns], to place kernel receive times on the loop's clock;
+        # refreshed every second (a step of the realtime clock is clamped to the wake-up time).
+        self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
+        self._poller = select.poll()
+        self._link_of_fd: dict[int, int] = {}
+        for idx, link in enumerate(self.links):  # registration order = link order in poll()'s answer
+            self._poller.register(link.fileno(), select.POLLIN)
+            self._link_of_fd[link.fileno()] = idx
 
     def close(self) -> None:
         for link in self.links:
@@ -84,8 +101,9 @@ class VehicleRunner:
             os.replace(tmp, self.ready_file)
 
     def _send(self, outs: list[Outgoing], now_s: float) -> None:
+        links = self.links
         for o in outs:
-            link = self.links[o.link]
+            link = links[o.link]
             addrs = [o.peer] if o.peer is not None else link.stream_targets(now_s)  # type: ignore[list-item]
             if not addrs:
                 continue
@@ -93,12 +111,44 @@ class VehicleRunner:
             link.send_bytes(data, addrs)
             self.messages_out += 1
 
-    def _receive_all(self, now_s: float) -> None:
-        core = self.core
-        for idx, link in enumerate(self.links):
-            for addr, msg in link.receive(now_s):
-                self._send(core.handle(idx, addr, msg, now_s), now_s)
-        core.bad_frames = sum(lk.bad_frames for lk in self.links)
+    def _receive_all(self, now_s: float, clock: SimClock) -> bool:
+        """Read and handle every waiting datagram; True if there was any.
+
+        One poll for every link, then one datagram per ready link and poll again: no system call ends
+        in the exception of an empty socket. Datagrams are handled in the order they arrived, each with
+        the simulated time of its arrival (a setpoint takes effect then, see :meth:`Simulator.set_external`).
+        """
+        ready = self._poller.poll(0)
+        if not ready:
+            return False
+        core, links, link_of_fd = self.core, self.links, self._link_of_fd
+        realtime_to_mono_ns = self._realtime_to_mono_ns
+        for _ in range(MAX_DATAGRAMS_PER_WAKE):
+            batch = []
+            for fd, _events in ready:
+                idx = link_of_fd[fd]
+                got = links[idx].recv_one(now_s)
+                if got:
+                    batch.append((links[idx].rx_realtime_ns, idx, got))
+            if len(batch) > 1:
+                batch.sort(key=_arrival)
+            for rx_ns, idx, got in batch:
+                sim_s = None
+                if rx_ns:
+                    # The kernel's receive time, never later than now (the realtime clock may step).
+                    sim_s = clock.target(min(now_s, (rx_ns - realtime_to_mono_ns) * 1e-9))
+                for addr, msg in got:
+                    outs = core.handle(idx, addr, msg, now_s, sim_s)
+                    if outs:
+                        self._send(outs, now_s)
+            ready = self._poller.poll(0)
+            if not ready:
+                break
+        bad = 0
+        for lk in links:
+            bad += lk.bad_frames
+        core.bad_frames = bad
+        return True
 
     def run(self, should_stop: Callable[[], bool]) -> None:
         cfg, core = self.cfg, self.core
@@ -107,35 +157,44 @@ class VehicleRunner:
         log.info("physics kernels ready in %.1f s", time.perf_counter() - t0)
         try:
             self._write_ready()
-            period = 1.0 / cfg.wake_hz
+            base_period = 1.0 / cfg.wake_hz
+            period = min(base_period, core.fastest_stream_s(cfg.speed))
+            stream_changes = core.stream_changes
             now = time.monotonic()
             clock = SimClock(cfg.speed, now, core.sim.t_s)
             next_wake = now
             load_wall0, load_cpu0 = now, time.process_time()
-            stats = [0, 0.0, 0.0, 0.0]  # wake-ups, seconds in receive / tick / send
+            # Per-phase wall time of the work (the benchmark reads the summary from the log).
+            wakes, t_rx, t_tick, t_tx = 0, 0.0, 0.0, 0.0
+            max_lag_s = MAX_LAG_S * max(1.0, cfg.speed)
+            sim, monotonic, perf_counter = core.sim, time.monotonic, time.perf_counter
             while not should_stop():
-                delay = next_wake - time.monotonic()
+                delay = next_wake - monotonic()
                 if delay > 0:
-                    # One wake-up per period: datagrams wait in the socket buffers until then. The
-                    # physics only advances at wake-ups, so handling them earlier would not change it.
+                    # One wake-up per period: datagrams wait in the socket buffers until then and are
+                    # applied at their arrival instants (see the module docstring).
                     time.sleep(delay)
-                now = time.monotonic()
-                p0 = time.perf_counter()
-                self._receive_all(now)
-                p1 = time.perf_counter()
+                now = monotonic()
+                p0 = perf_counter()
                 target = clock.target(now)
-                if target - core.sim.t_s > MAX_LAG_S * max(1.0, cfg.speed):
-                    log.warning("simulation %.3f s behind the clock: slipping", target - core.sim.t_s)
-                    target = core.sim.t_s + period * cfg.speed
+                if target - sim.t_s > max_lag_s:
+                    log.warning("simulation %.3f s behind the clock: slipping", target - sim.t_s)
+                    target = sim.t_s + period * cfg.speed
                     clock.slip_to(now, target)
+                if self._receive_all(now, clock) and core.stream_changes != stream_changes:
+                    # A command changed a stream's rate: wake as often as it needs.
+                    stream_changes = core.stream_changes
+                    period = min(base_period, core.fastest_stream_s(cfg.speed))
+                p1 = perf_counter()
                 outs = core.tick(now, target)
-                p2 = time.perf_counter()
-                self._send(outs, now)
-                p3 = time.perf_counter()
-                stats[0] += 1
-                stats[1] += p1 - p0
-                stats[2] += p2 - p1
-                stats[3] += p3 - p2
+                p2 = perf_counter()
+                if outs:
+                    self._send(outs, now)
+                p3 = perf_counter()
+                wakes += 1
+                t_rx += p1 - p0
+                t_tick += p2 - p1
+                t_tx += p3 - p2
                 next_wake += period
                 if next_wake < now:
                     next_wake = now + period
@@ -143,13 +202,14 @@ class VehicleRunner:
                     cpu = time.process_time()
                     core.load_permille = int(1000.0 * (cpu - load_cpu0) / (now - load_wall0))
                     load_wall0, load_cpu0 = now, cpu
-            n = max(1, stats[0])
+                    self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
+            n = max(1, wakes)
             log.info(
                 "loop: %d wake-ups, per wake-up %.1f us receive, %.1f us tick, %.1f us send; %d messages out",
-                stats[0],
-                stats[1] / n * 1e6,
-                stats[2] / n * 1e6,
-                stats[3] / n * 1e6,
+                wakes,
+                t_rx / n * 1e6,
+                t_tick / n * 1e6,
+                t_tx / n * 1e6,
                 self.messages_out,
             )
         finally:
