@@ -262,7 +262,16 @@ async def cmd_start(args: argparse.Namespace) -> int:
     async with await FleetClient.open(args.host, args.port) as client:
         ids = await _targets_of(client, args)
         cmd = fc.FleetCommand(fc.ACTION_START, time.time_ns() + int(args.lead_s * 1e9))
-        failed = await client.fleet_command_all(cmd, ids)
+        # An agent refuses a start until its clock agrees with the fleet's (TEMPORARILY_REJECTED) or it
+        # holds the mission: offer the same instant again to those until half the lead time is left.
+        margin_ns = int(min(1.0, args.lead_s / 2) * 1e9)
+        pending = list(ids)
+        while True:
+            failed = await client.fleet_command_all(cmd, pending)
+            pending = sorted(failed)
+            if not pending or time.time_ns() >= cmd.at_ns - margin_ns:
+                break
+            await asyncio.sleep(0.3)
     return _report(f"start at {cmd.at_ns * 1e-9:.3f}", ids, failed)
 
 
