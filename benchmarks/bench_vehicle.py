@@ -5,8 +5,10 @@ target <= 3 % of one core. The benchmark plays the onboard agent (hover setpoint
 OFFBOARD_FORMATION) and reads the vehicle's CPU time from /proc/<pid>/schedstat (the scheduler's
 nanosecond run time; /proc/<pid>/stat's 10 ms ticks as a fallback) and its RSS from /proc/<pid>/status.
 Other processes on the machine change the figure (cache pollution, wake-up latency): ``--repeat N``
-runs N vehicles one after another and adds the spread (min / median / max). ``--signing`` gives both
-links a signing key (the benchmark's agent signs its setpoints).
+runs N vehicles one after another and adds the spread (min / median / max). The in-process "loop
+work" rows measure the same loop's work per 10 ms of flight without that noise (warm caches, and cold
+as after a sleep on a busy VM). ``--signing`` gives both links a signing key (the benchmark's agent
+signs its setpoints).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import argparse
 import json
 import os
 import secrets
+import select
 import signal
 import socket
 import statistics
@@ -212,6 +215,77 @@ def run_once(args: argparse.Namespace) -> dict | None:
     }
 
 
+def loop_work_us(wakes: int = 600, evict: bool = False) -> float:
+    """Median CPU work [us] of the vehicle loop per 10 ms of flight, in this process (no sleeping).
+
+    A real VehicleRunner on 127.0.0.1 sockets, driven wake-up by wake-up with a hover setpoint every
+    10 ms, as in the subprocess measurement. The figure does not depend on what else the machine runs,
+    unlike the process's CPU time; ``evict`` sweeps 96 MiB between wake-ups, so that every wake-up starts
+    with cold caches (what a VM shared with other work sees).
+    """
+    import numpy as np
+
+    from vehicle_sim.config import VehicleConfig
+    from vehicle_sim.runner import SimClock, VehicleRunner
+
+    agent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    agent.bind(("127.0.0.1", 0))
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.setblocking(False)
+    cfg = VehicleConfig(
+        sysid=SYSID, gcs=f"udpout:127.0.0.1:{gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0",
+        init_pos=(0.0, 0.0, -10.0),
+    )  # fmt: skip
+    runner = VehicleRunner(cfg, uid=1)
+    try:
+        core = runner.core
+        core.sim.warm_up()
+        dest = runner.links[1].sock.getsockname()
+        mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=191)
+        _x, u = trim(NOMINAL)
+        controls = [float(u[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)] + [0.0] * 4
+        junk = np.zeros(96 * 2**20 // 8)
+        period = 1.0 / cfg.wake_hz
+        per_10ms = round(0.01 / period)
+        now = time.monotonic()
+        clock = SimClock(1.0, now, core.sim.t_s)
+        costs = []
+        for k in range(wakes):
+            now += period
+            sent = k % per_10ms == 0
+            if sent:
+                agent.sendto(
+                    m.MAVLink_set_actuator_control_target_message(k, 0, SYSID, 1, controls).pack(mav), dest
+                )
+            if k == 20:
+                cmd = m.MAVLink_command_long_message(SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0)
+                agent.sendto(cmd.pack(mav), dest)
+            if evict:
+                junk[::8] += 1.0
+            if sent:
+                select.select([runner.links[1].sock], [], [], 0.1)  # the datagram is there
+            t0 = time.perf_counter()
+            runner._receive_all(now, clock)
+            outs = core.tick(now, clock.target(now))
+            if outs:
+                runner._send(outs, now)
+            if k > 50:
+                costs.append(time.perf_counter() - t0)
+            for sock in (agent, gcs):
+                sock.setblocking(False)
+                try:
+                    while True:
+                        sock.recv(65536)
+                except BlockingIOError:
+                    pass
+        return float(np.median(costs)) * 1e6 * per_10ms
+    finally:
+        runner.close()
+        agent.close()
+        gcs.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -228,6 +302,7 @@ def main(argv: list[str] | None = None) -> int:
         runs.append(r)
     last = runs[-1]
     ext_us, builtin_us = physics_step_cost_us()
+    work_warm, work_cold = loop_work_us(), loop_work_us(evict=True)
     cpus = [r["cpu_pct"] for r in runs]
     rows = [
         ("measured wall time", f"{last['wall_s']:.1f} s"),
@@ -250,6 +325,10 @@ def main(argv: list[str] | None = None) -> int:
         ("vehicle modes while measured", ", ".join(str(x) for x in last["modes"]) + " (2 = OFFBOARD)"),
         ("physics step, external input", f"{ext_us:.2f} us"),
         ("physics step, built-in SMC", f"{builtin_us:.2f} us"),
+        (
+            "loop work per 10 ms of flight, in-process",
+            f"{work_warm:.0f} us warm, {work_cold:.0f} us cold caches",
+        ),
     ]
     if last["loop"]:
         rows.append(("vehicle loop (from its log)", last["loop"]))
