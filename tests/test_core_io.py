@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from heliform_core import io, model
@@ -105,6 +105,7 @@ def _ll_states(rng: np.random.Generator):
 
 @SETTINGS
 @given(seed=st.integers(0, 2**32 - 1), wind=WINDS)
+@example(seed=2932, wind=(0.0, 0.0, 0.0))  # beta = 0.0013 rad, 0.71 rad/s: the stencil folds at 0
 def test_l_l_matches_finite_differences(seed: int, wind: tuple[float, float, float]) -> None:
     rng = np.random.default_rng(seed)
     w = np.array(wind)
@@ -115,7 +116,10 @@ def test_l_l_matches_finite_differences(seed: int, wind: tuple[float, float, flo
     def outputs(x3_: np.ndarray, x1_: np.ndarray, x2_: np.ndarray):
         return io.ll_io(x3_, model.kinematics(x1_, u1, P, w), model.kinematics(x2_, u2, P, w), P, w)
 
-    _y, yd, f, b = outputs(x3, x1, x2)
+    y, yd, f, b = outputs(x3, x1, x2)
+    # beta = arccos(.) lives in [0, pi]: a difference stencil that reaches across 0 or pi (within about
+    # |beta_dot| * H of it) measures the fold, not the dynamics. The description itself is exact there.
+    assume(min(y[2], math.pi - y[2]) > 5 * H * (abs(yd[2]) + 1.0))
     fd2, fd1 = _second_derivative(outputs, [x3, x1, x2], [u3, u1, u2], w, mask)
     _check(f + b @ u3, fd2)
     _check(yd, fd1)
