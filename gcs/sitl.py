@@ -31,6 +31,10 @@ from .agents import AgentStatusFeed, AgentStatusTable
 from .fleet import FleetClient, FleetError
 from .fleet_run import FleetRun
 from .forward import Forwarder
+from .status import MODE_NAMES
+
+OFFBOARD_FORMATION = 2
+"""HEARTBEAT custom_mode of a vehicle flying its agent's setpoints."""
 
 
 class FormationTimeout(TimeoutError):
@@ -188,6 +192,14 @@ class SitlFleet:
             problems = table.formation_problems(
                 self.sysids, tolerance_m, tolerance_rad, now, formation=formation
             )
+            # A formation is reached only under the agents' control: a vehicle still holding on its own
+            # (its OFFBOARD request not yet granted, or fallen back to failsafe) is not in formation.
+            for s in self.sysids:
+                v = self.client.vehicles.get(s)
+                mode = v.mode if v is not None else None
+                if mode != OFFBOARD_FORMATION and s not in problems:
+                    name = MODE_NAMES.get(mode, "?") if mode is not None else "unknown"
+                    problems[s] = f"vehicle in mode {name}"
             if not problems:
                 ok_since = now if ok_since is None else ok_since
                 if now - ok_since >= hold_s:
