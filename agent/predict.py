@@ -8,6 +8,7 @@ horizon.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -84,3 +85,57 @@ def replayed_state(
             k += 1
         t = t_next
     return x
+
+
+#: Time for an ODOMETRY to reach the agent when nothing delays it (loopback, kernel-stamped) [s].
+ODOMETRY_TRIP_S = 0.0005
+#: Window of the smallest observed trip: what the vehicle-to-agent path takes at best [s]. Short enough to
+#: follow a vehicle whose simulation slips against the wall clock, long enough to hold a quiet sample.
+TRIP_WINDOW_S = 1.0
+#: Cap on the extra trip read from the time stamps [s]: a vehicle that stalls must not make us predict
+#: far ahead (MAX_HORIZON_S bounds the prediction anyway).
+MAX_EXTRA_TRIP_S = 0.05
+
+
+class OdometryAge:
+    """How old the held ODOMETRY is, from its own sampling time stamps and no clock agreement (pure).
+
+    The vehicle's ``time_usec`` and our arrival time are on different clocks, so their difference is an
+    unknown offset plus the trip. The smallest difference over the last :data:`TRIP_WINDOW_S` is that
+    offset plus the quickest trip (taken to be :data:`ODOMETRY_TRIP_S`); a sample's difference beyond it
+    is the extra delay it met on the way (jitter, a queue, an impairing relay). A sample not newer than the
+    held one (reordered or duplicated on the way) is refused: it must not replace a newer state.
+    """
+
+    def __init__(self, trip_s: float = ODOMETRY_TRIP_S, window_s: float = TRIP_WINDOW_S) -> None:
+        self.trip_s = trip_s
+        self.window_s = window_s
+        self.sample_us: int | None = None
+        self.arrival_s = -float("inf")
+        """Arrival of the held sample on the caller's (monotonic) clock [s]."""
+        self.extra_s = 0.0
+        self.refused = 0
+        self._lows: deque[tuple[float, float]] = deque()
+        """(arrival [s], difference [s]) with increasing differences: the window's minimum first."""
+
+    def offer(self, sample_us: int, arrival_s: float, difference_s: float) -> bool:
+        """Take a sample sampled at ``sample_us`` (vehicle clock [us]) that arrived at ``arrival_s``
+        (monotonic [s]); ``difference_s`` = its arrival on any wall clock minus ``sample_us`` [s].
+        False (and counted) if it is not newer than the held one."""
+        if self.sample_us is not None and sample_us <= self.sample_us:
+            self.refused += 1
+            return False
+        lows = self._lows
+        while lows and lows[-1][1] >= difference_s:
+            lows.pop()
+        lows.append((arrival_s, difference_s))
+        while lows[0][0] < arrival_s - self.window_s:
+            lows.popleft()
+        self.extra_s = min(difference_s - lows[0][1], MAX_EXTRA_TRIP_S)
+        self.sample_us = sample_us
+        self.arrival_s = arrival_s
+        return True
+
+    def age_s(self, now_s: float) -> float:
+        """Age of the held sample at ``now_s`` (monotonic [s]): since its arrival, plus its trip."""
+        return now_s - self.arrival_s + self.trip_s + self.extra_s

@@ -35,7 +35,7 @@ from .clock import AgentClock, enable_rx_timestamps, odometry_time_usec, recv_st
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
-from .predict import replayed_state
+from .predict import OdometryAge, replayed_state
 from .zenoh_link import NeighbourLink, ZenohConfig
 
 log = logging.getLogger("heliform.agent")
@@ -96,6 +96,8 @@ class LoopStats:
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     bad_frames: int = 0
     bad_odometry: int = 0
+    stale_odometry: int = 0
+    """ODOMETRY not newer than the one held (reordered or duplicated on the way): not used."""
     started_wall: float = field(default_factory=time.monotonic)
 
     def summary(self, rate_hz: float) -> dict[str, Any]:
@@ -120,6 +122,7 @@ class LoopStats:
             "neighbour_latency_p99_ms": pct(self.latency_s, 99) * 1e3,
             "bad_frames": self.bad_frames,
             "bad_odometry": self.bad_odometry,
+            "stale_odometry": self.stale_odometry,
             "cpu_s": ru.ru_utime + ru.ru_stime,
             "rss_mb": ru.ru_maxrss / 1024.0,
         }
@@ -169,6 +172,9 @@ class Agent:
         self.vehicle_mode: int | None = None
         self.state: np.ndarray | None = None
         self.state_at = -math.inf
+        self.odometry = OdometryAge()
+        """The held ODOMETRY's sampling and arrival: its age from its own time stamps."""
+        self._rx_kernel_ns: int | None = None
         self.state_age_s = 0.0
         """The ODOMETRY's age when read [s], by TIMESYNC (0 until known). Measured, not used by the
         prediction yet (:meth:`_odometry_age_s` assumes :data:`ODOMETRY_AGE_S`): a SITL vehicle slipping
@@ -198,6 +204,9 @@ class Agent:
             self.send_frame(msg.pack(self.mav))
 
     def send_frame(self, frame: bytes) -> None:
+        """Send a frame built from ``self.mav`` (its sequence number), and advance that number: pymavlink's
+        ``pack`` does not, and a receiver counts our losses by it."""
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
         if self.peer is None:
             return
         try:
@@ -216,11 +225,10 @@ class Agent:
             if self.peer is None:
                 self.peer = addr
             self._rx_ns = self.clock.rx_local_ns(kernel_ns)
+            self._rx_kernel_ns = kernel_ns
             kind, state = triage(self.rx, data, self.cfg.sysid)  # ODOMETRY without pymavlink objects
             if kind is Triage.ODOMETRY:
-                self.state = state
-                self.state_at = now
-                self.state_age_s = self.clock.odometry_age(odometry_time_usec(data))
+                self._take_odometry(state, odometry_time_usec(data), kernel_ns)
                 continue
             if kind is Triage.BAD:
                 self.stats.bad_frames += 1
@@ -234,6 +242,18 @@ class Agent:
                 if m.get_srcSystem() == self.cfg.sysid or m.get_type() == "COMMAND_INT":
                     self._handle(m, now)  # own vehicle's messages, and commands routed to us
 
+    def _take_odometry(self, state: np.ndarray, time_usec: int, kernel_ns: int | None) -> None:
+        """Hold a decoded ODOMETRY unless it is older than the held one (reordered or duplicated)."""
+        wall_ns = time.time_ns()
+        rx_ns = kernel_ns if kernel_ns is not None else wall_ns
+        arrival = time.monotonic() - (wall_ns - rx_ns) * 1e-9
+        if not self.odometry.offer(time_usec, arrival, rx_ns * 1e-9 - time_usec * 1e-6):
+            self.stats.stale_odometry += 1
+            return
+        self.state = state
+        self.state_at = arrival
+        self.state_age_s = self.clock.odometry_age(time_usec)
+
     # --- protocol -------------------------------------------------------------------------------
     def _handle(self, m: mavlink2.MAVLink_message, now: float) -> None:
         kind = m.get_type()
@@ -241,9 +261,7 @@ class Agent:
             log.debug("COMMAND_INT %s from %s/%s", m.command, m.get_srcSystem(), m.get_srcComponent())
         if kind == "ODOMETRY":
             try:
-                self.state = odometry_to_state(m)
-                self.state_at = now
-                self.state_age_s = self.clock.odometry_age(m.time_usec)
+                self._take_odometry(odometry_to_state(m), int(m.time_usec), self._rx_kernel_ns)
             except BadOdometry:
                 self.stats.bad_odometry += 1
         elif kind == "TIMESYNC":
@@ -512,7 +530,7 @@ class Agent:
         """Age of the held ODOMETRY at ``now`` [s]: since it was read, plus :data:`ODOMETRY_AGE_S` for its
         trip and its wait for our tick. (An estimate of the vehicle's clock, with the ODOMETRY's time_usec,
         gives it exactly; benchmarks/bench_robustness.py shows what that buys on a jittery link.)"""
-        return now - self.state_at + ODOMETRY_AGE_S
+        return self.odometry.age_s(now)
 
     def _request_offboard(self) -> None:
         self.send(

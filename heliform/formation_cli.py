@@ -136,7 +136,9 @@ def draw(formation: Formation, shape: dict[str, np.ndarray], out: Path) -> Path:
                 x0, y0 = proj(shape[lead])
                 x1, y1 = proj(shape[s.helicopter])
                 ax.annotate(
-                    "", xy=(x1, y1), xytext=(x0, y0),
+                    "",
+                    xy=(x1, y1),
+                    xytext=(x0, y0),
                     arrowprops=dict(
                         arrowstyle="-|>", color=color, linestyle=ls, shrinkA=6, shrinkB=6, lw=1.4
                     ),

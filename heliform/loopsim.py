@@ -42,7 +42,7 @@ import numpy as np
 
 from agent.control import FormationController, leaders_of
 from agent.plan import plan_from_mission
-from agent.predict import PredictOptions, predicted_state, replayed_state
+from agent.predict import OdometryAge, PredictOptions, predicted_state, replayed_state
 from agent.runner import FEEDFORWARD_TAU_S, ODOMETRY_AGE_S, OFFBOARD_RETRY_S, SETPOINT_LATENCY_S
 from heliform_core.impair import Impairment, ImpairmentScheduler
 from heliform_core.mesh import output_names
@@ -118,6 +118,9 @@ class LoopConfig:
     """The agent knows each ODOMETRY's sampling instant (a clock estimate); else it takes the sample to be
     ``assumed_age_s`` old when read (the runner's :data:`agent.runner.ODOMETRY_AGE_S`)."""
     assumed_age_s: float = ODOMETRY_AGE_S
+    age_from_stamps: bool = True
+    """Without a known age: the runner's :class:`agent.predict.OdometryAge` (arrival time and the samples'
+    own time stamps, older samples refused) instead of ``assumed_age_s`` from the tick that reads it."""
     offboard_retry_s: float = OFFBOARD_RETRY_S
     """The agent asks for OFFBOARD_FORMATION again after this until the vehicle reports it (inf: once)."""
     flag_failsafe: bool = True
@@ -146,6 +149,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "retry+filter": {"predictor": "last-command"},
     "retry+replay": {"feedforward_tau_s": 0.0},
     "robust": {},
+    "robust-stamps": {"age_from_stamps": False},
     "robust+age": {"age_known": True},
 }
 
@@ -244,6 +248,7 @@ class _AgentIO:
     state: np.ndarray | None = None
     state_at: float = -math.inf
     state_sample_s: float = -math.inf
+    odometry: OdometryAge = field(default_factory=OdometryAge)
     vehicle_mode: int | None = None
     last_u: np.ndarray | None = None
     commands: int = 0
@@ -368,7 +373,7 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             if v.wakes % ODOM_EVERY == 0:
                 x = v.sim.x.copy()
                 for r in down.send(t, ODOMETRY_BYTES):
-                    agents[sysid].down.put(r, ("odom", x, t))
+                    agents[sysid].down.put(r, ("odom", x, t, r))
             if v.wakes % int(round(1.0 / WAKE_S)) == 1:
                 for r in down.send(t, 21):
                     agents[sysid].down.put(r, ("hb", int(v.flight.mode)))
@@ -393,7 +398,10 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             t_ns = T0_NS + int(now * 1e9)
             for msg in a.down.take(now):
                 if msg[0] == "odom":
-                    a.state, a.state_at, a.state_sample_s = msg[1], now, msg[2]
+                    if not cfg.age_from_stamps:
+                        a.state, a.state_at, a.state_sample_s = msg[1], now, msg[2]
+                    elif a.odometry.offer(int(round(msg[2] * 1e6)), msg[3], msg[3] - msg[2]):
+                        a.state, a.state_at, a.state_sample_s = msg[1], msg[3], msg[2]
                 else:
                     a.vehicle_mode = msg[1]
             for rec in a.nbr.take(now):
@@ -409,7 +417,12 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                         a.ctl.switch(name, at_ns, dur)
             if a.state is None or now - a.state_at > 0.1:
                 continue
-            age = now - a.state_sample_s if cfg.age_known else now - a.state_at + cfg.assumed_age_s
+            if cfg.age_known:
+                age = now - a.state_sample_s
+            elif cfg.age_from_stamps:
+                age = a.odometry.age_s(now)
+            else:
+                age = now - a.state_at + cfg.assumed_age_s
             if cfg.predictor == "replay":
                 x = replayed_state(a.state, age, a.sent, now, cfg.setpoint_latency_s)
             else:

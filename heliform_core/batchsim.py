@@ -43,7 +43,12 @@ MAX_TILT_RAD = 1.4
 
 @njit_ieee
 def _follower_ref_into(
-    t: float, i: int, tr_t0: np.ndarray, tr_dur: np.ndarray, tr_from: np.ndarray, tr_to: np.ndarray,
+    t: float,
+    i: int,
+    tr_t0: np.ndarray,
+    tr_dur: np.ndarray,
+    tr_from: np.ndarray,
+    tr_to: np.ndarray,
     ref: np.ndarray,
 ) -> None:
     m_act = 0
@@ -330,10 +335,31 @@ def simulate_copies(
     t_ticks = np.arange(n_ticks) * dt
     window_tick = max(0, n_ticks - int(round(window_s * base.rate_hz)))
     ew, ef, maxT, sat, sep, status, fail = batch_kernel(
-        X0, U0, Ptrue, base.params.packed(), tabs["scheme"], tabs["leaders"], tabs["order"], tabs["gains"],
-        tabs["amask"], base.path.sample(t_ticks), tabs["lead_offset"], tabs["tr_t0"], tabs["tr_dur"],
-        tabs["tr_from"], tabs["tr_to"], base.wind.sample(t_ticks), wind_gain, base.limits.lower(),
-        base.limits.upper(), dt, base.substeps, delay, _pairs(n), window_tick, max_tilt_rad,
+        X0,
+        U0,
+        Ptrue,
+        base.params.packed(),
+        tabs["scheme"],
+        tabs["leaders"],
+        tabs["order"],
+        tabs["gains"],
+        tabs["amask"],
+        base.path.sample(t_ticks),
+        tabs["lead_offset"],
+        tabs["tr_t0"],
+        tabs["tr_dur"],
+        tabs["tr_from"],
+        tabs["tr_to"],
+        base.wind.sample(t_ticks),
+        wind_gain,
+        base.limits.lower(),
+        base.limits.upper(),
+        dt,
+        base.substeps,
+        delay,
+        _pairs(n),
+        window_tick,
+        max_tilt_rad,
     )
     return BatchResult(
         ids=tuple(v.helicopter for v in base.vehicles),

@@ -35,9 +35,15 @@ def rot(phi: float, theta: float, psi: float) -> Mat3:
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
     return (
-        cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * st * cf,
-        sp * ct, cp * cf + sp * st * sf, -cp * sf + sp * st * cf,
-        -st, ct * sf, ct * cf,
+        cp * ct,
+        -sp * cf + cp * st * sf,
+        sp * sf + cp * st * cf,
+        sp * ct,
+        cp * cf + sp * st * sf,
+        -cp * sf + sp * st * cf,
+        -st,
+        ct * sf,
+        ct * cf,
     )
 
 
@@ -93,9 +99,7 @@ def euler_rates(phi: float, theta: float, w: Vec3) -> Vec3:
 
 
 @njit
-def derivatives_into(
-    x: np.ndarray, u: np.ndarray, P: np.ndarray, wind: Vec3, out: np.ndarray
-) -> None:
+def derivatives_into(x: np.ndarray, u: np.ndarray, P: np.ndarray, wind: Vec3, out: np.ndarray) -> None:
     """:func:`heliform_core.model.derivatives` written into ``out`` (12,)."""
     m = P[0]
     ixx, iyy, izz = P[1], P[2], P[3]
@@ -247,7 +251,12 @@ def tracker_into(
 
 @njit
 def lalpha_into(
-    x: np.ndarray, leader: np.ndarray, P: np.ndarray, y: np.ndarray, yd: np.ndarray, f: np.ndarray,
+    x: np.ndarray,
+    leader: np.ndarray,
+    P: np.ndarray,
+    y: np.ndarray,
+    yd: np.ndarray,
+    f: np.ndarray,
     b: np.ndarray,
 ) -> int:
     """:func:`heliform_core.io.lalpha_io` (zero wind); returns :data:`SINGULAR_GEOMETRY` for l = 0."""
@@ -375,8 +384,14 @@ def _rec_jet(rec: np.ndarray) -> VJet:
 
 @njit
 def ll_into(
-    x: np.ndarray, leader1: np.ndarray, leader2: np.ndarray, P: np.ndarray, y: np.ndarray, yd: np.ndarray,
-    f: np.ndarray, b: np.ndarray,
+    x: np.ndarray,
+    leader1: np.ndarray,
+    leader2: np.ndarray,
+    P: np.ndarray,
+    y: np.ndarray,
+    yd: np.ndarray,
+    f: np.ndarray,
+    b: np.ndarray,
 ) -> int:
     """:func:`heliform_core.io.ll_io` (zero wind); returns :data:`SINGULAR_GEOMETRY` instead of raising."""
     ap0, Bp0, Bp1, Bp2, Bp3, psidd0, bpsi, p3, v3 = accel_affine_t(x, P)
@@ -458,8 +473,18 @@ def _wrap(a: float) -> float:
 
 @njit
 def smc_into(
-    y: np.ndarray, yd: np.ndarray, f: np.ndarray, b: np.ndarray, ref: np.ndarray, gains: np.ndarray,
-    angle_mask: np.ndarray, e: np.ndarray, v: np.ndarray, M: np.ndarray, r: np.ndarray, u: np.ndarray,
+    y: np.ndarray,
+    yd: np.ndarray,
+    f: np.ndarray,
+    b: np.ndarray,
+    ref: np.ndarray,
+    gains: np.ndarray,
+    angle_mask: np.ndarray,
+    e: np.ndarray,
+    v: np.ndarray,
+    M: np.ndarray,
+    r: np.ndarray,
+    u: np.ndarray,
 ) -> int:
     """:func:`heliform_core.smc.smc_law` into ``u`` and ``e``; ``v``, ``M``, ``r`` are scratch."""
     for i in range(4):

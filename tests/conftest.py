@@ -14,9 +14,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
 from pymavlink.dialects.v20 import common as mavlink2
 
 REPO = Path(__file__).resolve().parents[1]
+
+# No per-example time limit: it is a timed assertion, and on a shared 2-core machine an example that
+# compiles a kernel or meets a busy neighbour takes far longer than hypothesis's default 200 ms.
+settings.register_profile("heliform", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("heliform")
 #: The first start compiles the numba kernels (cached on disk afterwards).
 STARTUP_DEADLINE_S = 90.0
 

@@ -104,12 +104,14 @@ def test_agent_survives_garbage_and_refuses_absurd_values(tmp_path: Path) -> Non
         # Still alive and still talking: a fresh heartbeat arrives after the flood.
         t_flood = time.monotonic()
         hb = None
+        seqs: list[int] = []
         while hb is None and time.monotonic() - t_flood < 5:
             try:
                 data, _ = veh.recvfrom(65535)
             except TimeoutError:
                 continue
             for m in rx.parse_buffer(data) or []:
+                seqs.append(m.get_seq())
                 if m.get_type() == "HEARTBEAT":
                     hb = m
         assert hb is not None and proc.poll() is None
@@ -121,7 +123,9 @@ def test_agent_survives_garbage_and_refuses_absurd_values(tmp_path: Path) -> Non
                 data, _ = veh.recvfrom(65535)
             except TimeoutError:
                 continue
-            acks += [m for m in rx.parse_buffer(data) or [] if m.get_type() == "COMMAND_ACK"]
+            msgs = rx.parse_buffer(data) or []
+            seqs += [m.get_seq() for m in msgs]
+            acks += [m for m in msgs if m.get_type() == "COMMAND_ACK"]
     finally:
         proc.send_signal(signal.SIGINT)
         try:
@@ -136,3 +140,7 @@ def test_agent_survives_garbage_and_refuses_absurd_values(tmp_path: Path) -> Non
     assert doc["bad_odometry"] == 400  # every non-finite ODOMETRY refused, none became a state
     assert doc["commands"] == 0
     assert sent == 2000
+    # Every frame the agent sends carries the next sequence number (a receiver counts losses by them); our
+    # socket's buffer may overflow during the flood, which shows as a forward jump, never as a repeat.
+    steps = [(b - a) % 256 for a, b in zip(seqs[:-1], seqs[1:], strict=True)]
+    assert len(steps) >= 3 and 0 not in steps and steps.count(1) >= len(steps) - 2, steps

@@ -97,3 +97,29 @@ def test_feedforward_filter_restarts_after_a_gap_and_is_off_at_zero() -> None:
     assert after_gap.state[6] == 3.0
     raw = _record(7, 9.0, -9.0)
     assert _ff_controller(0.0)._filtered(raw) is raw
+
+
+def test_odometry_age_reads_the_extra_trip_from_the_time_stamps_and_refuses_older_samples() -> None:
+    from agent.predict import ODOMETRY_TRIP_S, OdometryAge
+
+    age = OdometryAge(window_s=1.0)
+    offset_s = 1234.5  # the vehicle's clock and ours disagree by anything: only differences count
+    # Samples every 10 ms; the third is held up 15 ms on the way.
+    for k, extra in enumerate([0.0, 0.0, 0.015, 0.0]):
+        sample_s = 0.01 * k
+        arrival = sample_s + 0.0002 + extra
+        taken = age.offer(int(round(sample_s * 1e6)), arrival, arrival + offset_s - sample_s)
+        assert taken
+        if k == 2:
+            assert abs(age.age_s(arrival + 0.003) - (0.003 + ODOMETRY_TRIP_S + 0.015)) < 1e-9
+    assert abs(age.age_s(0.0302 + 0.004) - (0.004 + ODOMETRY_TRIP_S)) < 1e-9
+    # A reordered (older) or duplicated sample does not replace the held one.
+    assert not age.offer(20_000, 0.036, 0.036 + offset_s - 0.02)
+    assert not age.offer(30_000, 0.037, 0.037 + offset_s - 0.03)
+    assert age.refused == 2 and age.sample_us == 30_000
+    # The quickest trip is forgotten after the window: a lasting slower path becomes the new base.
+    for k in range(4, 300):
+        sample_s = 0.01 * k
+        arrival = sample_s + 0.0102
+        assert age.offer(int(round(sample_s * 1e6)), arrival, arrival + offset_s - sample_s)
+    assert age.extra_s < 1e-9
