@@ -509,12 +509,16 @@ class Agent:
             rec = replace(rec, flags=rec.flags | FLAG_FAILSAFE)
         self.link.publish(encode(rec))
         self.stats.commands += 1
-        if self.cfg.auto_offboard and not self._offboard_requested and self.stats.commands > 20:
-            if self.vehicle_mode == MODE_OFFBOARD:
+        if self.cfg.auto_offboard and self.stats.commands > 20:
+            mode = self.vehicle_mode
+            if mode == MODE_OFFBOARD:
                 self._offboard_requested = True
-            elif (
-                self.vehicle_mode in (MODE_ARMED_IDLE, MODE_TAKEOFF, MODE_FAILSAFE)
-                and now >= self._offboard_retry_at
+            elif now >= self._offboard_retry_at and (
+                # FAILSAFE_HOLD is entered only when our stream stopped (this agent stalled, or the link
+                # did): the stream flows again, so the vehicle is asked back, as often as it takes. HOLD
+                # after a grant is an operator's choice and is left alone.
+                mode == MODE_FAILSAFE
+                or (not self._offboard_requested and mode in (MODE_ARMED_IDLE, MODE_TAKEOFF))
             ):
                 # Asked again until the vehicle reports the mode: on a lossy link one request may be lost.
                 self._request_offboard()

@@ -455,10 +455,10 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             for r in zen_up[sysid].send(now, RECORD_BYTES):
                 push(r, 2, sysid, rec)
             a.commands += 1
-            if a.commands > 20 and not a.offboard_requested:
+            if a.commands > 20:  # as agent.runner: FAILSAFE_HOLD (3) always asked back, HOLD only at first
                 if a.vehicle_mode == 2:
                     a.offboard_requested = True
-                elif a.vehicle_mode in (1, 5, 3) and (
+                elif (a.vehicle_mode == 3 or (not a.offboard_requested and a.vehicle_mode in (1, 5))) and (
                     a.offboard_asked_at == -math.inf or now >= a.offboard_asked_at + cfg.offboard_retry_s
                 ):
                     a.offboard_asked_at = now

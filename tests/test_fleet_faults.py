@@ -1,10 +1,12 @@
 """Faults in a real SITL fleet, one flight: the ground station lost across a formation change (the fleet
-carries on, a restarted GCS sees it again), then an agent killed and restarted (it rejoins, nobody lost)."""
+carries on, a restarted GCS sees it again), then an agent killed and restarted (it rejoins, nobody lost),
+then another frozen past the setpoint timeout and let go (its vehicle is asked back into the formation)."""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -89,7 +91,7 @@ async def _gcs_status(port: int, zenoh: list[str]) -> dict:
 
 async def _fly_with_faults(run_dir: Path) -> tuple[dict, list[str], dict]:
     """GCS lost from 2 s to 9 s of mission (the echelon change at 5 s happens without it), a new ground
-    station sees the fleet again; then agent 2 killed at 12 s and restarted."""
+    station sees the fleet again; then agent 2 killed at 12 s and restarted; agent 3 frozen at 21 s."""
     run = FleetRun(loads(LINE_3), run_dir)
     seen: list[str] = []
     figures = {}
@@ -127,6 +129,22 @@ async def _fly_with_faults(run_dir: Path) -> tuple[dict, list[str], dict]:
         run.restart_agent(2)
         await _wait(lambda: v2().mode == OFFBOARD, 20, "vehicle 2 back in OFFBOARD_FORMATION")
         seen.append(f"rejoined at {mission_t():.1f} s")
+        # Agent 3 frozen (SIGSTOP) for longer than the setpoint timeout, then let go (SIGCONT): its vehicle
+        # holds meanwhile and is asked back into the formation by the same agent, no restart.
+        v3 = lambda: run.client.vehicles.get(3)  # noqa: E731
+        await _wait(lambda: mission_t() > 21.0 and v3().mode == OFFBOARD, 30, "21 s, vehicle 3 flying")
+        agent3 = run.members[3].agent
+        assert agent3 is not None
+        agent3.send_signal(signal.SIGSTOP)
+        try:
+            seen.append("stopped")
+            await _wait(lambda: v3().mode == FAILSAFE_HOLD, 5, "vehicle 3 in FAILSAFE_HOLD")
+            seen.append("failsafe")
+            await asyncio.sleep(0.5)  # frozen a while longer, holding
+        finally:
+            agent3.send_signal(signal.SIGCONT)
+        await _wait(lambda: v3().mode == OFFBOARD, 10, "vehicle 3 back in OFFBOARD_FORMATION")
+        seen.append(f"resumed at {mission_t():.1f} s")
         while mission_t() < FLIGHT_S:  # the rest of the flight, watching separations
             run._track_separation()
             await asyncio.sleep(0.05)
@@ -166,3 +184,11 @@ def test_killed_agent_restarts_and_rejoins(faulty_flight) -> None:
             tol = 0.05 if name.startswith(("alpha", "psi")) else 0.10
             assert abs(err) < tol, (hid, name, err)
     assert doc["min_separation_m"] > 2.0
+
+
+def test_frozen_agent_takes_its_vehicle_back_from_failsafe(faulty_flight) -> None:
+    tmp_path, doc, seen, _snap = faulty_flight
+    assert seen[5:7] == ["stopped", "failsafe"] and seen[7].startswith("resumed"), seen
+    stats = json.loads((tmp_path / "agent-3.json").read_text())
+    assert stats["rejoined"] is False and stats["vehicle_mode"] == OFFBOARD  # the same process, flying
+    assert doc["vehicles"]["3"]["final_error"], doc["vehicles"]["3"]
