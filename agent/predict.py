@@ -17,8 +17,9 @@ import numpy as np
 from heliform_core.model import rk4_step
 from heliform_core.params import NOMINAL
 
-#: Typical time from our setpoint to its use by the vehicle (it wakes every 5 ms) [s].
-SETPOINT_LATENCY_S = 0.0025
+#: Typical time from our setpoint to its use by the vehicle [s]: the loopback trip, as the vehicle applies
+#: a setpoint at its kernel receive time (vehicle_sim.runner), not at its next wake-up.
+SETPOINT_LATENCY_S = 0.0005
 #: Never predict further than this [s]: an older state is not controlled on.
 MAX_HORIZON_S = 0.1
 _P_NOMINAL = NOMINAL.packed()
@@ -60,13 +61,15 @@ def replayed_state(
     now_s: float,
     latency_s: float,
     max_step_s: float = 0.01,
+    lead_s: float = 0.0,
 ) -> np.ndarray:
-    """``state`` (12,), sampled ``sample_age_s`` ago, moved to ``now_s + latency_s`` with the commands the
-    vehicle applied meanwhile: each ``(t_sent_s, u)`` of ``sent`` (oldest first, same clock as ``now_s``)
-    from ``t_sent_s + latency_s`` on. A Smith predictor: the law acts on the state its command will meet.
+    """``state`` (12,), sampled ``sample_age_s`` ago, moved to ``now_s + latency_s + lead_s`` with the
+    commands the vehicle applied meanwhile: each ``(t_sent_s, u)`` of ``sent`` (oldest first, same clock
+    as ``now_s``) from ``t_sent_s + latency_s`` on. A Smith predictor: the law acts on the state its
+    command will meet. ``lead_s``: how far into its hold the command is aimed (:func:`hold_lead_s`).
     """
     t = now_s - sample_age_s
-    t_end = min(now_s + latency_s, t + MAX_HORIZON_S)
+    t_end = min(now_s + latency_s + lead_s, t + MAX_HORIZON_S)
     if not sent or t_end <= t:
         return state
     x = np.asarray(state, dtype=float)
@@ -85,6 +88,14 @@ def replayed_state(
             k += 1
         t = t_next
     return x
+
+
+def hold_lead_s(period_s: float) -> float:
+    """Where in its hold a command is aimed [s after it takes effect]: the middle. A command is held for one
+    control period, so on average it acts half a period after it takes effect (a zero-order hold's delay of
+    T/2). In the loop model this moved the cube's limit at 10 % loss from 0-20 to 0-40 ms of delay
+    (benchmarks/bench_robustness.py, variant ``no-hold-lead``)."""
+    return 0.5 * period_s
 
 
 #: Time for an ODOMETRY to reach the agent when nothing delays it (loopback, kernel-stamped) [s].

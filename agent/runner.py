@@ -35,7 +35,7 @@ from .clock import AgentClock, enable_rx_timestamps, odometry_time_usec, recv_st
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
-from .predict import OdometryAge, replayed_state
+from .predict import SETPOINT_LATENCY_S, OdometryAge, hold_lead_s, replayed_state
 from .zenoh_link import NeighbourLink, ZenohConfig
 
 log = logging.getLogger("heliform.agent")
@@ -46,8 +46,6 @@ MODE_FAILSAFE = 3
 MODE_TAKEOFF = 5
 #: ODOMETRY older than this is not controlled on [s].
 STATE_MAX_AGE_S = 0.1
-#: Typical time from our setpoint to its use by the vehicle (it wakes every 5 ms) [s].
-SETPOINT_LATENCY_S = 0.0025
 #: Assumed age of an ODOMETRY when it is read (sampled at the vehicle's 100 Hz, read at our tick: half a
 #: period on average) until a clock estimate gives its real age [s].
 ODOMETRY_AGE_S = 0.005
@@ -528,7 +526,14 @@ class Agent:
         """Own state moved from its ODOMETRY's sampling to the instant our setpoint will be applied, with the
         setpoints sent meanwhile and the nominal model (a Smith predictor): the loop's delay compensated."""
         assert self.state is not None
-        return replayed_state(self.state, self._odometry_age_s(now), self._sent, now, SETPOINT_LATENCY_S)
+        return replayed_state(
+            self.state,
+            self._odometry_age_s(now),
+            self._sent,
+            now,
+            SETPOINT_LATENCY_S,
+            lead_s=hold_lead_s(1.0 / self.controller.plan.rate_hz) if self.controller is not None else 0.0,
+        )
 
     def _odometry_age_s(self, now: float) -> float:
         """Age of the held ODOMETRY at ``now`` [s]: since it was read, plus :data:`ODOMETRY_AGE_S` for its

@@ -42,7 +42,7 @@ import numpy as np
 
 from agent.control import FormationController, leaders_of
 from agent.plan import plan_from_mission
-from agent.predict import OdometryAge, PredictOptions, predicted_state, replayed_state
+from agent.predict import OdometryAge, PredictOptions, hold_lead_s, predicted_state, replayed_state
 from agent.runner import FEEDFORWARD_TAU_S, ODOMETRY_AGE_S, OFFBOARD_RETRY_S, SETPOINT_LATENCY_S
 from heliform_core.impair import Impairment, ImpairmentScheduler
 from heliform_core.mesh import output_names
@@ -56,9 +56,11 @@ from vehicle_sim.flight import FlightManager
 from vehicle_sim.modes import Mode
 from vehicle_sim.sim import Simulator
 
-#: Vehicle wake period [s] (vehicle_sim default wake_hz 200) and ODOMETRY every other wake (100 Hz).
-WAKE_S = 0.005
-ODOM_EVERY = 2
+#: Vehicle wake period [s] (vehicle_sim's default wake rate, 100 Hz) and ODOMETRY at every wake (100 Hz).
+#: A setpoint takes effect at its arrival, inside the physics batch, as the vehicle's kernel receive
+#: stamp places it (vehicle_sim.runner), not at the next wake.
+WAKE_S = 0.01
+ODOM_EVERY = 1
 #: Loopback + parsing latency of one hop, besides the impairment [s] (measured transport p50 ~0.8 ms).
 HOP_S = 0.0004
 #: Bytes on the wire (only a bandwidth cap would care).
@@ -114,6 +116,8 @@ class LoopConfig:
     """Own-state prediction: ``replay`` (:func:`agent.predict.replayed_state`, the runner's) or
     ``last-command`` (:func:`agent.predict.predicted_state`: from the ODOMETRY's arrival, last command)."""
     setpoint_latency_s: float = SETPOINT_LATENCY_S
+    hold_lead: bool = True
+    """The replayed prediction aims at the middle of the command's hold (agent.predict.hold_lead_s)."""
     age_known: bool = False
     """The agent knows each ODOMETRY's sampling instant (a clock estimate); else it takes the sample to be
     ``assumed_age_s`` old when read (the runner's :data:`agent.runner.ODOMETRY_AGE_S`)."""
@@ -136,8 +140,9 @@ class LoopConfig:
             raise ValueError(f"predictor {self.predictor!r}: expected 'replay' or 'last-command'")
 
 
-#: Named agent variants: the agent before this work, each robustness change alone, and the shipped one
-#: (LoopConfig's defaults) with and without a known ODOMETRY age.
+#: Named agent variants: the agent before this work, each robustness change alone, the shipped one
+#: (LoopConfig's defaults), and it without one of its parts (``robust-stamps``: the ODOMETRY taken as 5 ms
+#: old when read; ``no-hold-lead``: commands aimed at their start) or with a known ODOMETRY age.
 VARIANTS: dict[str, dict[str, Any]] = {
     "before": {
         "feedforward_tau_s": 0.0,
@@ -151,6 +156,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "robust": {},
     "robust-stamps": {"age_from_stamps": False},
     "robust+age": {"age_known": True},
+    "no-hold-lead": {"hold_lead": False},
 }
 
 
@@ -358,7 +364,7 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             v = vehicles[sysid]
             for msg in v.up.take(t):
                 if msg[0] == "sp":
-                    v.flight.setpoint(0, msg[1], v.sim.t_s)
+                    v.flight.setpoint(0, msg[1], max(v.sim.t_s, msg[2] - v.phase_s))
                 elif msg[0] == "mode":
                     v.flight.set_mode(int(Mode.OFFBOARD_FORMATION), v.sim.t_s)
             v.sim.advance_to(t - v.phase_s)
@@ -424,7 +430,8 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             else:
                 age = now - a.state_at + cfg.assumed_age_s
             if cfg.predictor == "replay":
-                x = replayed_state(a.state, age, a.sent, now, cfg.setpoint_latency_s)
+                lead = hold_lead_s(period) if cfg.hold_lead else 0.0
+                x = replayed_state(a.state, age, a.sent, now, cfg.setpoint_latency_s, lead_s=lead)
             else:
                 x = predicted_state(
                     a.state,
@@ -448,7 +455,7 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             fs = DEFAULT_LIMITS.full_scale()
             controls = [float(np.clip(step.u[i] / fs[i], -1.0, 1.0)) for i in range(4)]
             for r in links_up[sysid].send(now, SETPOINT_BYTES):
-                vehicles[sysid].up.put(r, ("sp", controls))
+                vehicles[sysid].up.put(r, ("sp", controls, r))
             rec = step.record
             if cfg.flag_failsafe and a.vehicle_mode == int(Mode.FAILSAFE_HOLD):
                 rec = replace(rec, flags=rec.flags | FLAG_FAILSAFE)  # as agent.runner does
