@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from heliform_core import paper
@@ -102,6 +102,7 @@ def test_waypoint_path_speed_never_exceeds_the_legs(legs: list[tuple[int, int, i
         speeds.append(float(v))
         prev = nxt
     durs = [math.dist(a, b) / v for a, b, v in zip([(0.0, 0.0, -10.0), *pts], pts, speeds, strict=False)]
+    assume(min(durs) > 0.0)  # a repeated waypoint is refused by the mission's validation (a zero-length leg)
     p = WaypointPath((0.0, 0.0, -10.0), tuple(pts), tuple(speeds), 0.0, min(2.0, min(durs)))
     s = p.sample(np.linspace(0.0, p.end_time_s + 1.0, 4000))
     speed = np.linalg.norm(s[:, 1, :3], axis=1)
