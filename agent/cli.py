@@ -39,6 +39,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="Zenoh endpoint (peer or router) to connect to (repeatable)",
     )
     p.add_argument(
+        "--zenoh-gossip",
+        choices=("on", "off"),
+        default="on",
+        help="peer mode: learn of further peers from the connected ones and link to them too (default "
+        "on); off: link only to the --zenoh-connect endpoints and to whoever connects",
+    )
+    p.add_argument(
         "--zenoh-auth",
         metavar="FILE",
         help="fleet credentials file (lines user:password; the first is this agent's): Zenoh sessions "
@@ -83,13 +90,20 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .plan import plan_from_items
     from .runner import Agent, AgentConfig
+    from .zenoh_link import configure_runtime
+
+    configure_runtime()  # before the session opens: Zenoh reads it when its runtime starts
 
     cfg = AgentConfig(
         sysid=args.sysid,
         fleet=args.fleet,
         vehicle=args.vehicle,
         zenoh=ZenohConfig(
-            args.zenoh_mode, tuple(args.zenoh_listen), tuple(args.zenoh_connect), auth_file=args.zenoh_auth
+            args.zenoh_mode,
+            tuple(args.zenoh_listen),
+            tuple(args.zenoh_connect),
+            auth_file=args.zenoh_auth,
+            gossip=args.zenoh_gossip == "on",
         ),
         stats_file=args.stats_file,
         auto_offboard=not args.no_offboard,

@@ -26,6 +26,7 @@ server's hold time t3 - t2 does not count in the round trip).
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -47,6 +48,12 @@ class ZenohConfig:
     auth_file: str | None = None
     """Fleet credentials (Zenoh user/password authentication): lines ``user:password``; the first is this
     member's own, all of them are the members it accepts. Sessions without them are refused."""
+    lowlatency: bool = True
+    """Zenoh's low-latency unicast transport (no QoS priorities, no batching: a put is written to the
+    link at once). Negotiated per link: with a peer or router without it, the link is a normal one."""
+    gossip: bool = True
+    """Peers tell each other of the peers they know and connect to those (Zenoh's gossip scouting). Off:
+    a peer links only to the endpoints it is given (and to those that connect to it)."""
 
     def build(self) -> zenoh.Config:
         if self.mode not in ("peer", "client", "router"):
@@ -63,12 +70,31 @@ class ZenohConfig:
             c.insert_json5("connect/exit_on_failure", "false")
             c.insert_json5("connect/timeout_ms", "0")
         c.insert_json5("transport/link/tx/lease", str(self.lease_ms))
+        if self.lowlatency:
+            c.insert_json5("transport/unicast/lowlatency", "true")
+            c.insert_json5("transport/unicast/qos/enabled", "false")
+        if not self.gossip:
+            c.insert_json5("scouting/gossip/enabled", "false")
         if self.auth_file is not None:
             user, password = read_credentials(self.auth_file)
             c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
             c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
             c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(self.auth_file)))
         return c
+
+
+#: ``ZENOH_RUNTIME`` folding Zenoh's runtimes (app, acc, rx, tx, net) onto one worker thread.
+RUNTIME_ONE_THREAD = (
+    "(app: (worker_threads: 1, max_blocking_threads: 1), acc: (handover: app), rx: (handover: app), "
+    "tx: (handover: app), net: (handover: app))"
+)
+
+
+def configure_runtime(spec: str = RUNTIME_ONE_THREAD) -> None:
+    """Set Zenoh's runtime layout for this process unless ``ZENOH_RUNTIME`` is set already (the user's
+    wins). Zenoh reads the variable when it first starts a runtime, so call this before the first
+    session opens."""
+    os.environ.setdefault("ZENOH_RUNTIME", spec)
 
 
 def read_credentials(path: str) -> tuple[str, str]:
@@ -114,6 +140,18 @@ def _key_sysid(key: Any) -> int:
         return -1
 
 
+#: Records go out at once rather than waiting to be batched with others (one per tick anyway).
+EXPRESS = True
+
+#: Run the link's callbacks on Zenoh's receiving thread (they only stamp and append to a deque) rather
+#: than hand each sample to a Python thread of its own, one per subscriber, woken per sample.
+DIRECT_CALLBACKS = True
+
+
+def _direct(fn: Callable[[Any], None]) -> Any:
+    return zenoh.handlers.Callback(fn, indirect=False) if DIRECT_CALLBACKS else fn
+
+
 class NeighbourLink:
     """Publishes this helicopter's records and collects its leaders' (newest-first is the table's job)."""
 
@@ -136,7 +174,7 @@ class NeighbourLink:
         """(payload, local receive time [ns], sysid in the key) of replies to our clock queries."""
         self.liveliness: deque[tuple[int, bool]] = deque(maxlen=1024)
         self.session = zenoh.open(cfg.build())
-        self._pub = self.session.declare_publisher(state_key(fleet, sysid))
+        self._pub = self.session.declare_publisher(state_key(fleet, sysid), express=EXPRESS)
         self._slow_pub = self.session.declare_publisher(slow_state_key(fleet, sysid))
         self._published = 0
         self._status = self.session.declare_publisher(status_key(fleet, sysid))
@@ -149,9 +187,9 @@ class NeighbourLink:
         """Status subscribers by sysid; None: the whole fleet's (the wildcard)."""
         self.watch_status(None)
         self._live_sub = self.session.liveliness().declare_subscriber(
-            f"heliform/{fleet}/*/alive", self._on_alive, history=True
+            f"heliform/{fleet}/*/alive", _direct(self._on_alive), history=True
         )
-        self._clock = self.session.declare_queryable(clock_key(fleet, sysid), self._on_clock_query)
+        self._clock = self.session.declare_queryable(clock_key(fleet, sysid), _direct(self._on_clock_query))
 
     def follow(self, leaders: Sequence[int], watched: Sequence[int] = ()) -> None:
         """Subscribe to exactly these leaders' records, and to the slow stream of the ``watched`` ones
@@ -161,7 +199,7 @@ class NeighbourLink:
         want = {(lead, False) for lead in full} | {(w, True) for w in watched if w not in full}
         for lead, slow in sorted(want - set(self._subs)):
             key = slow_state_key(self.fleet, lead) if slow else state_key(self.fleet, lead)
-            self._subs[(lead, slow)] = self.session.declare_subscriber(key, self._on_state)
+            self._subs[(lead, slow)] = self.session.declare_subscriber(key, _direct(self._on_state))
         for k in set(self._subs) - want:
             self._subs.pop(k).undeclare()
 
@@ -187,7 +225,7 @@ class NeighbourLink:
     def query_clock(self, peer: int, payload: bytes, timeout_s: float = 1.0) -> None:
         """Send a clock query to ``peer``; its reply lands in :attr:`clock_replies`."""
         self.session.get(
-            clock_key(self.fleet, peer), self._on_clock_reply, payload=payload, timeout=timeout_s
+            clock_key(self.fleet, peer), _direct(self._on_clock_reply), payload=payload, timeout=timeout_s
         )
 
     def answer_clock(self, query: Any, payload: bytes | None) -> None:
@@ -204,7 +242,7 @@ class NeighbourLink:
         want: set[int | None] = {None} if sysids is None else {s for s in sysids if s != self.sysid}
         for s in sorted(want - set(self._status_subs), key=lambda v: -1 if v is None else v):
             key = f"heliform/{self.fleet}/*/status" if s is None else status_key(self.fleet, s)
-            self._status_subs[s] = self.session.declare_subscriber(key, self._on_status)
+            self._status_subs[s] = self.session.declare_subscriber(key, _direct(self._on_status))
         for s in set(self._status_subs) - want:
             self._status_subs.pop(s).undeclare()
 

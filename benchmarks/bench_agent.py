@@ -284,6 +284,10 @@ async def run(args: argparse.Namespace, tmp: Path) -> dict[str, object]:
                 bench_ep,
                 "--stats-file",
                 str(stats_path),
+                # The fake leader shares this host's clock and answers no clock queries: without this the
+                # agent would refuse the start (its instant is on a fleet clock it has not agreed yet).
+                "--clock-sync",
+                "off",
                 *(a for ep in follower_eps for a in ("--zenoh-connect", ep)),
             ],
             alog,

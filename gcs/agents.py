@@ -18,7 +18,7 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -111,6 +111,39 @@ class AgentStatusTable:
             if bad:
                 out[s] = "errors " + ", ".join(bad)
         return out
+
+
+def zenoh_peers(leaders: Mapping[int, Sequence[int]]) -> dict[int, list[int]]:
+    """Whom each agent of a fleet links to in Zenoh peer mode, from the mission topology (sysid ->
+    its leaders): its ancestors (their records, and the fallbacks when a leader is lost), its
+    descendants (who hear its records) and the clock reference (the lowest-sysid helicopter without
+    leaders, whose clock every agent asks). Peers do not relay for each other, so this is exactly the
+    set an agent must reach directly; the relation is symmetric. Linking everyone to everyone costs
+    each agent a link (keep-alives, declarations) per member: N - 1 instead of its mesh's size.
+
+    Raises ``ValueError`` naming the helicopter whose leader is not in the fleet.
+    """
+    for s, ls in leaders.items():
+        for lead in ls:
+            if lead not in leaders:
+                raise ValueError(f"helicopter {s}: leader {lead} is not in the fleet")
+    roots = sorted(s for s, ls in leaders.items() if not ls)
+    out: dict[int, set[int]] = {s: set() for s in leaders}
+    for s in leaders:
+        seen: set[int] = set()
+        queue = list(leaders[s])
+        while queue:
+            a = queue.pop()
+            if a not in seen and a != s:
+                seen.add(a)
+                queue += leaders[a]
+        for a in seen:  # an ancestor-descendant pair links both ways
+            out[s].add(a)
+            out[a].add(s)
+        if roots and roots[0] != s:
+            out[s].add(roots[0])
+            out[roots[0]].add(s)
+    return {s: sorted(p) for s, p in out.items()}
 
 
 class AgentStatusFeed:

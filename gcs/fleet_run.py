@@ -34,6 +34,7 @@ from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import initial_velocity_mps
 
+from .agents import zenoh_peers
 from .clock_faults import ClockFaults
 from .fleet import FleetClient
 from .forward import Forwarder, parse_target
@@ -183,9 +184,11 @@ class FleetRun:
             *(["--signing-key", str(self.signing_key_file)] if self.signing_key_file else []),
             *self.clocks.agent_args(m.sysid),
         ]
-        for other in self.members.values():
-            if other.sysid != m.sysid:
-                args += ["--zenoh-connect", other.zenoh_listen]
+        # Links only within the formation mesh (gcs.agents.zenoh_peers), gossip off so that no agent
+        # links to the rest: the full mesh cost every agent a link per member.
+        args += ["--zenoh-gossip", "off"]
+        for other in zenoh_peers({s: x.leaders for s, x in self.members.items()})[m.sysid]:
+            args += ["--zenoh-connect", self.members[other].zenoh_listen]
         return args
 
     def start_agents(self) -> None:
