@@ -90,9 +90,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .plan import plan_from_items
     from .runner import Agent, AgentConfig
-    from .zenoh_link import configure_runtime
-
-    configure_runtime()  # before the session opens: Zenoh reads it when its runtime starts
 
     cfg = AgentConfig(
         sysid=args.sysid,

@@ -83,7 +83,10 @@ class ZenohConfig:
         return c
 
 
-#: ``ZENOH_RUNTIME`` folding Zenoh's runtimes (app, acc, rx, tx, net) onto one worker thread.
+#: ``ZENOH_RUNTIME`` folding Zenoh's runtimes (app, acc, rx, tx, net) onto one worker thread. Opt-in:
+#: it saves an agent 1-2.5 % of a core, but on an oversubscribed machine one preempted thread (a callback
+#: waiting for the GIL) stalls all of Zenoh's work in the process, and SITL fleets of 16 missed far more
+#: deadlines with it (docs/scale.md).
 RUNTIME_ONE_THREAD = (
     "(app: (worker_threads: 1, max_blocking_threads: 1), acc: (handover: app), rx: (handover: app), "
     "tx: (handover: app), net: (handover: app))"

@@ -5,7 +5,8 @@ per helicopter), flies a short mission with a formation change, and reports per 
 factor (the slowest vehicle's simulated clock against the wall clock, from the GCS .tlog), control
 deadline misses, neighbour-state age at use and transport latency (p50/p99), CPU (share of one core
 during the flight) and RSS per process, and the largest size that ran in real time (factor >= 0.99 and
-deadline misses < 1 %: ``"max_realtime_fleet"``).
+deadline misses < 1 %: ``"max_realtime_fleet"``), and the Zenoh links per agent (``zenoh_links_per_agent``:
+``fleet up`` links each agent to its formation mesh only, see :func:`gcs.agents.zenoh_peers`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from gcs.agents import zenoh_peers
 from gcs.fleet_run import fleet_up
 from mission.load import loads
 
@@ -110,6 +112,10 @@ def run_size(n: int, flight_s: float) -> dict[str, float]:
         "vehicle_rss_mb": statistics.mean(v["processes"]["vehicle"].get("rss_mb", 0) for v in vs),
         "agent_rss_mb": statistics.mean(a["rss_mb"] for a in agents),
         "max_final_error_m": max(errs) if errs else 0.0,
+        # Zenoh links per agent as fleet up lays them out (its mesh only; N - 1 for a full mesh).
+        "zenoh_links_per_agent": statistics.mean(
+            len(p) for p in zenoh_peers({t.sysid: list(t.leaders) for t in mission.topology}).values()
+        ),
     }
 
 

@@ -30,3 +30,4 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
         assert row[key] == row[key] and row[key] >= 0, key  # measured, finite
     assert 0.5 < row["realtime_factor_min"] < 1.5
     assert row["max_final_error_m"] < 0.1
+    assert row["zenoh_links_per_agent"] == 1.0  # the pair links to each other only

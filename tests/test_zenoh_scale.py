@@ -1,5 +1,5 @@
 """How a fleet's Zenoh side is laid out for scale: links only within the formation mesh (gossip off),
-Zenoh's runtimes on one thread, the low-latency transport — with real sessions and real processes."""
+the low-latency transport, Zenoh's runtimes on one thread (opt-in) — real sessions, real processes."""
 
 from __future__ import annotations
 
@@ -186,7 +186,7 @@ b.close(); a.close()
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc")
 @pytest.mark.parametrize("user_env", [None, "(app: (worker_threads: 2))"])
-def test_an_agent_process_runs_zenoh_on_one_thread_unless_told_otherwise(user_env: str | None) -> None:
+def test_configure_runtime_folds_zenoh_onto_one_thread_unless_the_user_chose(user_env: str | None) -> None:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("ZENOH_RUNTIME", None)
     if user_env is not None:
