@@ -39,6 +39,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="Zenoh endpoint (peer or router) to connect to (repeatable)",
     )
     p.add_argument(
+        "--zenoh-gossip",
+        choices=("on", "off"),
+        default="on",
+        help="peer mode: learn of further peers from the connected ones and link to them too (default "
+        "on); off: link only to the --zenoh-connect endpoints and to whoever connects",
+    )
+    p.add_argument(
         "--zenoh-auth",
         metavar="FILE",
         help="fleet credentials file (lines user:password; the first is this agent's): Zenoh sessions "
@@ -89,7 +96,11 @@ def main(argv: list[str] | None = None) -> int:
         fleet=args.fleet,
         vehicle=args.vehicle,
         zenoh=ZenohConfig(
-            args.zenoh_mode, tuple(args.zenoh_listen), tuple(args.zenoh_connect), auth_file=args.zenoh_auth
+            args.zenoh_mode,
+            tuple(args.zenoh_listen),
+            tuple(args.zenoh_connect),
+            auth_file=args.zenoh_auth,
+            gossip=args.zenoh_gossip == "on",
         ),
         stats_file=args.stats_file,
         auto_offboard=not args.no_offboard,
