@@ -68,7 +68,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="MS",
         help="fault injection: shift every clock reading of this agent by MS milliseconds",
     )
-    p.add_argument("--duration", type=float, help="exit after this many seconds")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="simulated seconds per wall second, as the fleet's vehicles run (default 1): fleet time, "
+        "the control period and every threshold are simulated time; give every agent the same X",
+    )
+    p.add_argument("--duration", type=float, help="exit after this many (simulated) seconds")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -87,6 +95,13 @@ def main(argv: list[str] | None = None) -> int:
             f"heliform agent: --clock-offset-ms must be within ±1 h, got {args.clock_offset_ms}",
             file=sys.stderr,
         )
+        return 2
+    from heliform_core.simtime import SpeedError, check_speed
+
+    try:
+        check_speed(args.speed, "--speed")
+    except SpeedError as exc:
+        print(f"heliform agent: {exc}", file=sys.stderr)
         return 2
     from .plan import plan_from_items
     from .runner import Agent, AgentConfig
@@ -107,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         signing_key=None,
         clock_offset_ns=round(args.clock_offset_ms * 1e6),
         clock_sync=args.clock_sync == "on",
+        speed=args.speed,
     )
     if args.signing_key is not None:
         from heliform_core.signing import SigningKeyError, load_key

@@ -18,6 +18,24 @@ the fixed horizon was the more robust there.
 
 ``sync=False`` (``heliform agent --clock-sync off``) reads every time on the local clock, as before
 clock agreement: a host clock error then enters extrapolation and mission time unfiltered; no TIMESYNC.
+
+**Speed** (``heliform agent --speed X``, a SITL fleet faster or slower than real time): fleet time is
+*simulated* time, ``epoch + (wall - epoch) * X`` of the synced wall clock (:class:`heliform_core.simtime
+.SimTime`), and this class is the only place in the agent where that scaling happens. Everything read on
+the fleet clock — record stamps, extrapolation, stale thresholds, mission time and its timeline, start and
+formation instants, the tick grid — is then in simulated seconds, and so are the loop's own state ages and
+prediction horizons (:meth:`AgentClock.sim_s`). What stays on the wall clock, unscaled:
+
+* the clock exchange between agents (its timestamps, round trips, filter window and query periods): it
+  measures the *hosts'* clocks, whose offsets and network delays are wall-time quantities; the fleet
+  offset it yields is a wall offset, applied before the scaling (so a wall error ε is a simulated
+  error ε·X), and the status' ``fleet_offset_ms`` / ``uncertainty_ms`` are wall milliseconds;
+* link housekeeping (heartbeats, parameter polls, the mission download's retries, status publication,
+  OFFBOARD retries): network round trips, like the vehicle's own wall-clock streams.
+
+TIMESYNC with the vehicle compares the vehicle's clock (simulated time since boot) with this agent's
+*simulated* local clock, so at any speed the two run at the same rate and the offset is steady; its
+``clock.vehicle`` figures and the ODOMETRY ages are simulated milliseconds.
 """
 
 from __future__ import annotations
@@ -35,6 +53,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core.clocksync import DEFAULT_CONFIG, ClockSyncConfig, FleetClock, TimesyncClient
 from heliform_core.neighbour import NeighbourState
+from heliform_core.simtime import SimTime
 
 from .control import FormationController, leaders_of
 
@@ -84,9 +103,17 @@ def reference_of(ctl: FormationController) -> int | None:
 
 class AgentClock:
     def __init__(
-        self, sysid: int, offset_ns: int = 0, sync: bool = True, cfg: ClockSyncConfig = DEFAULT_CONFIG
+        self,
+        sysid: int,
+        offset_ns: int = 0,
+        sync: bool = True,
+        cfg: ClockSyncConfig = DEFAULT_CONFIG,
+        speed: float = 1.0,
     ) -> None:
         self.sysid = sysid
+        self.time = SimTime(speed)
+        """The map from the (synced) wall clock to simulated fleet time (identity at speed 1)."""
+        self.speed = self.time.speed
         self.offset_ns = offset_ns
         """Injected error of this host's clock [ns] (fault injection; 0 in service)."""
         self.sync = sync
@@ -98,7 +125,7 @@ class AgentClock:
         self.odometry_age_s: deque[float] = deque(maxlen=2000)
         """Age of each ODOMETRY when read [s] (once the vehicle clock is known)."""
         self.corrections: dict[int, int] = {}
-        """Per leader: add to its record stamps to read them on our fleet clock [ns]."""
+        """Per leader: add to its record stamps to read them on our fleet clock [simulated ns]."""
         self.instants: list[dict[str, Any]] = []
         """Fleet instants this agent acted on (start, commanded formation changes), and where they fell
         on the host's clock by its own reckoning (the injected offset taken out): fleet-wide agreement
@@ -107,15 +134,31 @@ class AgentClock:
         self._tracked: tuple[frozenset[int], frozenset[int]] | None = None
 
     def local_ns(self) -> int:
-        """The host's wall clock with the injected offset [ns since the epoch]. Thread-safe."""
+        """The host's wall clock with the injected offset [ns since the epoch], unscaled: the clock the
+        exchange with the peers measures. Thread-safe."""
         return time.time_ns() + self.offset_ns
 
     def now_ns(self) -> int:
-        """Fleet time [ns]."""
-        return self.local_ns() + self.fleet.fleet_offset_ns
+        """Fleet time [simulated ns]: the fleet's wall clock (ours plus the fleet offset), scaled."""
+        return self.time.from_wall_ns(self.local_ns() + self.fleet.fleet_offset_ns)
 
     def to_fleet(self, local_ns: int) -> int:
-        return local_ns + self.fleet.fleet_offset_ns
+        """A local wall reading (e.g. a receive stamp) as fleet time [simulated ns]."""
+        return self.time.from_wall_ns(local_ns + self.fleet.fleet_offset_ns)
+
+    def to_local_wall_ns(self, fleet_ns: int) -> int:
+        """The local wall instant [ns] at which this agent's fleet clock reads ``fleet_ns``."""
+        return self.time.to_wall_ns(fleet_ns) - self.fleet.fleet_offset_ns
+
+    def sim_s(self, mono_s: float) -> float:
+        """A monotonic wall reading [s] on the loop's simulated scale [s] (only differences count):
+        ODOMETRY ages, the setpoints' replay and prediction horizons are durations of the physics."""
+        return self.time.sim_s(mono_s)
+
+    def local_sim_ns(self, local_ns: int | None = None) -> int:
+        """The local clock (now, or the wall reading ``local_ns``) scaled [simulated ns]: what the
+        vehicle's simulated clock is compared with."""
+        return self.time.from_wall_ns(self.local_ns() if local_ns is None else local_ns)
 
     def rx_local_ns(self, kernel_ns: int | None) -> int:
         """A datagram's receive time on the local clock (now, if the kernel gave none)."""
@@ -124,14 +167,14 @@ class AgentClock:
     def on_timesync(self, tc1_ns: int, ts1_ns: int, rx_local_ns: int) -> None:
         """A TIMESYNC from the vehicle (requests, tc1 = 0, are not ours to answer)."""
         if self.sync and tc1_ns != 0:
-            self.vehicle.on_reply(tc1_ns, ts1_ns, rx_local_ns)
+            self.vehicle.on_reply(tc1_ns, ts1_ns, self.local_sim_ns(rx_local_ns))
 
     def odometry_age(self, time_usec: int) -> float:
         """How old an ODOMETRY read now is [s], by the vehicle's clock: transport and the wait for the
         tick that reads it. 0 while the vehicle's clock is unknown (not synced yet, or sync off)."""
         if not self.sync:
             return 0.0
-        local = self.local_ns()
+        local = self.local_sim_ns()
         measured = self.vehicle.to_local_ns(time_usec * 1000, local)
         if measured is None:
             return 0.0
@@ -158,7 +201,7 @@ class AgentClock:
         if not self.sync:
             link.clock_replies.clear()
             return
-        if send_vehicle is not None and (ts1 := self.vehicle.due(self.local_ns())) is not None:
+        if send_vehicle is not None and (ts1 := self.vehicle.due(self.local_sim_ns())) is not None:
             send_vehicle(mavlink2.MAVLink_timesync_message(0, ts1))
         changed = False
         while link.clock_replies:
@@ -179,7 +222,9 @@ class AgentClock:
             self._tracked = tracked
             self.fleet.track(candidates, fast=fast)
         self.fleet.update(now, candidates, reference=ref == self.sysid)
-        self.corrections = {p: self.fleet.correction_ns(p, now) for p in self.fleet.peers}
+        # Wall offsets between two fleet clocks, read on the simulated scale of the records' stamps.
+        speed = self.speed
+        self.corrections = {p: round(self.fleet.correction_ns(p, now) * speed) for p in self.fleet.peers}
         for peer, query in self.fleet.due_queries(now):
             link.query_clock(peer, query)
 
@@ -195,15 +240,16 @@ class AgentClock:
 
     def note(self, label: str, fleet_ns: int) -> None:
         """Record that the fleet instant ``fleet_ns`` took effect here (bounded: the latest 32)."""
-        host_ns = fleet_ns - self.fleet.fleet_offset_ns - self.offset_ns
+        host_ns = self.to_local_wall_ns(fleet_ns) - self.offset_ns
         self.instants = [*self.instants[-31:], {"label": label, "fleet_ns": fleet_ns, "host_ns": host_ns}]
 
     def status(self) -> dict[str, Any]:
         now = self.local_ns()
-        v = self.vehicle.estimate(now)
+        v = self.vehicle.estimate(self.local_sim_ns(now))
         ages = np.fromiter(self.odometry_age_s, float) * 1e3
         return {
             "sync": self.sync,
+            "speed": self.speed,
             "injected_offset_ms": self.offset_ns * 1e-6,
             **self.fleet.status(now),
             "instants": self.instants,

@@ -2,7 +2,11 @@
 
 One thread runs everything, waking once per control tick to drain the vehicle socket, run the law and
 publish; Zenoh callbacks only queue bytes. Fleet timestamps are on the fleet clock (:mod:`agent.clock`:
-the lead's wall clock as estimated over Zenoh), the loop's schedule on ``time.monotonic``.
+the lead's wall clock as estimated over Zenoh, scaled to simulated time at ``--speed``), the loop's
+schedule on ``time.monotonic``: a tick every ``Tc / speed`` wall seconds, each a control step of ``Tc``
+simulated seconds. Durations of the physics (ODOMETRY ages, the setpoints' replay) are simulated seconds
+(:meth:`AgentClock.sim_s`); link housekeeping (heartbeats, parameter polls, the mission download, status,
+OFFBOARD retries) runs on the wall clock.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from heliform_core.mesh import output_names
 from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
+from heliform_core.simtime import check_speed
 
 from .clock import AgentClock, enable_rx_timestamps, odometry_time_usec, recv_stamped
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
@@ -72,6 +77,11 @@ class AgentConfig:
     """Fault injection: every clock reading of this agent is shifted by this much [ns]."""
     clock_sync: bool = True
     """Agree on the fleet clock with the peers (off: the local clock is taken as the fleet's)."""
+    speed: float = 1.0
+    """Simulated seconds per wall second: the fleet's (and the vehicle's) ``--speed``."""
+
+    def __post_init__(self) -> None:
+        check_speed(self.speed, "AgentConfig.speed")
 
     def vehicle_address(self) -> tuple[str, int, bool]:
         url = self.vehicle or f"udpout:127.0.0.1:{14540 + self.sysid}"
@@ -97,8 +107,14 @@ class LoopStats:
     stale_odometry: int = 0
     """ODOMETRY not newer than the one held (reordered or duplicated on the way): not used."""
     started_wall: float = field(default_factory=time.monotonic)
+    speed: float = 1.0
+    """Simulated seconds per wall second (the rates below are per simulated second)."""
 
     def summary(self, rate_hz: float) -> dict[str, Any]:
+        """Loop figures. Rates per *simulated* second (``achieved_rate_wall_hz`` per wall second); tick
+        lateness (``jitter_*``), misses (a tick later than a whole period) and compute times are wall
+        time, the scheduling the host delivered; neighbour ages and latencies are simulated time."""
+
         def pct(xs: deque[float], q: float) -> float:
             return float(np.percentile(xs, q)) if xs else math.nan
 
@@ -106,9 +122,11 @@ class LoopStats:
         ru = resource.getrusage(resource.RUSAGE_SELF)
         return {
             "control_rate_hz": rate_hz,
+            "speed": self.speed,
             "ticks": self.ticks,
             "commands": self.commands,
-            "achieved_rate_hz": self.ticks / elapsed,
+            "achieved_rate_hz": self.ticks / (elapsed * self.speed),
+            "achieved_rate_wall_hz": self.ticks / elapsed,
             "jitter_p50_ms": pct(self.lateness_s, 50) * 1e3,
             "jitter_p99_ms": pct(self.lateness_s, 99) * 1e3,
             "deadline_misses": self.misses,
@@ -155,9 +173,9 @@ class Agent:
             signing.apply(self.mav, cfg.signing_key, link_id=3)
             signing.apply(self.rx, cfg.signing_key, link_id=3)
         self.table = NeighbourTable()
-        self.clock = AgentClock(cfg.sysid, cfg.clock_offset_ns, cfg.clock_sync)
+        self.clock = AgentClock(cfg.sysid, cfg.clock_offset_ns, cfg.clock_sync, speed=cfg.speed)
         self.link = NeighbourLink(cfg.zenoh, cfg.fleet, cfg.sysid, [], local_ns=self.clock.local_ns)
-        self.stats = LoopStats()
+        self.stats = LoopStats(speed=cfg.speed)
         self.phases = PhaseClock()
         self._direct_leaders: set[int] = set()
         self._flown_leaders: tuple[int, ...] = ()
@@ -171,7 +189,8 @@ class Agent:
         self.state: np.ndarray | None = None
         self.state_at = -math.inf
         self.odometry = OdometryAge()
-        """The held ODOMETRY's sampling and arrival: its age from its own time stamps."""
+        """The held ODOMETRY's sampling and arrival (on the loop's simulated scale, :meth:`AgentClock.sim_s`):
+        its age from its own time stamps."""
         self._rx_kernel_ns: int | None = None
         self.state_age_s = 0.0
         """The ODOMETRY's age when read [s], by TIMESYNC (0 until known). Measured, not used by the
@@ -187,7 +206,7 @@ class Agent:
         self.rejoined = False
         self._last_u: np.ndarray | None = None
         self._sent: deque[tuple[float, np.ndarray]] = deque(maxlen=16)
-        """(monotonic time [s], u) of the recent setpoints: what the vehicle applies while we predict."""
+        """(loop time [simulated s], u) of the recent setpoints: what the vehicle applies while we predict."""
         self.series: deque[tuple[float, ...]] = deque(maxlen=36_000)
         """(mission time [s], output errors...) at 10 Hz: the formation errors over the flight."""
         self._next_series_s = -math.inf
@@ -244,8 +263,11 @@ class Agent:
         """Hold a decoded ODOMETRY unless it is older than the held one (reordered or duplicated)."""
         wall_ns = time.time_ns()
         rx_ns = kernel_ns if kernel_ns is not None else wall_ns
-        arrival = time.monotonic() - (wall_ns - rx_ns) * 1e-9
-        if not self.odometry.offer(time_usec, arrival, rx_ns * 1e-9 - time_usec * 1e-6):
+        # Arrival and sampling both on the simulated scale (the vehicle's clock runs at the simulation's
+        # rate), so that their difference is a steady offset plus the trip at any --speed.
+        arrival = self.clock.sim_s(time.monotonic() - (wall_ns - rx_ns) * 1e-9)
+        rx_sim_s = self.clock.time.from_wall_ns(rx_ns) * 1e-9
+        if not self.odometry.offer(time_usec, arrival, rx_sim_s - time_usec * 1e-6):
             self.stats.stale_odometry += 1
             return
         self.state = state
@@ -472,14 +494,16 @@ class Agent:
         return doc
 
     def _control(self, now: float) -> None:
+        """One control step; ``now`` is the tick's monotonic wall reading [s]."""
         ctl = self.controller
         t_ns = self.clock.now_ns()
         self._apply_pending(t_ns)
-        if ctl is None or self.state is None or now - self.state_at > STATE_MAX_AGE_S:
+        sim_now = self.clock.sim_s(now)
+        if ctl is None or self.state is None or sim_now - self.state_at > STATE_MAX_AGE_S:
             return
         t0 = time.perf_counter()
         neighbours = self.clock.convert(self.table.newest)
-        step = ctl.step(t_ns, self._predicted_state(now), neighbours)
+        step = ctl.step(t_ns, self._predicted_state(sim_now), neighbours)
         self.stats.compute_s.append(time.perf_counter() - t0)
         self.phases.mark("law")
         self.status = step.status
@@ -499,7 +523,7 @@ class Agent:
             self._next_series_s = math.floor(t_mission * 10.0 + 1.0) / 10.0
             self.series.append((round(t_mission, 3), *(float(v) for v in step.error)))
         self.send_frame(setpoint_frame(self.mav, step.u, t_ns // 1000, self.cfg.sysid))
-        self._sent.append((now, step.u))
+        self._sent.append((sim_now, step.u))
         rec = step.record
         if self.vehicle_mode == MODE_FAILSAFE:
             # Our vehicle holds on its own and ignores these commands (until it grants OFFBOARD again): the
@@ -524,7 +548,8 @@ class Agent:
 
     def _predicted_state(self, now: float) -> np.ndarray:
         """Own state moved from its ODOMETRY's sampling to the instant our setpoint will be applied, with the
-        setpoints sent meanwhile and the nominal model (a Smith predictor): the loop's delay compensated."""
+        setpoints sent meanwhile and the nominal model (a Smith predictor): the loop's delay compensated.
+        ``now`` on the loop's simulated scale [s]."""
         assert self.state is not None
         return replayed_state(
             self.state,
@@ -559,33 +584,39 @@ class Agent:
         )
 
     def _aligned(self, mono: float, period: float) -> float:
-        """The first instant after ``mono`` on this agent's slot of the fleet-clock tick grid.
+        """The first monotonic instant [s] after ``mono`` on this agent's slot of the fleet-clock tick grid.
 
-        Every agent ticks on multiples of the period of the wall clock, a lead at the grid and each
-        follower 1 ms per mesh level later, so a leader's record is fresh when its follower uses it.
+        Every agent ticks on multiples of the control period ``period`` [simulated s] of the fleet clock, a
+        lead at the grid and each follower 3 ms of wall time per mesh level later (the leader's compute and
+        transport take wall time, whatever the speed), so a leader's record is fresh when its follower
+        uses it.
         """
+        speed = self.clock.speed
         depth = self.controller.depth if self.controller is not None else 0
-        phase = (3e-3 * depth) % period
-        wall = self.clock.now_ns() * 1e-9 - time.monotonic() + mono
-        k = math.ceil((wall - phase) / period)
-        return mono + (k * period + phase - wall)
+        phase = (3e-3 * speed * depth) % period
+        fleet_s = self.clock.now_ns() * 1e-9 + (mono - time.monotonic()) * speed  # fleet time at mono
+        k = math.ceil((fleet_s - phase) / period)
+        return mono + (k * period + phase - fleet_s) / speed
 
     def run(self, duration_s: float | None = None) -> None:
+        """Tick until stopped, or for ``duration_s`` simulated seconds."""
+        speed = self.clock.speed
         rate = self.controller.plan.rate_hz if self.controller else 100.0
-        period = 1.0 / rate
+        period = 1.0 / rate  # control period [simulated s]
+        wall_period = period / speed
         start = time.monotonic()
         self.stats.started_wall = start
         next_tick = self._aligned(start, period)
         try:
             while self.running:
                 now = time.monotonic()
-                if duration_s is not None and now - start > duration_s:
+                if duration_s is not None and (now - start) * speed > duration_s:
                     break
                 if now >= next_tick:
                     late = now - next_tick
                     self.stats.ticks += 1
                     self.stats.lateness_s.append(late)
-                    if late > period:
+                    if late > wall_period:
                         self.stats.misses += 1
                         next_tick = now  # do not try to catch up missed ticks
                     self.phases.begin()
@@ -598,12 +629,13 @@ class Agent:
                     if self.controller is not None and self.controller.plan.rate_hz != rate:
                         rate = self.controller.plan.rate_hz
                         period = 1.0 / rate
-                    next_tick += period
+                        wall_period = period / speed
+                    next_tick += wall_period
                     if self.controller is not None and self.stats.ticks % 100 == 0:
-                        next_tick = self._aligned(next_tick - period / 2, period)
+                        next_tick = self._aligned(next_tick - wall_period / 2, period)
                 # One wake-up per tick: the socket is drained at the tick (waking on every datagram
                 # costs more CPU than it buys on a VM, and the law only runs at the ticks anyway).
-                time.sleep(max(0.0, min(next_tick - time.monotonic(), period)))
+                time.sleep(max(0.0, min(next_tick - time.monotonic(), wall_period)))
         finally:
             self.close(rate)
 

@@ -20,14 +20,17 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument(
         "--duration",
         type=float,
-        help="seconds of flight after the start (default: the mission's simulation duration, else 30)",
+        help="simulated seconds of flight after the start (default: the mission's simulation duration, "
+        "else 30)",
     )
     up.add_argument(
         "--speed",
         type=float,
         default=1.0,
-        help="simulation speed factor (default 1; the agents "
-        "run on the wall clock, so only 1 is supported for now)",
+        metavar="X",
+        help="simulated seconds per wall second for every vehicle and agent (default 1; e.g. 0.25 to fly "
+        "a fleet too big for real time on this machine): --duration, the mission's times and --impair "
+        "are simulated time",
     )
     up.add_argument("--run-dir", type=Path, help="run directory (default runs/fleet-<time>)")
     up.add_argument("--json", type=Path, help="copy summary.json here")
@@ -96,11 +99,12 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"heliform fleet: {exc}", file=sys.stderr)
         return 2
-    if args.speed != 1.0:
-        print(
-            "heliform fleet: --speed other than 1 is not supported yet (agents use the wall clock)",
-            file=sys.stderr,
-        )
+    from heliform_core.simtime import SpeedError, check_speed
+
+    try:
+        check_speed(args.speed, "--speed")
+    except SpeedError as exc:
+        print(f"heliform fleet: {exc}", file=sys.stderr)
         return 2
     sim = mission.simulation
     duration = args.duration or (sim.duration_s if sim and sim.duration_s else 30.0)

@@ -8,6 +8,11 @@ every process it started at the end, on Ctrl-C and on failure.
 Run directory: ``fleet.json`` (per helicopter: sysid, role, leaders, pids, every MAVLink URL and Zenoh
 endpoint), ``vehicle-<N>.log`` / ``agent-<N>.log``, ``agent-<N>.json`` (loop figures), ``gcs.tlog``
 and ``summary.json`` (layout of ``heliform sim --json``: ``vehicles -> <id> -> final_error``).
+
+At ``speed`` X != 1 every vehicle and agent runs X simulated seconds per wall second and fleet time is
+simulated time (:mod:`heliform_core.simtime`): the start and timeline instants this side sends, the
+mission times of the simulation section and the flight's duration are simulated seconds. The leads it
+gives commands (the time for a command to reach every agent) are wall seconds: they are network time.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from typing import Any
 
 from heliform_core import fleet_commands as fc
 from heliform_core import signing
+from heliform_core.simtime import SimTime
 from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import initial_velocity_mps
@@ -91,7 +97,9 @@ class FleetRun:
         """Injected host-clock errors per agent and whether the agents agree on a fleet clock."""
         self.run_dir = run_dir
         self.fleet_name = fleet_name
-        self.speed = speed
+        self.time = SimTime(speed)
+        """Wall clock to fleet (simulated) time; the identity at speed 1."""
+        self.speed = self.time.speed
         self.signing_key_file = signing_key_file
         """MAVLink 2 signing key for every link (vehicles, agents, this GCS); None: unsigned."""
         init = mission.formation(mission.initial_formation)
@@ -108,6 +116,20 @@ class FleetRun:
         self.cpu_t0: float | None = None
         self.forwarder: Forwarder | None = None
         self.forward_urls: list[str] = []
+        self.sim_clock: dict[int, list[tuple[float, float]]] = {}
+        """Per vehicle, [(simulated time since boot [s], wall time [s]) at the first and newest ATTITUDE
+        after the start]: how fast each vehicle's simulation really ran."""
+
+    # --- time ------------------------------------------------------------------------------------
+    def fleet_ns(self, wall_ns: int | None = None) -> int:
+        """Fleet time [simulated ns] at wall instant ``wall_ns`` (default now)."""
+        return self.time.from_wall_ns(time.time_ns() if wall_ns is None else wall_ns)
+
+    def mission_time_s(self) -> float:
+        """Simulated seconds since the fleet's start (NaN before it)."""
+        if self.started_at_ns is None:
+            return math.nan
+        return (self.fleet_ns() - self.started_at_ns) * 1e-9
 
     # --- processes -----------------------------------------------------------------------------
     def _spawn(self, args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
@@ -135,6 +157,9 @@ class FleetRun:
                 f"--init-vel={','.join(map(str, v0))}",
                 f"--init-yaw={math.radians(f.psi_deg)}",
                 f"--speed={self.speed}",
+                # Slower than real time, wake as often per *simulated* second as at speed 1 (10 ms):
+                # the CPU a vehicle costs then shrinks with the speed, as its physics does.
+                *([f"--wake-hz={100.0 * self.speed:g}"] if self.speed < 1.0 else []),
                 *([f"--signing-key={self.signing_key_file}"] if self.signing_key_file else []),
             ]
             if sim is not None:
@@ -181,6 +206,7 @@ class FleetRun:
             m.zenoh_listen,
             "--stats-file",
             str(self.run_dir / f"agent-{m.sysid}.json"),
+            f"--speed={self.speed}",
             *(["--signing-key", str(self.signing_key_file)] if self.signing_key_file else []),
             *self.clocks.agent_args(m.sysid),
         ]
@@ -329,7 +355,8 @@ class FleetRun:
         log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))
 
     async def start(self, lead_s: float = 5.0, timeout_s: float = 60.0) -> int:
-        """A fleet-wide start at one instant (returned, ns since the epoch), once every agent accepts.
+        """A fleet-wide start at one instant (returned, fleet time [simulated ns]), once every agent
+        accepts; the instant lies ``lead_s`` wall seconds ahead (the commands' trip is network time).
 
         Agents accept the start only once they hold the mission. One start instant is offered and the
         agents that have not accepted it are asked again (same instant) until all have; if that takes
@@ -341,14 +368,15 @@ class FleetRun:
         ids = sorted(self.members)
         deadline = time.monotonic() + timeout_s
         while True:
-            start = fc.FleetCommand(fc.ACTION_START, time.time_ns() + int(lead_s * 1e9))
+            start_wall_ns = time.time_ns() + int(lead_s * 1e9)
+            start = fc.FleetCommand(fc.ACTION_START, self.fleet_ns(start_wall_ns))
             margin_ns = int(min(1.0, lead_s / 2) * 1e9)
             pending = list(ids)
             failed: dict[int, str] = {}
             while True:  # at least one round, then retries while the instant is still ahead
                 failed = await client.fleet_command_all(start, pending)
                 pending = sorted(failed)
-                if not pending or time.time_ns() >= start.at_ns - margin_ns:
+                if not pending or time.time_ns() >= start_wall_ns - margin_ns:
                     break
                 await asyncio.sleep(0.3)
             if not pending:
@@ -358,12 +386,37 @@ class FleetRun:
         self.started_at_ns = start.at_ns
         self.cpu_at_start = self._cpu_snapshot()
         self.cpu_t0 = time.monotonic()
+        self._watch_sim_clocks()
         if self.mission.simulation is not None and self.mission.simulation.wind:
             await self._sync_wind(start.at_ns)
-        log.info("fleet start at %.3f", start.at_ns * 1e-9)
+        log.info("fleet start at %.3f (fleet time)", start.at_ns * 1e-9)
         return start.at_ns
 
+    def _watch_sim_clocks(self) -> None:
+        """From now on, note every vehicle's simulated clock (ATTITUDE time_boot_ms) against the wall."""
+        assert self.client is not None
+        clocks = self.sim_clock
+
+        def on_msg(m: Any, _addr: tuple[str, int]) -> None:
+            if m.get_type() == "ATTITUDE":
+                sample = (m.time_boot_ms * 1e-3, time.monotonic())
+                seen = clocks.setdefault(m.get_srcSystem(), [sample, sample])
+                seen[1] = sample
+
+        self.client.link.listeners.append(on_msg)
+
+    def speed_achieved(self) -> dict[int, float]:
+        """Per vehicle: simulated seconds its physics advanced per wall second since the start (the
+        requested speed when it kept up; less when it slipped behind the wall clock)."""
+        out = {}
+        for s, ((t0, w0), (t1, w1)) in self.sim_clock.items():
+            if w1 - w0 >= 1.0:
+                out[s] = (t1 - t0) / (w1 - w0)
+        return out
+
     async def fly(self, duration_s: float, status: bool = True) -> None:
+        """Upload, start, and fly ``duration_s`` simulated seconds, sending the simulation section's
+        timeline commands at their (simulated) mission times."""
         self.duration_s = duration_s
         client = self.client
         assert client is not None
@@ -377,18 +430,17 @@ class FleetRun:
             else []
         )
         names = [f.name for f in self.mission.formations]
-        t_end = start.at_ns * 1e-9 + duration_s
         next_status = 0.0
-        while time.time() < t_end:
-            now_mission = time.time() - start.at_ns * 1e-9
-            # Sent a second early, effective exactly at the scheduled mission time (as the simulation has it).
-            while commands and commands[0][0] - 1.0 <= now_mission:
+        while (now_mission := self.mission_time_s()) < duration_s:
+            # Sent a wall second early, effective exactly at the scheduled mission time (as the simulation
+            # has it).
+            while commands and commands[0][0] - self.time.sim_s(1.0) <= now_mission:
                 t_cmd, label = commands.pop(0)
                 entry = next((e for e in self.mission.timeline if e.on_command == label), None)
                 if entry is not None:
                     cmd = fc.FleetCommand(
                         fc.ACTION_FORMATION,
-                        max(time.time_ns() + 200_000_000, start.at_ns + int(t_cmd * 1e9)),
+                        max(self.fleet_ns(time.time_ns() + 200_000_000), start.at_ns + int(t_cmd * 1e9)),
                         names.index(entry.formation),
                         entry.transition_s,
                     )
@@ -421,9 +473,10 @@ class FleetRun:
             )
         finally:
             self.client.link.listeners.remove(on_msg)
+        start_wall_s = self.time.to_wall_ns(start_ns) * 1e-9
         for s, (t_sim, t_wall) in boot.items():
             if s in self.members:
-                t0 = t_sim + (start_ns * 1e-9 - t_wall) * self.speed
+                t0 = t_sim + (start_wall_s - t_wall) * self.speed
                 await self.client.set_param(s, "HF_WIND_T0", t0)
 
     def status_line(self, t_s: float) -> str:
@@ -442,6 +495,7 @@ class FleetRun:
 
     def summary(self, figures: dict[int, dict[str, dict[str, float]]]) -> dict[str, Any]:
         vehicles: dict[str, Any] = {}
+        achieved = self.speed_achieved()
         for s, m in self.members.items():
             stats_path = self.run_dir / f"agent-{s}.json"
             stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
@@ -453,6 +507,7 @@ class FleetRun:
                 "tracking_error": _error_at(stats, self.duration_s) if m.role == "leader" else {},
                 "status": stats.get("status"),
                 "control_rate_hz": stats.get("achieved_rate_hz"),
+                "speed_achieved": achieved.get(s),
                 "deadline_misses": stats.get("deadline_misses"),
                 "deadline_miss_fraction": stats.get("deadline_miss_fraction"),
                 "neighbour_age_p50_ms": stats.get("neighbour_age_p50_ms"),
@@ -472,6 +527,8 @@ class FleetRun:
             "mode": "sitl",
             "duration_s": None,
             "start_ns": self.started_at_ns,
+            "speed": self.speed,
+            "speed_achieved_min": min(achieved.values()) if achieved else None,
             "min_separation_m": self.min_separation_m,
             "clocks": self.clocks.doc(),
             "vehicles": vehicles,

@@ -13,6 +13,10 @@ Two relay processes: the GCS relay (started before the vehicles, which need its 
 relay (started once the vehicles report their onboard ports). Both bind OS-assigned ports and report
 them in a ready file; their counters go to ``relay-gcs.json`` / ``relay-links.json`` in the run
 directory and into ``summary.json`` under ``impairment``.
+
+The impairment is what the fleet meets in *simulated* time: at ``speed`` X != 1 the relays, which run on
+the wall clock, apply its delays, jitter and reorder gap divided by X and its rate cap multiplied by X
+(:meth:`heliform_core.impair.Impairment.on_wire`; ``impairment.on_wire`` in fleet.json/summary.json).
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from heliform_core.impair import Impairment, ImpairmentError, parse_impairment_s
 from mission.model import Mission
 
 from .clock_faults import ClockFaults
-from .fleet_run import FleetRun, free_tcp_port
+from .fleet_run import FleetRun, Member, free_tcp_port
 
 log = logging.getLogger("heliform.fleet")
 
@@ -92,6 +96,9 @@ class ImpairedFleetRun(FleetRun):
         if unknown:
             raise ImpairmentError(f"unknown link class(es) {sorted(unknown)}; choose from {', '.join(LINKS)}")
         self.impairment = impairment
+        """The impairment in simulated time (what the mission asks for)."""
+        self.wire = impairment.on_wire(self.speed)
+        """What the relays apply on the wall clock: the same impairment at this speed."""
         self.seed = seed
         self.links = frozenset(links)
         self.relays: dict[str, subprocess.Popen[bytes]] = {}
@@ -115,7 +122,7 @@ class ImpairedFleetRun(FleetRun):
             f"--stats-file={self.run_dir / f'relay-{name}.json'}",
         ]
         args += [f"--udp={r}" for r in udp] + [f"--tcp={r}" for r in tcp]
-        args += _relay_args(self.impairment, None if self.seed is None else self.seed + seed_offset)
+        args += _relay_args(self.wire, None if self.seed is None else self.seed + seed_offset)
         proc = self._spawn(args, self.run_dir / f"relay-{name}.log")
         self.relays[name] = proc
         deadline = time.monotonic() + 30.0
@@ -175,6 +182,7 @@ class ImpairedFleetRun(FleetRun):
         doc = json.loads((self.run_dir / "fleet.json").read_text())
         doc["impairment"] = {
             **asdict(self.impairment),
+            "on_wire": asdict(self.wire),
             "seed": self.seed,
             "links": sorted(self.links),
             "zenoh_router": self.router_listen or None,
@@ -191,20 +199,26 @@ class ImpairedFleetRun(FleetRun):
         return port
 
     def start_agents(self) -> None:
-        """Like FleetRun's, but through the relay: the vehicle link and/or Zenoh (as router clients)."""
+        """Like FleetRun's, but through the relay (see :meth:`agent_args`); zenoh endpoints are chosen in
+        :meth:`bring_up`."""
         for m in self.members.values():
-            args = ["-m", "agent", "--sysid", str(m.sysid), "--fleet", self.fleet_name]
-            args += ["--vehicle", self.agent_vehicle_url[m.sysid]]
-            args += ["--stats-file", str(self.run_dir / f"agent-{m.sysid}.json")]
-            args += self.clocks.agent_args(m.sysid)
-            if self.zenoh_via:
-                args += ["--zenoh-mode", "client", "--zenoh-connect", self.zenoh_via[m.sysid]]
-            else:
-                args += ["--zenoh-listen", m.zenoh_listen]
-                for other in self.members.values():
-                    if other.sysid != m.sysid:
-                        args += ["--zenoh-connect", other.zenoh_listen]
-            m.agent = self._spawn(args, self.run_dir / f"agent-{m.sysid}.log")
+            m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{m.sysid}.log")
+
+    def agent_args(self, m: Member) -> list[str]:
+        """FleetRun's agent command line through the relay: the vehicle link and/or Zenoh (as router
+        clients). :meth:`FleetRun.restart_agent` uses it too, so a restarted agent keeps its relays."""
+        args = ["-m", "agent", "--sysid", str(m.sysid), "--fleet", self.fleet_name]
+        args += ["--vehicle", self.agent_vehicle_url[m.sysid]]
+        args += ["--stats-file", str(self.run_dir / f"agent-{m.sysid}.json")]
+        args += [f"--speed={self.speed}", *self.clocks.agent_args(m.sysid)]
+        if self.zenoh_via:
+            args += ["--zenoh-mode", "client", "--zenoh-connect", self.zenoh_via[m.sysid]]
+        else:
+            args += ["--zenoh-listen", m.zenoh_listen]
+            for other in self.members.values():
+                if other.sysid != m.sysid:
+                    args += ["--zenoh-connect", other.zenoh_listen]
+        return args
 
     async def upload(self, attempts: int = UPLOAD_ATTEMPTS) -> None:
         """FleetRun's upload with more attempts: the mission protocol gives up after 5 re-sends 0.5 s
@@ -250,7 +264,11 @@ async def impaired_fleet_up(
     run_dir.mkdir(parents=True, exist_ok=True)
     run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed, links=links, clocks=clocks)
     figures: dict[int, dict[str, dict[str, float]]] = {}
-    log.info("impairment on every link: %s", impairment.describe())
+    log.info(
+        "impairment on every link: %s (simulated time; on the wire %s)",
+        impairment.describe(),
+        run.wire.describe(),
+    )
     try:
         await run.bring_up(gcs_port, forward)
         await run.fly(duration_s, status)
@@ -260,6 +278,7 @@ async def impaired_fleet_up(
     doc["duration_s"] = duration_s
     doc["impairment"] = {
         **asdict(impairment),
+        "on_wire": asdict(run.wire),
         "seed": seed,
         "links": sorted(links),
         "relays": run.relay_counters,

@@ -76,13 +76,16 @@ class SitlFleet:
         self.feed: AgentStatusFeed | None = None
 
     @classmethod
-    async def up(cls, mission: str | Path | Any, run_dir: Path, fleet_name: str = "sitl") -> SitlFleet:
-        """Start one vehicle and one agent per helicopter of ``mission`` (a path or a loaded Mission)."""
+    async def up(
+        cls, mission: str | Path | Any, run_dir: Path, fleet_name: str = "sitl", speed: float = 1.0
+    ) -> SitlFleet:
+        """Start one vehicle and one agent per helicopter of ``mission`` (a path or a loaded Mission),
+        running ``speed`` simulated seconds per wall second (fleet instants are then simulated time)."""
         if isinstance(mission, (str, Path)):
             from mission.load import load_file
 
             mission = load_file(Path(mission))
-        fleet = cls(FleetRun(mission, Path(run_dir), fleet_name=fleet_name))
+        fleet = cls(FleetRun(mission, Path(run_dir), fleet_name=fleet_name, speed=speed))
         try:
             await fleet.run.bring_up(0)
             await fleet.client.wait_for_vehicles(fleet.sysids, timeout_s=60)
@@ -146,15 +149,21 @@ class SitlFleet:
         await self.run.upload()
 
     async def start(self, lead_s: float = 2.0, timeout_s: float = 30.0) -> int:
-        """Start every agent at one instant (ns since the epoch, returned), retrying until all accept."""
+        """Start every agent at one instant ``lead_s`` wall seconds ahead (fleet time [simulated ns],
+        returned), retrying until all accept."""
         return await self.run.start(lead_s=lead_s, timeout_s=timeout_s)
 
+    def mission_time_s(self) -> float:
+        """Simulated seconds since the start (NaN before it)."""
+        return self.run.mission_time_s()
+
     async def formation(self, name: str, lead_s: float = 1.0, transition_s: float = math.nan) -> int:
-        """Change every agent to formation ``name`` at now + lead_s; returns the instant [ns]."""
+        """Change every agent to formation ``name`` ``lead_s`` wall seconds from now (the commands' trip);
+        returns the instant (fleet time [simulated ns]). ``transition_s`` is simulated time."""
         names = [f.name for f in self.mission.formations]
         if name not in names:
             raise ValueError(f"unknown formation {name!r}; known: {', '.join(names)}")
-        at_ns = time.time_ns() + int(lead_s * 1e9)
+        at_ns = self.run.fleet_ns(time.time_ns() + int(lead_s * 1e9))
         cmd = fc.FleetCommand(fc.ACTION_FORMATION, at_ns, names.index(name), transition_s)
         failed = await self.client.fleet_command_all(cmd, self.sysids)
         if failed:
@@ -180,7 +189,8 @@ class SitlFleet:
         hold_s: float = 0.0,
     ) -> dict[int, dict[str, float]]:
         """Wait until every follower's formation errors (agents' Zenoh status) are within tolerance
-        (lengths [m], angles [rad]) for ``hold_s`` seconds; returns the errors by sysid.
+        (lengths [m], angles [rad]) for ``hold_s`` seconds; returns the errors by sysid. ``timeout_s`` and
+        ``hold_s`` are wall seconds (the test's patience, whatever the fleet's speed).
 
         Raises :class:`FormationTimeout` naming each vehicle that is not in formation and why.
         """

@@ -26,7 +26,7 @@ duplication and reordering therefore apply to UDP datagrams only.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -80,6 +80,24 @@ class Impairment:
             and self.duplicate == 0.0
             and self.reorder == 0.0
             and self.rate_bps is None
+        )
+
+    def on_wire(self, speed: float) -> Impairment:
+        """The wall-time impairment a relay must apply so that a fleet running ``speed`` simulated
+        seconds per wall second meets *this* impairment in simulated time: delays, jitter, reorder gap
+        and backlog limit divided by ``speed``, the rate cap multiplied by it (the fleet sends ``speed``
+        times the bytes per wall second); probabilities and the burst size are unchanged."""
+        if not (speed > 0.0 and math.isfinite(speed)):
+            raise ImpairmentError(f"speed must be a positive number, got {speed!r}")
+        if speed == 1.0:
+            return self
+        return replace(
+            self,
+            delay_s=self.delay_s / speed,
+            jitter_s=self.jitter_s / speed,
+            reorder_gap_s=self.reorder_gap_s / speed,
+            queue_limit_s=self.queue_limit_s / speed,
+            rate_bps=None if self.rate_bps is None else self.rate_bps * speed,
         )
 
     def describe(self) -> str:

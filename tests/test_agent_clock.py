@@ -43,13 +43,13 @@ def _plan() -> Plan:
 Agents = dict[int, tuple[NeighbourLink, AgentClock, FormationController]]
 
 
-def _agents(sync: bool) -> Iterator[Agents]:
+def _agents(sync: bool, speed: float = 1.0) -> Iterator[Agents]:
     ports = {s: _port() for s in OFFSETS_MS}
     plan = _plan()
     out: Agents = {}
     try:
         for s, off in OFFSETS_MS.items():
-            clock = AgentClock(s, int(off * MS), sync=sync)
+            clock = AgentClock(s, int(off * MS), sync=sync, speed=speed)
             cfg = ZenohConfig(
                 "peer",
                 (f"tcp/127.0.0.1:{ports[s]}",),
@@ -74,6 +74,11 @@ def agents() -> Iterator[Agents]:
 @pytest.fixture
 def unsynced_agents() -> Iterator[Agents]:
     yield from _agents(sync=False)
+
+
+@pytest.fixture
+def quarter_speed_agents() -> Iterator[Agents]:
+    yield from _agents(sync=True, speed=0.25)
 
 
 def _run_until(agents: Agents, cond, timeout_s: float, what: str) -> None:
@@ -143,3 +148,44 @@ def test_datagrams_carry_their_kernel_receive_time() -> None:
     finally:
         rx.close()
         tx.close()
+
+
+def test_at_a_quarter_speed_the_clocks_sync_on_the_wall_and_fleet_time_is_simulated(
+    quarter_speed_agents: Agents,
+) -> None:
+    agents = quarter_speed_agents
+    _run_until(agents, lambda: all(c.fleet.synced for _, c, _ in agents.values()), 20.0, "every clock synced")
+    c1, c2, c3 = (agents[s][1] for s in (1, 2, 3))
+    # The exchange measures the hosts' wall clocks: the same ±50 ms offsets as at speed 1.
+    assert abs(c2.fleet.fleet_offset_ns + 50 * MS) < 2 * MS, c2.status()
+    assert abs(c3.fleet.fleet_offset_ns - 50 * MS) < 2 * MS, c3.status()
+    # Fleet time runs a quarter of the wall clock, from the same epoch for everyone.
+    local = c2.local_ns()
+    assert c2.to_fleet(local + 4_000 * MS) - c2.to_fleet(local) == 1_000 * MS
+    # Read at (nearly) the same instant, the fleet clocks agree (a wall error ε is a simulated ε/4).
+    reads = [c.now_ns() for c in (c1, c2, c3)]
+    assert max(reads) - min(reads) < 1 * MS
+    # A record's stamp is converted on the simulated scale; a fleet instant falls on the same host instant.
+    _run_until(agents, lambda: 1 in c3.corrections, 5.0, "a correction for 1")
+    assert c3.corrections[1] == round(c3.fleet.correction_ns(1, c3.local_ns()) * 0.25)
+    t_fleet = c1.now_ns() + 2_000 * MS
+    c1.note("x", t_fleet)
+    c3.note("x", t_fleet)
+    assert abs(c1.instants[-1]["host_ns"] - c3.instants[-1]["host_ns"]) < 3 * MS
+    assert c3.status()["speed"] == 0.25
+
+
+def test_timesync_with_a_vehicle_compares_simulated_clocks() -> None:
+    """A SITL vehicle's clock (simulated time since its boot) against the agent's at a quarter speed: the
+    offset is steady and an ODOMETRY stamped now by the vehicle is read as (nearly) fresh."""
+    clock = AgentClock(2, speed=0.25)
+    boot_sim_ns = clock.local_sim_ns() - 7_000 * MS  # the vehicle booted 7 simulated seconds ago
+    for _ in range(5):
+        clock.vehicle._next_ns = 0  # a request now (the client otherwise asks every 0.25 simulated s)
+        ts1 = clock.vehicle.due(clock.local_sim_ns())
+        assert ts1 is not None
+        clock.on_timesync(clock.local_sim_ns() - boot_sim_ns, ts1, clock.local_ns())
+    est = clock.vehicle.estimate(clock.local_sim_ns())
+    assert est.synced and abs(est.offset_ns + boot_sim_ns) < 5 * MS
+    age_s = clock.odometry_age((clock.local_sim_ns() - boot_sim_ns) // 1000)
+    assert 0.0 <= age_s < 0.005

@@ -138,3 +138,15 @@ def test_spec_parsing() -> None:
     for bad in ("", "a,b", "0.1,,3", "0.1,2,3,4", "2,0,0"):
         with pytest.raises(ImpairmentError):
             parse_impairment_spec(bad)
+
+
+def test_on_wire_gives_the_simulated_impairment_at_a_speed() -> None:
+    imp = Impairment(loss=0.1, delay_s=0.010, jitter_s=0.010, reorder_gap_s=0.004, rate_bps=64_000.0)
+    assert imp.on_wire(1.0) is imp
+    slow = imp.on_wire(0.25)  # a quarter as fast: a simulated 10 ms is 40 wall ms
+    assert slow.delay_s == pytest.approx(0.040) and slow.jitter_s == pytest.approx(0.040)
+    assert slow.reorder_gap_s == pytest.approx(0.016) and slow.queue_limit_s == pytest.approx(4.0)
+    assert slow.rate_bps == pytest.approx(16_000.0)  # the fleet sends a quarter of the bytes per wall s
+    assert (slow.loss, slow.duplicate, slow.reorder, slow.burst) == (0.1, 0.0, 0.0, imp.burst)
+    with pytest.raises(ImpairmentError, match="speed"):
+        imp.on_wire(0.0)
