@@ -94,6 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("start", help="start the mission on every agent at now + --lead-s")
     _targets(s)
     s.add_argument("--lead-s", type=float, default=1.0, help="effective time = now + this [s] (default 1)")
+    _speed(s)
 
     f = sub.add_parser("formation", help="change formation on every agent at now + --lead-s")
     f.add_argument("name", help="formation name (as in the mission file)")
@@ -101,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--lead-s", type=float, default=1.0, help="effective time = now + this [s] (default 1)")
     f.add_argument("--transition-s", type=float, help="transition duration [s] (default: the mission's)")
     f.add_argument("--mission", type=Path, help="take formation names from this file, not the vehicles")
+    _speed(f)
 
     for name, text in (("hold", "DO_SET_MODE hold (custom mode 1)"), ("land", "MAV_CMD_NAV_LAND")):
         _targets(sub.add_parser(name, help=f"{text} to every autopilot"))
@@ -258,10 +260,31 @@ async def cmd_upload(args: argparse.Namespace) -> int:
     return _report(f"upload {args.mission.name} ({len(items)} items)", ids, failed)
 
 
+def _speed(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="the fleet's --speed (default 1): the instant is sent as simulated fleet time",
+    )
+
+
+def _fleet_ns(args: argparse.Namespace, wall_ns: int) -> int:
+    """The fleet-time instant [ns] at wall instant ``wall_ns`` for a fleet at ``--speed``."""
+    from heliform_core.simtime import SimTime, SpeedError
+
+    try:
+        return SimTime(args.speed).from_wall_ns(wall_ns)
+    except SpeedError as exc:
+        raise UsageError(f"--speed: {exc}") from None
+
+
 async def cmd_start(args: argparse.Namespace) -> int:
     async with await FleetClient.open(args.host, args.port) as client:
         ids = await _targets_of(client, args)
-        cmd = fc.FleetCommand(fc.ACTION_START, time.time_ns() + int(args.lead_s * 1e9))
+        start_wall_ns = time.time_ns() + int(args.lead_s * 1e9)
+        cmd = fc.FleetCommand(fc.ACTION_START, _fleet_ns(args, start_wall_ns))
         # An agent refuses a start until its clock agrees with the fleet's (TEMPORARILY_REJECTED) or it
         # holds the mission: offer the same instant again to those until half the lead time is left.
         margin_ns = int(min(1.0, args.lead_s / 2) * 1e9)
@@ -269,7 +292,7 @@ async def cmd_start(args: argparse.Namespace) -> int:
         while True:
             failed = await client.fleet_command_all(cmd, pending)
             pending = sorted(failed)
-            if not pending or time.time_ns() >= cmd.at_ns - margin_ns:
+            if not pending or time.time_ns() >= start_wall_ns - margin_ns:
                 break
             await asyncio.sleep(0.3)
     return _report(f"start at {cmd.at_ns * 1e-9:.3f}", ids, failed)
@@ -298,7 +321,7 @@ async def cmd_formation(args: argparse.Namespace) -> int:
         known = sorted({n for ns in names_of.values() for n in ns})
         if names_of and all(args.name not in ns for ns in names_of.values()):
             raise UsageError(f"unknown formation {args.name!r}; known: {', '.join(known) or '(none)'}")
-        at_ns = time.time_ns() + int(args.lead_s * 1e9)
+        at_ns = _fleet_ns(args, time.time_ns() + int(args.lead_s * 1e9))
         dur = math.nan if args.transition_s is None else float(args.transition_s)
         send: dict[int, fc.FleetCommand] = {}
         for s, ns in names_of.items():
