@@ -10,13 +10,18 @@ minimum separation, crashes and failsafes.
     python benchmarks/bench_robustness.py --missions line-4 --seeds 4 --grid 0.1,10,10 0,5,5
     python benchmarks/bench_robustness.py --chaos          # also kill agent 3 mid-change, restart it 2 s on
     python benchmarks/bench_robustness.py --variant before # the agent before the robustness changes
+    python benchmarks/bench_robustness.py --sitl [--seeds N] [--speed 0.25] [--flight-s 35]
+        # issue #7's chaos flight as real processes (gcs.chaos): paper-cube, 10 % + 0-20 ms on every link,
+        # agent 3 killed at 3 s and restarted at 5 s, slower than real time; one row per seed
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import logging
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -78,6 +83,53 @@ def table(groups: list[list[dict[str, Any]]]) -> str:
     return "\n".join(out)
 
 
+def sitl_rows(seeds: int, speed: float, flight_s: float, keep: Path | None) -> list[dict[str, Any]]:
+    """The chaos flight as SITL processes, one per seed (``gcs.chaos``); the criteria per flight."""
+    from gcs.chaos import OVERLOADED_AGE_P99_MS, TOL_M, TOL_RAD, fly_chaos, judge
+
+    rows = []
+    for seed in range(1, seeds + 1):
+        with tempfile.TemporaryDirectory(prefix="bench-chaos-") as tmp:
+            run_dir = keep / f"seed-{seed}" if keep is not None else Path(tmp)
+            run_dir.mkdir(parents=True, exist_ok=True)
+            t = time.perf_counter()
+            doc, seen = asyncio.run(fly_chaos(run_dir, speed=speed, flight_s=flight_s, seed=seed))
+            j = judge(doc, run_dir)
+        ok = (
+            j["max_error_m"] < TOL_M
+            and j["max_error_rad"] < TOL_RAD
+            and j["min_separation_m"] > 2.0
+            and not j["crashed"]
+            and not j["not_flying"]
+        )
+        wall_s = time.perf_counter() - t
+        row = {"seed": seed, "speed": speed, "flight_s": flight_s, "ok": ok, "wall_s": wall_s}
+        row.update({k: v for k, v in j.items() if k != "bad"})
+        row["rejoined"] = next((e for e in seen if e.startswith("rejoined")), "no")
+        row["speed_achieved_min"] = doc.get("speed_achieved_min")
+        row["overloaded"] = j["age_p99_ms"] > OVERLOADED_AGE_P99_MS
+        rows.append(row)
+        print(sitl_table([row]).splitlines()[-1], flush=True)
+    return rows
+
+
+def sitl_table(rows: list[dict[str, Any]]) -> str:
+    out = [
+        f"{'seed':>4} {'speed':>5} {'flight s':>8} {'ok':>3} {'max err m':>9} {'max err rad':>11} "
+        f"{'min sep m':>9} {'crashed':>8} {'age p99 ms':>10} {'speed kept':>10} {'rejoined':>18} "
+        f"{'wall s':>6}"
+    ]
+    for r in rows:
+        kept = r["speed_achieved_min"] / r["speed"] if r["speed_achieved_min"] else float("nan")
+        out.append(
+            f"{r['seed']:>4} {r['speed']:>5g} {r['flight_s']:>8g} {'yes' if r['ok'] else 'NO':>3} "
+            f"{r['max_error_m']:>9.3f} {r['max_error_rad']:>11.3f} {r['min_separation_m']:>9.2f} "
+            f"{','.join(r['crashed']) or '-':>8} {r['age_p99_ms']:>10.0f} {kept:>10.3f} {r['rejoined']:>18} "
+            f"{r['wall_s']:>6.0f}"
+        )
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--missions", nargs="+", default=list(MISSIONS), choices=list(MISSIONS))
@@ -87,7 +139,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variant", default="robust", choices=list(VARIANTS))
     p.add_argument("--chaos", action="store_true", help="also kill agent 3 at 3 s and restart it at 5 s")
     p.add_argument("--json", type=Path, help="write every flight here")
+    p.add_argument(
+        "--sitl",
+        action="store_true",
+        help="fly issue #7's chaos flight (paper-cube, 10 %% + 0-20 ms, agent 3 killed and restarted) as "
+        "real processes instead of the model, --seeds times",
+    )
+    p.add_argument("--speed", type=float, default=0.25, help="--sitl: simulated s per wall s (default 0.25)")
+    p.add_argument("--flight-s", type=float, default=35.0, help="--sitl: simulated seconds (default 35)")
+    p.add_argument("--keep", type=Path, help="--sitl: keep each flight's run directory under this one")
     args = p.parse_args(argv)
+    if args.sitl:
+        t0 = time.perf_counter()
+        rows = sitl_rows(args.seeds, args.speed, args.flight_s, args.keep)
+        print()
+        print(f"chaos flight as SITL processes; {args.seeds} seeds; {time.perf_counter() - t0:.0f} s")
+        print(sitl_table(rows))
+        if args.json:
+            args.json.write_text(json.dumps(rows, indent=1))
+        return 0
     logging.getLogger("vehicle_sim").setLevel(logging.CRITICAL)  # crashes are counted in the table
     groups: list[list[dict[str, Any]]] = []
     t0 = time.perf_counter()

@@ -38,7 +38,7 @@ FLIGHT_S = 20.0
 VICTIM = 3
 OFFBOARD, FAILSAFE_HOLD = 2, 3
 #: Neighbour-record age (p99, simulated ms) beyond which the machine, not the impairment, is what the flight
-#: measured (see tests/test_fleet_impaired.py).
+#: measured (see tests/test_fleet_impaired.py: 44-53 ms measured through these relays at speed 1).
 OVERLOADED_AGE_P99_MS = 70.0
 
 
@@ -129,7 +129,13 @@ def judge(doc: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     worst_rad = max((abs(e) for _h, n, e in errs if n.startswith(_ANGLES)), default=math.inf)
     crashed = [s for s in doc["vehicles"] if "crashed" in (run_dir / f"vehicle-{s}.log").read_text()]
     not_flying = [s for s, m in doc["end_modes"].items() if m != OFFBOARD] if doc["end_modes"] else ["all"]
-    ages = [v["neighbour_age_p99_ms"] or 0.0 for v in doc["vehicles"].values() if v["scheme"] != "leader"]
+    # The machine's own delay: record ages of the followers the outage leaves alone (a follower of the
+    # killed agent counts the ages of its last records, up to the 0.5 s stale threshold).
+    ages = [
+        v["neighbour_age_p99_ms"] or 0.0
+        for hid, v in doc["vehicles"].items()
+        if v["scheme"] != "leader" and int(hid) != VICTIM and VICTIM not in v["leaders"]
+    ]
     return {
         "max_error_m": worst_m,
         "max_error_rad": worst_rad,
