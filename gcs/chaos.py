@@ -32,9 +32,10 @@ IMPAIRMENT = Impairment(loss=0.1, delay_s=0.010, jitter_s=0.010)
 #: The change to the cube runs from 0 to 8 s; agent 3 (an l-l follower with two followers of its own) is
 #: killed at 3 s and started again at 5 s, as in the in-process model.
 KILL_AT_S, RESTART_AT_S = 3.0, 5.0
-#: Simulated seconds of flight: the change, the rejoin and the settling after it (the wind has risen to
-#: 8.6 m/s by then). The whole 35 s mission is the benchmark's.
-FLIGHT_S = 20.0
+#: Simulated seconds of flight the test flies: the change (to 8 s), the rejoin (at ~9 s) and 5 s of settling
+#: after it, in a wind risen to 8 m/s; ~100 s of wall time at 0.25. The whole 35 s mission (the wind's peak
+#: of 10 m/s at 17.5 s and its fall) is the benchmark's (``bench_robustness.py --sitl``).
+FLIGHT_S = 14.0
 VICTIM = 3
 OFFBOARD, FAILSAFE_HOLD = 2, 3
 #: Neighbour-record age (p99, simulated ms) beyond which the machine, not the impairment, is what the flight

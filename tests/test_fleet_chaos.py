@@ -5,7 +5,7 @@ formation is reached within 20 cm, the minimum separation stays over 2 m, no veh
 Eight vehicles, eight agents, two relays and a Zenoh router do not fit this 2-core machine in real time,
 so the fleet flies at a quarter of real time (``--speed 0.25``): every time is simulated, and the
 impairment is applied in simulated time. The test flies the change, the rejoin and the settling after
-it (20 simulated s, ~2 min of wall time); the whole 35 s mission is ``benchmarks/bench_robustness.py
+it (14 simulated s, ~100 s of wall time); the whole 35 s mission is ``benchmarks/bench_robustness.py
 --sitl``'s.
 """
 
