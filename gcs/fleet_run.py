@@ -468,8 +468,10 @@ class FleetRun:
 
         self.client.link.listeners.append(on_msg)
         try:
+            # ATTITUDE flows at 10 Hz of simulated time: slower than real time, it takes longer to hear.
+            patience_s = 5.0 / min(1.0, self.speed)
             await self.client.wait_for(
-                lambda: set(self.members) <= set(boot), 5.0, "ATTITUDE from every vehicle"
+                lambda: set(self.members) <= set(boot), patience_s, "ATTITUDE from every vehicle"
             )
         finally:
             self.client.link.listeners.remove(on_msg)
