@@ -141,6 +141,9 @@ class FleetRun:
     def start_vehicles(self, gcs_port: int) -> None:
         sim = self.mission.simulation
         v0 = initial_velocity_mps(self.mission)
+        # One instant for the whole fleet: each vehicle begins where cruising at v0 since then has taken
+        # it, so the formation holds however far apart the processes finish starting.
+        epoch_s = time.time()
         for f in self.mission.fleet:
             m = self.members[f.sysid]
             ready = self.run_dir / f"vehicle-{f.sysid}.ready.json"
@@ -156,6 +159,7 @@ class FleetRun:
                 f"--init-pos={','.join(map(str, f.start_m))}",
                 f"--init-vel={','.join(map(str, v0))}",
                 f"--init-yaw={math.radians(f.psi_deg)}",
+                f"--init-epoch={epoch_s!r}",
                 f"--speed={self.speed}",
                 # Slower than real time, wake as often per *simulated* second as at speed 1 (10 ms):
                 # the CPU a vehicle costs then shrinks with the speed, as its physics does.

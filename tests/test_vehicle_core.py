@@ -222,6 +222,28 @@ def test_airborne_start_cruises_at_initial_velocity_despite_mass_scale_and_wind(
     assert abs(x[0] - x0[0] - 15.0) < 0.5 and abs(x[2] + 20.0) < 0.5 and abs(x[3] - 3.0) < 0.1
 
 
+def test_a_fleet_epoch_starts_late_vehicles_where_cruising_took_them():
+    # Two vehicles 5 m apart given one epoch; the second's physics begins 4 s later than the first's, at
+    # half speed: it begins 1 m/s * 4 s * 0.5 = 2 m along, as far as the first has cruised by then.
+    a = FakeVehicle(
+        sysid=1, init_pos=(0.0, 0.0, -10.0), init_vel=(1.0, 0.0, 0.0), init_epoch=1000.0, speed=0.5
+    )
+    b = FakeVehicle(
+        sysid=2, init_pos=(-5.0, 0.0, -10.0), init_vel=(1.0, 0.0, 0.0), init_epoch=1000.0, speed=0.5
+    )
+    a.core.begin_at(1000.0)
+    b.core.begin_at(1004.0)
+    assert a.core.sim.x[0] == 0.0 and b.core.sim.x[0] == -3.0 and b.core.start_offset_m == (2.0, 0.0, 0.0)
+    a.run(2.0)  # 2 simulated s: the first is where the second began, 5 m ahead
+    assert abs(a.core.sim.x[0] - 2.0) < 0.1
+    b.run(3.0)  # and the second cruises on from there, not back to its init_pos
+    assert abs(b.core.sim.x[0] - 0.0) < 0.1 and abs(b.core.sim.x[2] + 10.0) < 0.1
+    # Without an epoch, or on the ground, the vehicle begins where it is told.
+    c = FakeVehicle(init_pos=(-5.0, 0.0, -10.0), init_vel=(1.0, 0.0, 0.0))
+    c.core.begin_at(1e9)
+    assert c.core.sim.x[0] == -5.0
+
+
 def test_unsupported_and_request_message_and_intervals():
     v = FakeVehicle()
     assert v.command(m.MAV_CMD_DO_FLIGHTTERMINATION, 1) == m.MAV_RESULT_UNSUPPORTED

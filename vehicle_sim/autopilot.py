@@ -135,6 +135,8 @@ class VehicleCore:
         if cfg.airborne_start:
             self.flight.start_in_flight(cfg.init_vel)
         self.origin = tm.GeoOrigin(cfg.home_lat, cfg.home_lon, cfg.home_alt)
+        self.start_offset_m = (0.0, 0.0, 0.0)
+        """How far along ``init_vel`` the physics began, by ``init_epoch`` [m; NED]."""
         self.home_ned_m = (cfg.init_pos[0], cfg.init_pos[1], 0.0)
         self.mission = MissionServer(cfg.sysid, COMP_ID)
         self._mission_changes = self.mission.changes
@@ -163,7 +165,20 @@ class VehicleCore:
         self.load_permille = 0
         self.unhandled = 0
 
+    def begin_at(self, wall_s: float) -> None:
+        """Physics begins at wall-clock ``wall_s`` [s since the Unix epoch]: with ``init_epoch``, an
+        airborne start is moved along ``init_vel`` to where cruising since the epoch has taken it."""
+        cfg = self.cfg
+        if cfg.init_epoch is None or not cfg.airborne_start or wall_s <= cfg.init_epoch:
+            return
+        dt_s = (wall_s - cfg.init_epoch) * cfg.speed
+        self.start_offset_m = tuple(v * dt_s for v in cfg.init_vel)  # type: ignore[assignment]
+        for i in range(3):
+            self.sim.x[i] = cfg.init_pos[i] + self.start_offset_m[i]
+        self.flight.start_in_flight(cfg.init_vel)
+
     # --- parameters -------------------------------------------------------------------------------
+
     def _param_changed(self, name: str, value: float | int) -> None:
         key = {
             "HF_SP_TIMEOUT": "sp_timeout_s",

@@ -61,6 +61,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     a("--init-vel", metavar="VX,VY,VZ", help="initial velocity [m/s, NED] when starting in flight")
     a("--init-yaw", type=float, metavar="RAD", help="initial yaw [rad]")
+    a(
+        "--init-epoch",
+        type=float,
+        metavar="UNIX_S",
+        help="wall-clock instant [s since the Unix epoch] the vehicle was at --init-pos, cruising at "
+        "--init-vel: physics beginning later begins that far along (a fleet given one epoch starts in "
+        "formation)",
+    )
     a("--wind", metavar="VX,VY,VZ", help="constant wind [m/s, NED] (ramps: config file 'wind' mapping)")
     a("--drag-area", type=float, metavar="M2", help="plant fuselage C_D*A [m^2] (default 0.06)")
     a("--mass-scale", type=float, help="plant mass/inertia scale; the controller is not told (default 1)")
@@ -99,6 +107,7 @@ _KEYS = (
     "init_pos",
     "init_vel",
     "init_yaw",
+    "init_epoch",
     "wind",
     "drag_area",
     "mass_scale",

@@ -109,6 +109,11 @@ class VehicleConfig:
     """Initial velocity [m/s; NED] (in flight only); HOLD then cruises at it."""
     init_yaw: float = 0.0
     """Initial yaw [rad]."""
+    init_epoch: float | None = None
+    """Wall-clock instant [s since the Unix epoch] at which the vehicle was at ``init_pos`` (in flight
+    only): physics that begins later begins ``init_vel * (start - init_epoch) * speed`` further along.
+    A fleet given one epoch is in formation however far apart its processes got going; None: at
+    ``init_pos`` whenever physics begins."""
     wind: WindProfile = field(default_factory=WindProfile)
     drag_area: float | None = None
     """Plant fuselage C_D A [m^2]; None keeps the nominal 0.06 m^2. The controller never knows."""
@@ -150,6 +155,8 @@ class VehicleConfig:
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(c) for c in v):
                 raise ConfigError(f"{name} must be 3 finite numbers, got {v!r}")
+        if self.init_epoch is not None and not (self.init_epoch >= 0.0 and math.isfinite(self.init_epoch)):
+            raise ConfigError(f"init_epoch must be seconds since the Unix epoch, got {self.init_epoch}")
         if not (0.0 < self.odom_hz <= self.physics_hz):
             raise ConfigError(f"odom_hz must be in (0, physics_hz], got {self.odom_hz}")
         if not (0.05 <= self.sp_timeout <= 10.0):
@@ -226,6 +233,7 @@ _CONVERT: dict[str, Any] = {
     "init_pos": lambda v: _vec3("init_pos", v),
     "init_vel": lambda v: _vec3("init_vel", v),
     "init_yaw": float,
+    "init_epoch": lambda v: None if v is None else float(v),
     "wind": parse_wind,
     "drag_area": lambda v: None if v is None else float(v),
     "mass_scale": float,

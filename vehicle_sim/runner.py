@@ -160,6 +160,7 @@ class VehicleRunner:
             base_period = 1.0 / cfg.wake_hz
             period = min(base_period, core.fastest_stream_s(cfg.speed))
             stream_changes = core.stream_changes
+            core.begin_at(time.time())
             now = time.monotonic()
             clock = SimClock(cfg.speed, now, core.sim.t_s)
             next_wake = now
