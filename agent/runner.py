@@ -287,7 +287,14 @@ class Agent:
         elif kind == "TIMESYNC":
             self.clock.on_timesync(m.tc1, m.ts1, self._rx_ns)
         elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
-            self.vehicle_mode = int(m.custom_mode)
+            self._set_vehicle_mode(int(m.custom_mode))
+        elif (
+            kind == "COMMAND_ACK"
+            and m.get_srcComponent() == 1
+            and m.command == mavlink2.MAV_CMD_DO_SET_MODE
+            and m.result == mavlink2.MAV_RESULT_ACCEPTED
+        ):
+            self._set_vehicle_mode(MODE_OFFBOARD)  # the only mode we ask for; heartbeats come at 1 Hz
         elif kind == "PARAM_VALUE" and m.param_id == "HF_MIS_ID":
             mid = param_int(m.param_value)
             if mid != self.mission_id and self.download is None:
@@ -523,7 +530,8 @@ class Agent:
             self._next_series_s = math.floor(t_mission * 10.0 + 1.0) / 10.0
             self.series.append((round(t_mission, 3), *(float(v) for v in step.error)))
         self.send_frame(setpoint_frame(self.mav, step.u, t_ns // 1000, self.cfg.sysid))
-        self._sent.append((sim_now, step.u))
+        if self.vehicle_mode == MODE_OFFBOARD:
+            self._sent.append((sim_now, step.u))
         rec = step.record
         if self.vehicle_mode == MODE_FAILSAFE:
             # Our vehicle holds on its own and ignores these commands (until it grants OFFBOARD again): the
@@ -545,6 +553,14 @@ class Agent:
                 # Asked again until the vehicle reports the mode: on a lossy link one request may be lost.
                 self._request_offboard()
                 self._offboard_retry_at = now + OFFBOARD_RETRY_S
+
+    def _set_vehicle_mode(self, mode: int) -> None:
+        """The vehicle's mode. Outside OFFBOARD_FORMATION the vehicle flies on its own controller and
+        ignores our setpoints, so none of them is replayed by the prediction: at the switch the law sees
+        the helicopter as it is, not as commands that were never applied would have moved it."""
+        if mode != MODE_OFFBOARD:
+            self._sent.clear()
+        self.vehicle_mode = mode
 
     def _predicted_state(self, now: float) -> np.ndarray:
         """Own state moved from its ODOMETRY's sampling to the instant our setpoint will be applied, with the

@@ -52,6 +52,7 @@ from heliform_core.smc import Gains
 from heliform_core.trim import trim
 from mission.model import Mission, SimulationSpec
 from vehicle_sim.config import WindProfile
+from vehicle_sim.flight import ACCEPTED as FLIGHT_ACCEPTED
 from vehicle_sim.flight import FlightManager
 from vehicle_sim.modes import Mode
 from vehicle_sim.sim import Simulator
@@ -117,6 +118,8 @@ class LoopConfig:
     ``last-command`` (:func:`agent.predict.predicted_state`: from the ODOMETRY's arrival, last command)."""
     setpoint_latency_s: float = SETPOINT_LATENCY_S
     hold_lead: bool = True
+    replay_applied_only: bool = True
+    """Only setpoints sent while the vehicle is in OFFBOARD_FORMATION are replayed (as agent.runner)."""
     """The replayed prediction aims at the middle of the command's hold (agent.predict.hold_lead_s)."""
     age_known: bool = False
     """The agent knows each ODOMETRY's sampling instant (a clock estimate); else it takes the sample to be
@@ -157,6 +160,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "robust-stamps": {"age_from_stamps": False},
     "robust+age": {"age_known": True},
     "no-hold-lead": {"hold_lead": False},
+    "replay-all": {"replay_applied_only": False},
 }
 
 
@@ -365,8 +369,12 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             for msg in v.up.take(t):
                 if msg[0] == "sp":
                     v.flight.setpoint(0, msg[1], max(v.sim.t_s, msg[2] - v.phase_s))
-                elif msg[0] == "mode":
-                    v.flight.set_mode(int(Mode.OFFBOARD_FORMATION), v.sim.t_s)
+                elif (
+                    msg[0] == "mode"
+                    and v.flight.set_mode(int(Mode.OFFBOARD_FORMATION), v.sim.t_s) == FLIGHT_ACCEPTED
+                ):
+                    for r in links_down[sysid].send(t, 13):  # the COMMAND_ACK tells the agent
+                        agents[sysid].down.put(r, ("hb", int(Mode.OFFBOARD_FORMATION)))
             v.sim.advance_to(t - v.phase_s)
             was_fs = v.flight.mode == Mode.FAILSAFE_HOLD
             v.flight.update(v.sim.t_s)
@@ -410,6 +418,8 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                         a.state, a.state_at, a.state_sample_s = msg[1], msg[3], msg[2]
                 else:
                     a.vehicle_mode = msg[1]
+                    if cfg.replay_applied_only and msg[1] != 2:
+                        a.sent.clear()
             for rec in a.nbr.take(now):
                 a.table.offer(rec, t_ns)
             if a.ctl.t0_ns is None and t_ns >= t0_ns:
@@ -444,7 +454,8 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             if step.u is None or step.record is None:
                 continue
             a.last_u = step.u
-            a.sent.append((now, step.u))
+            if not cfg.replay_applied_only or a.vehicle_mode == 2:
+                a.sent.append((now, step.u))
             a.last_error = step.error
             if step.error is not None:
                 tm = a.ctl.mission_time_s(t_ns)
