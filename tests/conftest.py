@@ -201,3 +201,26 @@ def shared_vehicle(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Vehicle
             _stop(v.proc)
         for c in clients:
             c.close()
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 free when asked (for Zenoh endpoints, which take no port 0)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll ``cond`` until true; fail naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)  # polling; the deadline bounds it
+
+
+def neighbour_record(sysid: int, seq: int) -> bytes:
+    """An encoded neighbour-state record stamped now, with recognisable values 0..17."""
+    from heliform_core.neighbour import NeighbourState, encode
+
+    return encode(NeighbourState(sysid, seq, time.time_ns(), tuple(float(i) for i in range(18))))

@@ -9,27 +9,12 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
+from conftest import free_port as _port
+from conftest import neighbour_record as _rec
+from conftest import wait_until as _wait
 
 from agent.zenoh_link import SLOW_EVERY, NeighbourLink, ZenohConfig
 from heliform_core.neighbour import NeighbourState, NeighbourTable, encode
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
-
-
-def _rec(sysid: int, seq: int) -> bytes:
-    return encode(NeighbourState(sysid, seq, time.time_ns(), tuple(float(i) for i in range(18))))
 
 
 def _exchange(a: NeighbourLink, b: NeighbourLink) -> None:

@@ -5,42 +5,24 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import zenoh
+from conftest import free_port as _port
+from conftest import neighbour_record as _rec
+from conftest import wait_until as _wait
 
 from agent.zenoh_link import RUNTIME_ONE_THREAD, NeighbourLink, ZenohConfig
 from gcs.agents import zenoh_peers
 from gcs.fleet_bench import mission_text
 from gcs.fleet_run import FleetRun
-from heliform_core.neighbour import NeighbourState, encode
 from mission.load import loads
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
-
-
-def _rec(sysid: int, seq: int) -> bytes:
-    return encode(NeighbourState(sysid, seq, time.time_ns(), tuple(float(i) for i in range(18))))
 
 
 # --- whom an agent links to ---------------------------------------------------------------------------
