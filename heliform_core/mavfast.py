@@ -44,7 +44,8 @@ _CRC = struct.Struct("<H")
 _SIGN_TS = struct.Struct("<BQ")  # link id + 48-bit timestamp (the first 7 bytes are sent)
 
 
-def _crc_table() -> tuple[int, ...]:
+def crc_table() -> tuple[int, ...]:
+    """The 256-entry lookup table of CRC-16/MCRF4XX (reflected polynomial 0x8408)."""
     table = []
     for i in range(256):
         c = i
@@ -54,7 +55,7 @@ def _crc_table() -> tuple[int, ...]:
     return tuple(table)
 
 
-_TABLE = _crc_table()
+_TABLE = crc_table()
 
 
 def crc_x25_python(data: bytes, crc: int = 0xFFFF) -> int:
@@ -154,6 +155,10 @@ class Payload(NamedTuple):
 
     def get_msgId(self) -> int:  # noqa: N802 - pymavlink's spelling
         return self.codec.msg_id
+
+    def frame(self, seq: int, sysid: int, compid: int, signing: Any = None) -> bytes:
+        """This payload's frame (see :meth:`MessageCodec.frame`)."""
+        return self.codec.frame(self.data, seq, sysid, compid, signing)
 
     def to_message(self, sysid: int = 0, compid: int = 0, seq: int = 0) -> mavlink2.MAVLink_message:
         """The pymavlink message a receiver decodes from this payload's frame."""

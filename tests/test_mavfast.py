@@ -112,6 +112,55 @@ def test_state_streams_are_byte_identical(x: np.ndarray, t_s: float, seq: int, s
         )
 
 
+wide_states = st.lists(
+    st.one_of(st.floats(-50, 50), st.floats(-1e6, 1e6), st.just(0.0), st.just(-0.0)), min_size=12, max_size=12
+).map(np.array)
+
+
+@settings(max_examples=400, deadline=None)
+@given(wide_states, st.floats(0, 1e6), ids, ids, ids, st.booleans())
+def test_compiled_odometry_frame_is_byte_identical(
+    x: np.ndarray, t_s: float, seq: int, sysid: int, compid: int, signed: bool
+) -> None:
+    """The compiled ODOMETRY framer (state -> frame in one kernel call) equals pymavlink's packing."""
+    ref, mine = _packer(sysid, compid, seq, signed, 77, 1), _packer(sysid, compid, seq, signed, 77, 1)
+    frame = tm.odometry_frame_of(t_s, x)
+    assert frame.get_type() == "ODOMETRY" and frame.get_msgId() == m.MAVLINK_MSG_ID_ODOMETRY
+    assert frame.frame(seq, sysid, compid, mine.signing if signed else None) == bytes(
+        tm.odometry(t_s, x).pack(ref)
+    )
+    assert not signed or mine.signing.timestamp == ref.signing.timestamp == 78
+
+
+def test_compiled_odometry_frame_snapshots_the_state() -> None:
+    x = np.linspace(-1.0, 1.0, 12)
+    frame = tm.odometry_frame_of(2.5, x)
+    before = frame.frame(9, 3, 1)
+    x[:] = 7.0  # the simulator moves on; the frame keeps the state it was built from
+    ref = tm.odometry_payload(2.5, np.linspace(-1.0, 1.0, 12).tolist())
+    assert frame.frame(9, 3, 1) == before == ref.frame(9, 3, 1)
+    msg = frame.to_message(sysid=3, compid=1)
+    assert msg.get_type() == "ODOMETRY" and msg.time_usec == 2_500_000
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(min_size=1, max_size=255), ids, ids, ids, st.integers(0, 2**24 - 1), ids, st.booleans())
+def test_compiled_framing_matches_mavfast(
+    payload: bytes, seq: int, sysid: int, compid: int, msg_id: int, crc_extra: int, flag: bool
+) -> None:
+    """heliform_core.mavjit.finish_frame: MAVLink 2 header, trailing-zero truncation and CRC."""
+    from heliform_core.mavjit import CRC_TABLE, finish_frame
+
+    out = np.zeros(len(payload) + 12, dtype=np.uint8)
+    out[10 : 10 + len(payload)] = np.frombuffer(payload, dtype=np.uint8)
+    n = finish_frame(out, len(payload), msg_id, crc_extra, seq, sysid, compid, int(flag), CRC_TABLE)
+    body = payload.rstrip(b"\x00") or payload[:1]
+    ids_ = (seq, sysid, compid, msg_id & 0xFFFF, msg_id >> 16)
+    head = struct.pack("<BBBBBBBHB", 0xFD, len(body), int(flag), 0, *ids_)
+    crc = crc_x25(bytes((crc_extra,)), crc_x25(head[1:] + body))
+    assert out[:n].tobytes() == head + body + struct.pack("<H", crc)
+
+
 def test_payload_decodes_to_the_pymavlink_message() -> None:
     x = np.linspace(-1.0, 1.0, 12)
     msg = tm.odometry_payload(2.5, x.tolist()).to_message(sysid=3, compid=1)

@@ -75,16 +75,21 @@ _PARAM_MSGS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"
 _NO_FORWARD = frozenset({"TIMESYNC", "BAD_DATA"})
 
 
+#: What the vehicle sends: pymavlink messages and the hand-framed state streams.
+Message = mavlink2.MAVLink_message | Payload | tm.OdometryFrame
+
+
 class Outgoing(NamedTuple):
     """Something to send: ``msg`` packed by the link, or ``raw`` bytes forwarded unchanged.
 
-    ``msg`` is a pymavlink message or a :class:`heliform_core.mavfast.Payload` (the hot streams, packed
-    by hand). ``peer`` None means every peer of the link (streams); otherwise the peer that asked.
+    ``msg`` is a pymavlink message, a :class:`heliform_core.mavfast.Payload` (the state streams, packed
+    by hand) or a :class:`vehicle_sim.telemetry.OdometryFrame` (framed by a compiled kernel). ``peer``
+    None means every peer of the link (streams); otherwise the peer that asked.
     (A NamedTuple, not a frozen dataclass: several are made per wake-up and it is 2-3x cheaper.)
     """
 
     link: int
-    msg: mavlink2.MAVLink_message | Payload | None = None
+    msg: Message | None = None
     peer: Hashable | None = None
     raw: bytes | None = None
 
@@ -198,16 +203,17 @@ class VehicleCore:
         log.info("param %s = %s", name, value)
 
     # --- building messages ------------------------------------------------------------------------
-    def build(self, msg_id: int) -> mavlink2.MAVLink_message | Payload | None:
+    def build(self, msg_id: int) -> Message | None:
         """The current value of message ``msg_id``, or None if this vehicle cannot send it.
 
         The state streams come as :class:`~heliform_core.mavfast.Payload` (packed by hand, the same
-        bytes as pymavlink's), the rest as pymavlink messages.
+        bytes as pymavlink's), ODOMETRY as :class:`~vehicle_sim.telemetry.OdometryFrame` (framed by a
+        compiled kernel, the same bytes again), the rest as pymavlink messages.
         """
         t, x = self.sim.t_s, self.sim.x
         M = mavlink2
         if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
-            return tm.odometry_payload(t, x.tolist())
+            return tm.odometry_frame_of(t, x)
         if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
             return tm.attitude_payload(t, x.tolist())
         if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
@@ -257,7 +263,7 @@ class VehicleCore:
                 wall_s + 1.0 if wall_s - self._next_heartbeat_s > 1.0 else self._next_heartbeat_s + 1.0
             )
             out += self._to_all([tm.heartbeat(self.flight.mode, sim.landed)])
-        built: dict[int, mavlink2.MAVLink_message | Payload | None] | None = None
+        built: dict[int, Message | None] | None = None
         t_s = sim.t_s
         for link, sched in enumerate(self.schedules):
             due = sched.due(wall_s, t_s)

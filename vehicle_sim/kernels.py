@@ -1,4 +1,4 @@
-"""The one numba kernel the vehicle runs per wake-up: a batch of RK4 steps with ground contact.
+"""The numba kernels the vehicle runs per wake-up: a batch of RK4 steps with ground contact, and ODOMETRY.
 
 Calling ``rk4_step`` once per physics step from Python costs more in call overhead than in
 arithmetic; this kernel runs a whole batch (e.g. 10 steps at 1 kHz for a 100 Hz wake-up) in one call,
@@ -6,7 +6,9 @@ including the built-in stabilising controller (paper Eq. 74 on the tracker outpu
 flat ground at ``z = ground_z`` [m; NED] that the centre of mass cannot go below, and a change of the
 external input at a given step (a setpoint that arrived between two wake-ups takes effect there).
 The integration is :func:`heliform_core.fastio.rk4_inplace` (the same RK4 as
-:func:`heliform_core.model.rk4_step`, without its allocations).
+:func:`heliform_core.model.rk4_step`, without its allocations). :func:`odometry_frame` turns the
+state into the 100 Hz ODOMETRY frame in one compiled call (quaternion, body velocity, float32 payload,
+header and CRC), byte-identical to pymavlink's.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import numpy as np
 from heliform_core.fastio import rk4_inplace
 from heliform_core.io import tracker_io
 from heliform_core.jit import njit
+from heliform_core.mavfast import CRC_LEN, HEADER_LEN
+from heliform_core.mavjit import finish_frame
 from heliform_core.model import saturate
 from heliform_core.smc import smc_law
 
@@ -151,3 +155,64 @@ def advance(
         else:
             status = AIRBORNE
     return status
+
+
+#: Payload bytes of ODOMETRY's varying head (time_usec, x, y, z, q[4], v_body[3], rates[3]).
+ODOMETRY_HEAD_LEN = 8 + 13 * 4
+
+
+@njit
+def odometry_frame(
+    x: np.ndarray,
+    t_s: float,
+    template: np.ndarray,
+    out: np.ndarray,
+    seq: int,
+    sysid: int,
+    compid: int,
+    incompat_flags: int,
+    msg_id: int,
+    crc_extra: int,
+    crc_table: np.ndarray,
+) -> int:
+    """The MAVLink 2 ODOMETRY frame of state ``x`` (12,) at ``t_s`` [s] into ``out``; returns its length.
+
+    The same fields as :func:`vehicle_sim.telemetry.odometry_values` (body-frame velocity, quaternion
+    [w, x, y, z]), rounded to float32 as ``struct.pack`` does. ``template`` (uint8) is a whole frame
+    whose payload holds the constant tail (covariances, frame ids, estimator, quality); ``out`` the
+    same size. Framing as :func:`heliform_core.mavjit.finish_frame`.
+    """
+    phi, theta, psi = x[6], x[7], x[8]
+    vx, vy, vz = x[3], x[4], x[5]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    # v_body = R_0B^T v_ned, written exactly as odometry_values (the same float64 operations)
+    vbx = cp * ct * vx + sp * ct * vy - st * vz
+    vby = (-sp * cf + cp * st * sf) * vx + (cp * cf + sp * st * sf) * vy + ct * sf * vz
+    vbz = (sp * sf + cp * st * cf) * vx + (-cp * sf + sp * st * cf) * vy + ct * cf * vz
+    # q = heliform_core.attitude.euler_to_quaternion(phi, theta, psi)
+    cf2, sf2 = math.cos(phi / 2), math.sin(phi / 2)
+    ct2, st2 = math.cos(theta / 2), math.sin(theta / 2)
+    cp2, sp2 = math.cos(psi / 2), math.sin(psi / 2)
+    qw = cf2 * ct2 * cp2 + sf2 * st2 * sp2
+    qx = sf2 * ct2 * cp2 - cf2 * st2 * sp2
+    qy = cf2 * st2 * cp2 + sf2 * ct2 * sp2
+    qz = cf2 * ct2 * sp2 - sf2 * st2 * cp2
+    head = np.empty(ODOMETRY_HEAD_LEN // 4, np.uint32)
+    usec = np.int64(t_s * 1e6)  # int() truncation, as telemetry._us
+    head[0] = np.uint32(usec & 0xFFFFFFFF)
+    head[1] = np.uint32((usec >> 32) & 0xFFFFFFFF)
+    f = head[2:].view(np.float32)
+    vals = (x[0], x[1], x[2], qw, qx, qy, qz, vbx, vby, vbz, x[9], x[10], x[11])
+    for i in range(13):
+        f[i] = vals[i]
+    n = template.shape[0]
+    for i in range(n):
+        out[i] = template[i]
+    hb = head.view(np.uint8)
+    for i in range(ODOMETRY_HEAD_LEN):
+        out[HEADER_LEN + i] = hb[i]
+    return finish_frame(
+        out, n - HEADER_LEN - CRC_LEN, msg_id, crc_extra, seq, sysid, compid, incompat_flags, crc_table
+    )

@@ -15,7 +15,8 @@ the simulated instant it arrived however late the loop reads it.
 
 The hot paths skip pymavlink (:mod:`heliform_core.mavfast`, byte-identical): on a link without a
 signing key an unsigned SET_ACTUATOR_CONTROL_TARGET datagram is decoded by hand, and the state streams
-arrive here as :class:`~heliform_core.mavfast.Payload` and are framed (and signed, with a key) by hand.
+arrive here as :class:`~heliform_core.mavfast.Payload` (or ODOMETRY's compiled framer) and are framed
+(and signed, with a key) by hand.
 """
 
 from __future__ import annotations
@@ -29,11 +30,12 @@ import struct
 import sys
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core import signing
-from heliform_core.mavfast import ActuatorTarget, FrameError, Payload, decode_actuator_target
+from heliform_core.mavfast import ActuatorTarget, FrameError, decode_actuator_target
 from heliform_core.mavframes import parse_datagram
 
 log = logging.getLogger(__name__)
@@ -49,6 +51,12 @@ Address = tuple[str, int]
 SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
 _ANCILLARY_BYTES = 64
+
+
+class Framed(Protocol):
+    """A message that frames itself (hand-made MAVLink 2, byte-identical to pymavlink's)."""
+
+    def frame(self, seq: int, sysid: int, compid: int, signing: Any = None) -> bytes: ...
 
 
 class LinkUrlError(ValueError):
@@ -262,18 +270,20 @@ class UdpLink:
             self._peers_changed()
         return self._targets
 
-    def pack(self, msg: mavlink2.MAVLink_message | Payload) -> bytes:
+    def pack(self, msg: mavlink2.MAVLink_message | Framed) -> bytes:
         """The frame of ``msg`` with this link's sysid, compid, sequence number and signing.
 
+        ``msg`` is a pymavlink message or anything hand-framed with a ``frame(seq, sysid, compid,
+        signing)`` method (:class:`~heliform_core.mavfast.Payload`, the vehicle's ODOMETRY).
         Each frame takes the link's next sequence number (pymavlink's ``pack`` does not advance it,
         only its ``send`` does), so that a receiver can count lost frames.
         """
         p = self.packer
-        if msg.__class__ is Payload:
-            signer = p.signing if p.signing.sign_outgoing else None
-            data = msg.codec.frame(msg.data, p.seq, self.sysid, self.compid, signer)  # type: ignore[union-attr]
+        if isinstance(msg, mavlink2.MAVLink_message):
+            data = bytes(msg.pack(p))
         else:
-            data = bytes(msg.pack(p))  # type: ignore[union-attr]
+            signer = p.signing if p.signing.sign_outgoing else None
+            data = msg.frame(p.seq, self.sysid, self.compid, signer)
         p.seq = (p.seq + 1) & 0xFF
         return data
 

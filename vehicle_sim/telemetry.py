@@ -18,14 +18,17 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core.attitude import euler_to_quaternion, quaternion_to_euler
-from heliform_core.mavfast import MessageCodec, Payload
+from heliform_core.mavfast import CRC_LEN, HEADER_LEN, IFLAG_SIGNED, MessageCodec, Payload, sign
+from heliform_core.mavjit import CRC_TABLE
 
 from . import geo
+from .kernels import odometry_frame
 from .modes import Mode, base_mode, landed_state, system_status
 
 SENSORS = (
@@ -221,6 +224,55 @@ def global_position_int_payload(t_s: float, s: list[float], origin: GeoOrigin) -
 def odometry_payload(t_s: float, s: list[float]) -> Payload:
     """ODOMETRY of the state ``s`` (12 floats, e.g. ``x.tolist()``), as :func:`odometry` but packed."""
     return Payload(ODOMETRY, _ODOMETRY_HEAD.pack(*odometry_values(t_s, s)) + _ODOMETRY_TAIL)
+
+
+#: A whole ODOMETRY frame with the constant payload tail in place (the kernel fills in the rest).
+_ODOMETRY_TEMPLATE = np.frombuffer(
+    bytes(HEADER_LEN + _ODOMETRY_HEAD.size) + _ODOMETRY_TAIL + bytes(CRC_LEN), dtype=np.uint8
+).copy()
+#: Where the kernel frames (copied out at once; one vehicle loop per process, no threads share it).
+_ODOMETRY_SCRATCH = np.zeros_like(_ODOMETRY_TEMPLATE)
+
+
+class OdometryFrame(NamedTuple):
+    """ODOMETRY of a state snapshot, framed per link in one compiled call (the 100 Hz stream).
+
+    The same bytes as framing :func:`odometry_payload` of the same state (``tests/test_mavfast.py``);
+    links frame it like a :class:`~heliform_core.mavfast.Payload`.
+    """
+
+    t_s: float
+    """Simulated time [s]."""
+    x: np.ndarray
+    """The 12-state (a copy)."""
+
+    def get_type(self) -> str:
+        return ODOMETRY.name
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's spelling
+        return ODOMETRY.msg_id
+
+    def frame(self, seq: int, sysid: int, compid: int, signing: Any = None) -> bytes:
+        """The frame with this sequence number and source, signed if ``signing.sign_outgoing``."""
+        signed = signing is not None and signing.sign_outgoing
+        out = _ODOMETRY_SCRATCH
+        n = odometry_frame(
+            self.x, self.t_s, _ODOMETRY_TEMPLATE, out, seq, sysid, compid,
+            IFLAG_SIGNED if signed else 0, ODOMETRY.msg_id, ODOMETRY.crc_extra, CRC_TABLE,
+        )  # fmt: skip
+        data = out[:n].tobytes()
+        return sign(data, signing) if signed else data
+
+    def to_message(self, sysid: int = 0, compid: int = 0, seq: int = 0) -> mavlink2.MAVLink_message:
+        """The pymavlink message a receiver decodes from this frame."""
+        return mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid).decode(
+            bytearray(self.frame(seq, sysid, compid))
+        )
+
+
+def odometry_frame_of(t_s: float, x: np.ndarray) -> OdometryFrame:
+    """:class:`OdometryFrame` of the state ``x`` (12,) at ``t_s`` [s] (copies ``x``)."""
+    return OdometryFrame(t_s, x.copy())
 
 
 def odometry_to_state(msg: mavlink2.MAVLink_message) -> np.ndarray:
