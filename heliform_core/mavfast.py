@@ -173,6 +173,12 @@ _ACT_ID = bytes(
 )
 
 
+_ACT_EXTRA = ACTUATOR_TARGET._extra
+_ACT_FRAME_LEN = ACTUATOR_TARGET.size + HEADER_LEN + CRC_LEN
+_act_unpack_from = ACTUATOR_TARGET.payload.unpack_from
+_new_tuple = tuple.__new__
+
+
 class ActuatorTarget(NamedTuple):
     """One decoded SET_ACTUATOR_CONTROL_TARGET (an unsigned MAVLink 2 frame)."""
 
@@ -201,11 +207,13 @@ def decode_actuator_target(data: bytes) -> ActuatorTarget | None:
         return None
     if n != data[1] + HEADER_LEN + CRC_LEN:
         return None
-    crc = crc_x25(ACTUATOR_TARGET._extra, crc_x25(data[1 : n - 2]))
+    checked = data[1 : n - 2] + _ACT_EXTRA  # header after the magic byte, payload, CRC extra: one pass
+    crc = _mcrf4xx(checked, 0xFFFF) if _mcrf4xx is not None else crc_x25_python(checked)
     if crc != data[n - 2] | (data[n - 1] << 8):
         raise FrameError(f"SET_ACTUATOR_CONTROL_TARGET: bad CRC {data[n - 2] | (data[n - 1] << 8):#06x}")
-    if n == ACTUATOR_TARGET.size + HEADER_LEN + CRC_LEN:  # the usual, untruncated payload
-        v = ACTUATOR_TARGET.payload.unpack_from(data, HEADER_LEN)
+    if n == _ACT_FRAME_LEN:  # the usual, untruncated payload
+        v = _act_unpack_from(data, HEADER_LEN)
     else:
         v = ACTUATOR_TARGET.unpack(data[HEADER_LEN : n - 2])
-    return ActuatorTarget(data[5], data[6], data[4], v[0], v[1:9], v[9], v[10], v[11], data)
+    # tuple.__new__ directly: what the NamedTuple's generated __new__ does, without its Python frame
+    return _new_tuple(ActuatorTarget, (data[5], data[6], data[4], v[0], v[1:9], v[9], v[10], v[11], data))

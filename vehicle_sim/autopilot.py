@@ -94,6 +94,11 @@ class Outgoing(NamedTuple):
     raw: bytes | None = None
 
 
+#: ``_new_tuple(Outgoing, (link, msg, peer, raw))`` is what ``Outgoing(...)`` does, without the Python
+#: frame of the NamedTuple's generated ``__new__`` (the streams make one or more per wake-up).
+_new_tuple = tuple.__new__
+
+
 def initial_state(cfg: VehicleConfig) -> np.ndarray:
     """The 12-state at boot: trimmed flight at init_vel if airborne, else at rest on the ground."""
     x = np.zeros(12)
@@ -276,7 +281,7 @@ class VehicleCore:
                     built[mid] = self.build(mid)
                 msg = built[mid]
                 if msg is not None:
-                    out.append(Outgoing(link, msg))
+                    out.append(_new_tuple(Outgoing, (link, msg, None, None)))
         return out
 
     @property
@@ -315,8 +320,14 @@ class VehicleCore:
         t_sim = self.sim.t_s
         if sim_s is not None and sim_s > t_sim:
             t_sim = sim_s
-        if msg.__class__ is ActuatorTarget:
-            return self._handle_actuator_target(link, msg, t_sim)  # type: ignore[arg-type]
+        if msg.__class__ is ActuatorTarget:  # the 100 Hz setpoint: routed and applied right here
+            sp: ActuatorTarget = msg  # type: ignore[assignment]
+            route = self.router.route_ids(
+                sp.src_system, sp.src_component, sp.target_system, sp.target_component, link
+            )
+            if route.local:
+                self.flight.setpoint(sp.group_mlx, sp.controls, t_sim)
+            return [Outgoing(i, raw=sp.frame) for i in route.forward] if route.forward else []
         t = msg.get_type()  # type: ignore[union-attr]
         if t == "BAD_DATA":
             self.bad_frames += 1
@@ -333,15 +344,6 @@ class VehicleCore:
         except Exception:  # a malformed but CRC-valid message must not take the vehicle down
             self.unhandled += 1
             log.exception("error handling %s from %s", t, peer)
-        return out
-
-    def _handle_actuator_target(self, link: int, sp: ActuatorTarget, t_sim: float) -> list[Outgoing]:
-        route = self.router.route_ids(
-            sp.src_system, sp.src_component, sp.target_system, sp.target_component, link
-        )
-        out = [Outgoing(i, raw=sp.frame) for i in route.forward] if route.forward else []
-        if route.local:
-            self.flight.setpoint(sp.group_mlx, sp.controls, t_sim)
         return out
 
     def _dispatch(

@@ -50,6 +50,9 @@ Address = tuple[str, int]
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS); the socket module does not name it.
 SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
+_TIMESPEC_SIZE = _TIMESPEC.size
+_unpack_timespec = _TIMESPEC.unpack_from
+_SOL_SOCKET = socket.SOL_SOCKET
 _ANCILLARY_BYTES = 64
 
 
@@ -210,8 +213,8 @@ class UdpLink:
                 self.rx_realtime_ns = 0
                 if ancillary:  # the only control message asked for: SO_TIMESTAMPNS
                     level, kind, raw = ancillary[0]
-                    if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TIMESPEC.size:
-                        sec, nsec = _TIMESPEC.unpack_from(raw)
+                    if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TIMESPEC_SIZE:
+                        sec, nsec = _unpack_timespec(raw)
                         self.rx_realtime_ns = sec * 1_000_000_000 + nsec
             else:
                 data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)
@@ -221,7 +224,7 @@ class UdpLink:
             if exc.errno not in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
                 log.debug("recvfrom: %s", exc)
             return []
-        addr = addr[:2]
+        # (an AF_INET socket's addresses are (host, port) already)
         self.datagrams_in += 1
         if self._fast_rx:
             try:
@@ -230,7 +233,11 @@ class UdpLink:
                 self.bad_frames += 1
                 return []
             if sp is not None:
-                self._note_peer(addr, now_s)
+                peers = self._peers
+                if addr in peers:  # a known peer heard again (the usual setpoint; udpin only)
+                    peers[addr] = now_s
+                else:
+                    self._note_peer(addr, now_s)
                 return [(addr, sp)]
         msgs, bad = parse_datagram(self._parser(addr), data)
         self.bad_frames += bad

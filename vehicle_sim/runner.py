@@ -102,13 +102,12 @@ class VehicleRunner:
 
     def _send(self, outs: list[Outgoing], now_s: float) -> None:
         links = self.links
-        for o in outs:
-            link = links[o.link]
-            addrs = [o.peer] if o.peer is not None else link.stream_targets(now_s)  # type: ignore[list-item]
+        for lk, msg, peer, raw in outs:
+            link = links[lk]
+            addrs = [peer] if peer is not None else link.stream_targets(now_s)  # type: ignore[list-item]
             if not addrs:
                 continue
-            data = o.raw if o.raw is not None else link.pack(o.msg)  # type: ignore[arg-type]
-            link.send_bytes(data, addrs)
+            link.send_bytes(raw if raw is not None else link.pack(msg), addrs)  # type: ignore[arg-type]
             self.messages_out += 1
 
     def _receive_all(self, now_s: float, clock: SimClock) -> bool:
@@ -124,14 +123,20 @@ class VehicleRunner:
         core, links, link_of_fd = self.core, self.links, self._link_of_fd
         realtime_to_mono_ns = self._realtime_to_mono_ns
         for _ in range(MAX_DATAGRAMS_PER_WAKE):
-            batch = []
-            for fd, _events in ready:
-                idx = link_of_fd[fd]
-                got = links[idx].recv_one(now_s)
-                if got:
-                    batch.append((links[idx].rx_realtime_ns, idx, got))
-            if len(batch) > 1:
-                batch.sort(key=_arrival)
+            if len(ready) == 1:  # the usual wake-up: one datagram on one link, nothing to order
+                idx = link_of_fd[ready[0][0]]
+                link = links[idx]
+                got = link.recv_one(now_s)
+                batch = [(link.rx_realtime_ns, idx, got)] if got else ()
+            else:
+                batch = []
+                for fd, _events in ready:
+                    idx = link_of_fd[fd]
+                    got = links[idx].recv_one(now_s)
+                    if got:
+                        batch.append((links[idx].rx_realtime_ns, idx, got))
+                if len(batch) > 1:
+                    batch.sort(key=_arrival)
             for rx_ns, idx, got in batch:
                 sim_s = None
                 if rx_ns:
@@ -165,18 +170,19 @@ class VehicleRunner:
             clock = SimClock(cfg.speed, now, core.sim.t_s)
             next_wake = now
             load_wall0, load_cpu0 = now, time.process_time()
-            # Per-phase wall time of the work (the benchmark reads the summary from the log).
-            wakes, t_rx, t_tick, t_tx = 0, 0.0, 0.0, 0.0
+            # Wall time of the work per wake-up (the benchmark reads the summary from the log).
+            wakes, t_work = 0, 0.0
             max_lag_s = MAX_LAG_S * max(1.0, cfg.speed)
-            sim, monotonic, perf_counter = core.sim, time.monotonic, time.perf_counter
+            sim, monotonic, sleep = core.sim, time.monotonic, time.sleep
             while not should_stop():
-                delay = next_wake - monotonic()
+                t = monotonic()
+                t_work += t - now  # the previous wake-up's (0 on the first pass)
+                delay = next_wake - t
                 if delay > 0:
                     # One wake-up per period: datagrams wait in the socket buffers until then and are
                     # applied at their arrival instants (see the module docstring).
-                    time.sleep(delay)
+                    sleep(delay)
                 now = monotonic()
-                p0 = perf_counter()
                 target = clock.target(now)
                 if target - sim.t_s > max_lag_s:
                     log.warning("simulation %.3f s behind the clock: slipping", target - sim.t_s)
@@ -186,16 +192,10 @@ class VehicleRunner:
                     # A command changed a stream's rate: wake as often as it needs.
                     stream_changes = core.stream_changes
                     period = min(base_period, core.fastest_stream_s(cfg.speed))
-                p1 = perf_counter()
                 outs = core.tick(now, target)
-                p2 = perf_counter()
                 if outs:
                     self._send(outs, now)
-                p3 = perf_counter()
                 wakes += 1
-                t_rx += p1 - p0
-                t_tick += p2 - p1
-                t_tx += p3 - p2
                 next_wake += period
                 if next_wake < now:
                     next_wake = now + period
@@ -204,13 +204,10 @@ class VehicleRunner:
                     core.load_permille = int(1000.0 * (cpu - load_cpu0) / (now - load_wall0))
                     load_wall0, load_cpu0 = now, cpu
                     self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
-            n = max(1, wakes)
             log.info(
-                "loop: %d wake-ups, per wake-up %.1f us receive, %.1f us tick, %.1f us send; %d messages out",
+                "loop: %d wake-ups, %.1f us of work per wake-up (receive, physics, send); %d messages out",
                 wakes,
-                t_rx / n * 1e6,
-                t_tick / n * 1e6,
-                t_tx / n * 1e6,
+                t_work / max(1, wakes) * 1e6,
                 self.messages_out,
             )
         finally:

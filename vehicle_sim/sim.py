@@ -97,6 +97,8 @@ class Simulator:
         self.physics_hz = float(physics_hz)
         self.h_s = 1.0 / self.physics_hz
         self.steps = 0
+        self.t_s = 0.0
+        """Simulated time [s] (``steps * h_s``; an attribute, read several times per wake-up)."""
         self.x = np.array(x0, dtype=np.float64).copy()
         self.u = np.zeros(4)
         self.u_ext = np.zeros(4)
@@ -123,11 +125,6 @@ class Simulator:
         self.crashes = 0
         self.controller_faults = 0
 
-    # --- time -------------------------------------------------------------------------------------
-    @property
-    def t_s(self) -> float:
-        """Simulated time [s]."""
-        return self.steps * self.h_s
 
     # --- inputs -----------------------------------------------------------------------------------
     def set_off(self) -> None:
@@ -211,6 +208,7 @@ class Simulator:
         if self._source == SOURCE_OFF and self.landed:
             self.u[:] = 0.0
             self.steps += n
+            self.t_s = self.steps * self.h_s
             return n
         if not self._wind_constant:
             self._ctx[K.CTX_WIND : K.CTX_WIND + 3] = self.wind_profile.at(self.t_s)
@@ -219,13 +217,14 @@ class Simulator:
             self._ctx[K.CTX_SWITCH_STEP] = float(self._pending_step - self.steps)
         try:
             status = advance(
-                self.x, self.u, self.u_ext, self._ctx, n, self.h_s, self.steps * self.h_s, self._source
+                self.x, self.u, self.u_ext, self._ctx, n, self.h_s, self.t_s, self._source
             )
         except (ValueError, ZeroDivisionError) as exc:  # singular input matrix: keep the state, count it
             self.controller_faults += 1
             log.error("built-in controller fault: %s", exc)
             status = LANDED if self.landed else K.AIRBORNE
         self.steps += n
+        self.t_s = self.steps * self.h_s
         if pending and self._pending_step < self.steps:  # it took effect inside this batch
             self._cancel_pending()
         if status == CRASHED:

@@ -15,6 +15,7 @@ Units on the wire follow the MAVLink definitions; inside, everything is SI. Time
 
 from __future__ import annotations
 
+import heapq
 import math
 import struct
 from dataclasses import dataclass
@@ -402,17 +403,25 @@ DEFAULT_RATES_HZ = {
 }
 
 
+#: Position of each stream in :data:`STREAM_CLOCK` (several ids due at once come out in this order).
+_STREAM_ORDER = {mid: k for k, mid in enumerate(STREAM_CLOCK)}
+
+
 class StreamSchedule:
     """Which streamed messages are due on one link; intervals per message id.
 
     ``set_interval(id, interval_s)``: > 0 sets it, 0 restores the default, < 0 disables.
+    The enabled streams wait in one heap per clock (next time, order, id), so a wake-up costs what is
+    due (ODOMETRY on most), not a pass over every stream.
     """
 
     def __init__(self, defaults_hz: dict[int, float]) -> None:
         self.defaults_hz = dict(defaults_hz)
         self.interval_s: dict[int, float] = {}
         self._next: dict[int, float] = {}
-        self._earliest = {SIM: -math.inf, WALL: -math.inf}
+        self._heaps: dict[str, list[tuple[float, int, int]]] = {SIM: [], WALL: []}
+        self._sim_heap = self._heaps[SIM]
+        self._wall_heap = self._heaps[WALL]
         self.fastest_s = {SIM: math.inf, WALL: math.inf}
         self.changes = 0
         for mid in STREAM_CLOCK:
@@ -434,32 +443,38 @@ class StreamSchedule:
             raise KeyError(msg_id)
         self.interval_s[msg_id] = self._default_interval(msg_id) if interval_s == 0 else interval_s
         self._next[msg_id] = -math.inf
-        self._earliest[STREAM_CLOCK[msg_id]] = -math.inf
         fastest = {SIM: math.inf, WALL: math.inf}
+        for heap in self._heaps.values():
+            heap.clear()
         for mid, iv in self.interval_s.items():
-            if 0 < iv < fastest[STREAM_CLOCK[mid]]:
-                fastest[STREAM_CLOCK[mid]] = iv
+            if iv > 0:
+                clock = STREAM_CLOCK[mid]
+                heapq.heappush(self._heaps[clock], (self._next[mid], _STREAM_ORDER[mid], mid))
+                fastest[clock] = min(fastest[clock], iv)
         self.fastest_s = fastest
         """Shortest enabled interval [s] per clock (``SIM``, ``WALL``; inf: none)."""
         self.changes += 1
 
     def due(self, wall_s: float, sim_s: float) -> list[int]:
         """Ids due now; each is rescheduled one interval later (no bursts after a stall)."""
-        if sim_s < self._earliest[SIM] and wall_s < self._earliest[WALL]:
+        sim_heap, wall_heap = self._sim_heap, self._wall_heap
+        sim_due = sim_heap and sim_heap[0][0] <= sim_s
+        if not sim_due and not (wall_heap and wall_heap[0][0] <= wall_s):
             return []
-        out = []
-        earliest = {SIM: math.inf, WALL: math.inf}
-        for mid, iv in self.interval_s.items():
-            if iv <= 0:
+        out: list[int] = []
+        for heap, now in ((sim_heap, sim_s), (wall_heap, wall_s)):
+            if not heap or heap[0][0] > now:
                 continue
-            clock = STREAM_CLOCK[mid]
-            now = sim_s if clock == SIM else wall_s
-            nxt = self._next[mid]
-            if now >= nxt:
-                out.append(mid)
+            ready = [heapq.heappop(heap)]
+            while heap and heap[0][0] <= now:
+                ready.append(heapq.heappop(heap))
+            interval, nexts = self.interval_s, self._next
+            for nxt, order, mid in ready:
+                iv = interval[mid]
                 nxt = now + iv if now - nxt > iv else nxt + iv
-                self._next[mid] = nxt
-            if nxt < earliest[clock]:
-                earliest[clock] = nxt
-        self._earliest = earliest
+                nexts[mid] = nxt
+                heapq.heappush(heap, (nxt, order, mid))
+                out.append(mid)
+        if len(out) > 1:
+            out.sort(key=_STREAM_ORDER.__getitem__)
         return out
