@@ -8,7 +8,8 @@ Other processes on the machine change the figure (cache pollution, wake-up laten
 runs N vehicles one after another and adds the spread (min / median / max). The in-process "loop
 work" rows measure the same loop's work per 10 ms of flight without that noise (warm caches, and cold
 as after a sleep on a busy VM). ``--signing`` gives both links a signing key (the benchmark's agent
-signs its setpoints).
+signs its setpoints). To compare two checkouts under the same load, run their vehicles side by side
+with ``benchmarks/vehicle_ab.py``.
 """
 
 from __future__ import annotations
