@@ -44,7 +44,8 @@ _CRC = struct.Struct("<H")
 _SIGN_TS = struct.Struct("<BQ")  # link id + 48-bit timestamp (the first 7 bytes are sent)
 
 
-def _crc_table() -> tuple[int, ...]:
+def crc_table() -> tuple[int, ...]:
+    """The 256-entry lookup table of CRC-16/MCRF4XX (reflected polynomial 0x8408)."""
     table = []
     for i in range(256):
         c = i
@@ -54,7 +55,7 @@ def _crc_table() -> tuple[int, ...]:
     return tuple(table)
 
 
-_TABLE = _crc_table()
+_TABLE = crc_table()
 
 
 def crc_x25_python(data: bytes, crc: int = 0xFFFF) -> int:
@@ -155,6 +156,10 @@ class Payload(NamedTuple):
     def get_msgId(self) -> int:  # noqa: N802 - pymavlink's spelling
         return self.codec.msg_id
 
+    def frame(self, seq: int, sysid: int, compid: int, signing: Any = None) -> bytes:
+        """This payload's frame (see :meth:`MessageCodec.frame`)."""
+        return self.codec.frame(self.data, seq, sysid, compid, signing)
+
     def to_message(self, sysid: int = 0, compid: int = 0, seq: int = 0) -> mavlink2.MAVLink_message:
         """The pymavlink message a receiver decodes from this payload's frame."""
         frame = self.codec.frame(self.data, seq, sysid, compid)
@@ -166,6 +171,12 @@ ACTUATOR_TARGET = MessageCodec(mavlink2.MAVLink_set_actuator_control_target_mess
 _ACT_ID = bytes(
     (ACTUATOR_TARGET.msg_id & 0xFF, (ACTUATOR_TARGET.msg_id >> 8) & 0xFF, ACTUATOR_TARGET.msg_id >> 16)
 )
+
+
+_ACT_EXTRA = ACTUATOR_TARGET._extra
+_ACT_FRAME_LEN = ACTUATOR_TARGET.size + HEADER_LEN + CRC_LEN
+_act_unpack_from = ACTUATOR_TARGET.payload.unpack_from
+_new_tuple = tuple.__new__
 
 
 class ActuatorTarget(NamedTuple):
@@ -196,11 +207,13 @@ def decode_actuator_target(data: bytes) -> ActuatorTarget | None:
         return None
     if n != data[1] + HEADER_LEN + CRC_LEN:
         return None
-    crc = crc_x25(ACTUATOR_TARGET._extra, crc_x25(data[1 : n - 2]))
+    checked = data[1 : n - 2] + _ACT_EXTRA  # header after the magic byte, payload, CRC extra: one pass
+    crc = _mcrf4xx(checked, 0xFFFF) if _mcrf4xx is not None else crc_x25_python(checked)
     if crc != data[n - 2] | (data[n - 1] << 8):
         raise FrameError(f"SET_ACTUATOR_CONTROL_TARGET: bad CRC {data[n - 2] | (data[n - 1] << 8):#06x}")
-    if n == ACTUATOR_TARGET.size + HEADER_LEN + CRC_LEN:  # the usual, untruncated payload
-        v = ACTUATOR_TARGET.payload.unpack_from(data, HEADER_LEN)
+    if n == _ACT_FRAME_LEN:  # the usual, untruncated payload
+        v = _act_unpack_from(data, HEADER_LEN)
     else:
         v = ACTUATOR_TARGET.unpack(data[HEADER_LEN : n - 2])
-    return ActuatorTarget(data[5], data[6], data[4], v[0], v[1:9], v[9], v[10], v[11], data)
+    # tuple.__new__ directly: what the NamedTuple's generated __new__ does, without its Python frame
+    return _new_tuple(ActuatorTarget, (data[5], data[6], data[4], v[0], v[1:9], v[9], v[10], v[11], data))

@@ -15,17 +15,21 @@ Units on the wire follow the MAVLink definitions; inside, everything is SI. Time
 
 from __future__ import annotations
 
+import heapq
 import math
 import struct
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core.attitude import euler_to_quaternion, quaternion_to_euler
-from heliform_core.mavfast import MessageCodec, Payload
+from heliform_core.mavfast import CRC_LEN, HEADER_LEN, IFLAG_SIGNED, MessageCodec, Payload, sign
+from heliform_core.mavjit import CRC_TABLE
 
 from . import geo
+from .kernels import odometry_frame
 from .modes import Mode, base_mode, landed_state, system_status
 
 SENSORS = (
@@ -223,6 +227,55 @@ def odometry_payload(t_s: float, s: list[float]) -> Payload:
     return Payload(ODOMETRY, _ODOMETRY_HEAD.pack(*odometry_values(t_s, s)) + _ODOMETRY_TAIL)
 
 
+#: A whole ODOMETRY frame with the constant payload tail in place (the kernel fills in the rest).
+_ODOMETRY_TEMPLATE = np.frombuffer(
+    bytes(HEADER_LEN + _ODOMETRY_HEAD.size) + _ODOMETRY_TAIL + bytes(CRC_LEN), dtype=np.uint8
+).copy()
+#: Where the kernel frames (copied out at once; one vehicle loop per process, no threads share it).
+_ODOMETRY_SCRATCH = np.zeros_like(_ODOMETRY_TEMPLATE)
+
+
+class OdometryFrame(NamedTuple):
+    """ODOMETRY of a state snapshot, framed per link in one compiled call (the 100 Hz stream).
+
+    The same bytes as framing :func:`odometry_payload` of the same state (``tests/test_mavfast.py``);
+    links frame it like a :class:`~heliform_core.mavfast.Payload`.
+    """
+
+    t_s: float
+    """Simulated time [s]."""
+    x: np.ndarray
+    """The 12-state (a copy)."""
+
+    def get_type(self) -> str:
+        return ODOMETRY.name
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's spelling
+        return ODOMETRY.msg_id
+
+    def frame(self, seq: int, sysid: int, compid: int, signing: Any = None) -> bytes:
+        """The frame with this sequence number and source, signed if ``signing.sign_outgoing``."""
+        signed = signing is not None and signing.sign_outgoing
+        out = _ODOMETRY_SCRATCH
+        n = odometry_frame(
+            self.x, self.t_s, _ODOMETRY_TEMPLATE, out, seq, sysid, compid,
+            IFLAG_SIGNED if signed else 0, ODOMETRY.msg_id, ODOMETRY.crc_extra, CRC_TABLE,
+        )  # fmt: skip
+        data = out[:n].tobytes()
+        return sign(data, signing) if signed else data
+
+    def to_message(self, sysid: int = 0, compid: int = 0, seq: int = 0) -> mavlink2.MAVLink_message:
+        """The pymavlink message a receiver decodes from this frame."""
+        return mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid).decode(
+            bytearray(self.frame(seq, sysid, compid))
+        )
+
+
+def odometry_frame_of(t_s: float, x: np.ndarray) -> OdometryFrame:
+    """:class:`OdometryFrame` of the state ``x`` (12,) at ``t_s`` [s] (copies ``x``)."""
+    return OdometryFrame(t_s, x.copy())
+
+
 def odometry_to_state(msg: mavlink2.MAVLink_message) -> np.ndarray:
     """The 12-state ``[x, y, z, vx, vy, vz, phi, theta, psi, wx, wy, wz]`` of an ODOMETRY (NED velocity)."""
     phi, theta, psi = quaternion_to_euler(tuple(msg.q))  # type: ignore[arg-type]
@@ -350,17 +403,25 @@ DEFAULT_RATES_HZ = {
 }
 
 
+#: Position of each stream in :data:`STREAM_CLOCK` (several ids due at once come out in this order).
+_STREAM_ORDER = {mid: k for k, mid in enumerate(STREAM_CLOCK)}
+
+
 class StreamSchedule:
     """Which streamed messages are due on one link; intervals per message id.
 
     ``set_interval(id, interval_s)``: > 0 sets it, 0 restores the default, < 0 disables.
+    The enabled streams wait in one heap per clock (next time, order, id), so a wake-up costs what is
+    due (ODOMETRY on most), not a pass over every stream.
     """
 
     def __init__(self, defaults_hz: dict[int, float]) -> None:
         self.defaults_hz = dict(defaults_hz)
         self.interval_s: dict[int, float] = {}
         self._next: dict[int, float] = {}
-        self._earliest = {SIM: -math.inf, WALL: -math.inf}
+        self._heaps: dict[str, list[tuple[float, int, int]]] = {SIM: [], WALL: []}
+        self._sim_heap = self._heaps[SIM]
+        self._wall_heap = self._heaps[WALL]
         self.fastest_s = {SIM: math.inf, WALL: math.inf}
         self.changes = 0
         for mid in STREAM_CLOCK:
@@ -382,32 +443,38 @@ class StreamSchedule:
             raise KeyError(msg_id)
         self.interval_s[msg_id] = self._default_interval(msg_id) if interval_s == 0 else interval_s
         self._next[msg_id] = -math.inf
-        self._earliest[STREAM_CLOCK[msg_id]] = -math.inf
         fastest = {SIM: math.inf, WALL: math.inf}
+        for heap in self._heaps.values():
+            heap.clear()
         for mid, iv in self.interval_s.items():
-            if 0 < iv < fastest[STREAM_CLOCK[mid]]:
-                fastest[STREAM_CLOCK[mid]] = iv
+            if iv > 0:
+                clock = STREAM_CLOCK[mid]
+                heapq.heappush(self._heaps[clock], (self._next[mid], _STREAM_ORDER[mid], mid))
+                fastest[clock] = min(fastest[clock], iv)
         self.fastest_s = fastest
         """Shortest enabled interval [s] per clock (``SIM``, ``WALL``; inf: none)."""
         self.changes += 1
 
     def due(self, wall_s: float, sim_s: float) -> list[int]:
         """Ids due now; each is rescheduled one interval later (no bursts after a stall)."""
-        if sim_s < self._earliest[SIM] and wall_s < self._earliest[WALL]:
+        sim_heap, wall_heap = self._sim_heap, self._wall_heap
+        sim_due = sim_heap and sim_heap[0][0] <= sim_s
+        if not sim_due and not (wall_heap and wall_heap[0][0] <= wall_s):
             return []
-        out = []
-        earliest = {SIM: math.inf, WALL: math.inf}
-        for mid, iv in self.interval_s.items():
-            if iv <= 0:
+        out: list[int] = []
+        for heap, now in ((sim_heap, sim_s), (wall_heap, wall_s)):
+            if not heap or heap[0][0] > now:
                 continue
-            clock = STREAM_CLOCK[mid]
-            now = sim_s if clock == SIM else wall_s
-            nxt = self._next[mid]
-            if now >= nxt:
-                out.append(mid)
+            ready = [heapq.heappop(heap)]
+            while heap and heap[0][0] <= now:
+                ready.append(heapq.heappop(heap))
+            interval, nexts = self.interval_s, self._next
+            for nxt, order, mid in ready:
+                iv = interval[mid]
                 nxt = now + iv if now - nxt > iv else nxt + iv
-                self._next[mid] = nxt
-            if nxt < earliest[clock]:
-                earliest[clock] = nxt
-        self._earliest = earliest
+                nexts[mid] = nxt
+                heapq.heappush(heap, (nxt, order, mid))
+                out.append(mid)
+        if len(out) > 1:
+            out.sort(key=_STREAM_ORDER.__getitem__)
         return out
