@@ -125,7 +125,6 @@ class Simulator:
         self.crashes = 0
         self.controller_faults = 0
 
-
     # --- inputs -----------------------------------------------------------------------------------
     def set_off(self) -> None:
         """Motors off (disarmed): zero input."""
@@ -216,9 +215,7 @@ class Simulator:
         if pending:
             self._ctx[K.CTX_SWITCH_STEP] = float(self._pending_step - self.steps)
         try:
-            status = advance(
-                self.x, self.u, self.u_ext, self._ctx, n, self.h_s, self.t_s, self._source
-            )
+            status = advance(self.x, self.u, self.u_ext, self._ctx, n, self.h_s, self.t_s, self._source)
         except (ValueError, ZeroDivisionError) as exc:  # singular input matrix: keep the state, count it
             self.controller_faults += 1
             log.error("built-in controller fault: %s", exc)
