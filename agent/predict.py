@@ -106,6 +106,9 @@ TRIP_WINDOW_S = 1.0
 #: Cap on the extra trip read from the time stamps [s]: a vehicle that stalls must not make us predict
 #: far ahead (MAX_HORIZON_S bounds the prediction anyway).
 MAX_EXTRA_TRIP_S = 0.05
+#: A sample this much older than the held one is no reordering but a vehicle whose clock started again
+#: (an autopilot reboot: ``time_usec`` counts from boot) [us]: taken, and the trip learnt anew.
+CLOCK_RESET_US = 1_000_000
 
 
 class OdometryAge:
@@ -115,7 +118,8 @@ class OdometryAge:
     unknown offset plus the trip. The smallest difference over the last :data:`TRIP_WINDOW_S` is that
     offset plus the quickest trip (taken to be :data:`ODOMETRY_TRIP_S`); a sample's difference beyond it
     is the extra delay it met on the way (jitter, a queue, an impairing relay). A sample not newer than the
-    held one (reordered or duplicated on the way) is refused: it must not replace a newer state.
+    held one (reordered or duplicated on the way) is refused: it must not replace a newer state — unless
+    it is older by more than :data:`CLOCK_RESET_US`, the vehicle's clock having started again.
     """
 
     def __init__(self, trip_s: float = ODOMETRY_TRIP_S, window_s: float = TRIP_WINDOW_S) -> None:
@@ -133,10 +137,12 @@ class OdometryAge:
         """Take a sample sampled at ``sample_us`` (vehicle clock [us]) that arrived at ``arrival_s``
         (monotonic [s]); ``difference_s`` = its arrival on any wall clock minus ``sample_us`` [s].
         False (and counted) if it is not newer than the held one."""
-        if self.sample_us is not None and sample_us <= self.sample_us:
-            self.refused += 1
-            return False
         lows = self._lows
+        if self.sample_us is not None and sample_us <= self.sample_us:
+            if self.sample_us - sample_us <= CLOCK_RESET_US:
+                self.refused += 1
+                return False
+            lows.clear()  # the vehicle's clock started again: its offset to ours is a new one
         while lows and lows[-1][1] >= difference_s:
             lows.pop()
         lows.append((arrival_s, difference_s))

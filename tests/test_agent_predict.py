@@ -123,3 +123,5 @@ def test_odometry_age_reads_the_extra_trip_from_the_time_stamps_and_refuses_olde
         arrival = sample_s + 0.0102
         assert age.offer(int(round(sample_s * 1e6)), arrival, arrival + offset_s - sample_s)
     assert age.extra_s < 1e-9
+    # A vehicle rebooted (its time_usec counts from 0 again): taken at once, with its new clock offset.
+    assert age.offer(5_000, 3.5, 3.5 + 77.0 - 0.005) and age.sample_us == 5_000 and age.extra_s == 0.0
