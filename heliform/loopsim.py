@@ -118,9 +118,9 @@ class LoopConfig:
     ``last-command`` (:func:`agent.predict.predicted_state`: from the ODOMETRY's arrival, last command)."""
     setpoint_latency_s: float = SETPOINT_LATENCY_S
     hold_lead: bool = True
+    """The replayed prediction aims at the middle of the command's hold (agent.predict.hold_lead_s)."""
     replay_applied_only: bool = True
     """Only setpoints sent while the vehicle is in OFFBOARD_FORMATION are replayed (as agent.runner)."""
-    """The replayed prediction aims at the middle of the command's hold (agent.predict.hold_lead_s)."""
     age_known: bool = False
     """The agent knows each ODOMETRY's sampling instant (a clock estimate); else it takes the sample to be
     ``assumed_age_s`` old when read (the runner's :data:`agent.runner.ODOMETRY_AGE_S`)."""
