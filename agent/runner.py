@@ -104,8 +104,6 @@ class LoopStats:
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     bad_frames: int = 0
     bad_odometry: int = 0
-    stale_odometry: int = 0
-    """ODOMETRY not newer than the one held (reordered or duplicated on the way): not used."""
     started_wall: float = field(default_factory=time.monotonic)
     speed: float = 1.0
     """Simulated seconds per wall second (the rates below are per simulated second)."""
@@ -138,7 +136,6 @@ class LoopStats:
             "neighbour_latency_p99_ms": pct(self.latency_s, 99) * 1e3,
             "bad_frames": self.bad_frames,
             "bad_odometry": self.bad_odometry,
-            "stale_odometry": self.stale_odometry,
             "cpu_s": ru.ru_utime + ru.ru_stime,
             "rss_mb": ru.ru_maxrss / 1024.0,
         }
@@ -268,8 +265,7 @@ class Agent:
         arrival = self.clock.sim_s(time.monotonic() - (wall_ns - rx_ns) * 1e-9)
         rx_sim_s = self.clock.time.from_wall_ns(rx_ns) * 1e-9
         if not self.odometry.offer(time_usec, arrival, rx_sim_s - time_usec * 1e-6):
-            self.stats.stale_odometry += 1
-            return
+            return  # counted by OdometryAge (stats "stale_odometry")
         self.state = state
         self.state_at = arrival
         self.state_age_s = self.clock.odometry_age(time_usec)
@@ -661,6 +657,7 @@ class Agent:
             doc.update(self.status_doc())
             doc["pid"] = os.getpid()
             doc["dropped_neighbour_records"] = dict(self.table.dropped)
+            doc["stale_odometry"] = self.odometry.refused  # not newer than the held one: not used
             doc["tick_cpu_us"] = self.phases.summary()
             if self.controller is not None:
                 names = ("t", *output_names(self.controller.slot))
