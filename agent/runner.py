@@ -61,6 +61,15 @@ FEEDFORWARD_TAU_S = 0.1
 OFFBOARD_RETRY_S = 1.0
 
 
+def offboard_wanted(mode: int | None, granted_before: bool) -> bool:
+    """Should an agent whose setpoints flow ask its vehicle (in ``mode``) for OFFBOARD_FORMATION?
+
+    FAILSAFE_HOLD is entered only when our stream stopped (this agent stalled, or the link did): the
+    stream flows again, so the vehicle is asked back, as often as it takes. HOLD or TAKEOFF only before
+    the first grant: HOLD after one is an operator's choice and is left alone."""
+    return mode == MODE_FAILSAFE or (not granted_before and mode in (MODE_ARMED_IDLE, MODE_TAKEOFF))
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     sysid: int
@@ -539,13 +548,7 @@ class Agent:
             mode = self.vehicle_mode
             if mode == MODE_OFFBOARD:
                 self._offboard_requested = True
-            elif now >= self._offboard_retry_at and (
-                # FAILSAFE_HOLD is entered only when our stream stopped (this agent stalled, or the link
-                # did): the stream flows again, so the vehicle is asked back, as often as it takes. HOLD
-                # after a grant is an operator's choice and is left alone.
-                mode == MODE_FAILSAFE
-                or (not self._offboard_requested and mode in (MODE_ARMED_IDLE, MODE_TAKEOFF))
-            ):
+            elif now >= self._offboard_retry_at and offboard_wanted(mode, self._offboard_requested):
                 # Asked again until the vehicle reports the mode: on a lossy link one request may be lost.
                 self._request_offboard()
                 self._offboard_retry_at = now + OFFBOARD_RETRY_S

@@ -43,7 +43,13 @@ import numpy as np
 from agent.control import FormationController, leaders_of
 from agent.plan import plan_from_mission
 from agent.predict import OdometryAge, PredictOptions, hold_lead_s, predicted_state, replayed_state
-from agent.runner import FEEDFORWARD_TAU_S, ODOMETRY_AGE_S, OFFBOARD_RETRY_S, SETPOINT_LATENCY_S
+from agent.runner import (
+    FEEDFORWARD_TAU_S,
+    ODOMETRY_AGE_S,
+    OFFBOARD_RETRY_S,
+    SETPOINT_LATENCY_S,
+    offboard_wanted,
+)
 from heliform_core.impair import Impairment, ImpairmentScheduler
 from heliform_core.mesh import output_names
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable
@@ -473,10 +479,10 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             for r in zen_up[sysid].send(now, RECORD_BYTES):
                 push(r, 2, sysid, rec)
             a.commands += 1
-            if a.commands > 20:  # as agent.runner: FAILSAFE_HOLD (3) always asked back, HOLD only at first
+            if a.commands > 20:
                 if a.vehicle_mode == 2:
                     a.offboard_requested = True
-                elif (a.vehicle_mode == 3 or (not a.offboard_requested and a.vehicle_mode in (1, 5))) and (
+                elif offboard_wanted(a.vehicle_mode, a.offboard_requested) and (
                     a.offboard_asked_at == -math.inf or now >= a.offboard_asked_at + cfg.offboard_retry_s
                 ):
                     a.offboard_asked_at = now
