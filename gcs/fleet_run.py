@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from heliform.warmup import ensure_warm
 from heliform_core import fleet_commands as fc
 from heliform_core import signing
 from heliform_core.simtime import SimTime
@@ -313,6 +314,8 @@ class FleetRun:
     async def bring_up(self, gcs_port: int = 0, forward: Sequence[str] = ()) -> int:
         """GCS port, vehicles, agents and fleet.json: everything but the flight. Returns the GCS port."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        # Before any process starts: a fresh checkout's processes would all compile the same kernels at once.
+        await asyncio.to_thread(ensure_warm, self.run_dir, self.mission)
         port = await self.open_gcs(gcs_port, forward)
         self.start_vehicles(port)
         await self.wait_ready()

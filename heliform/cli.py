@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "mission": ("mission.cli", "check formation mission files"),
     "plot": ("heliform.plot_cli", "plot a run directory"),
     "demo": ("heliform.demo", "the quick-start demo (what `make demo` runs)"),
+    "warm-up": ("heliform.warmup", "compile the numerical kernels once (fleet up does it when needed)"),
 }
 
 

@@ -1,0 +1,165 @@
+"""``heliform warm-up``: compile the numerical kernels once, before a fleet's processes start.
+
+The kernels are numba functions cached on disk (:mod:`heliform_core.jit`). On a fresh checkout the
+cache is empty, and a fleet whose every process compiles the same kernels at the same moment on a
+2-core machine takes minutes to come up (eight vehicles and eight agents: over 90 s, the fleet's
+readiness timeout) and its agents stall in flight on their first control steps. Compiled once here,
+in one process, they are loaded from the cache by every fleet process in well under a second.
+
+The warm-up flies what a fleet runs: the loop model (:mod:`heliform.loopsim`: the real formation
+controllers of every scheme the mission uses, own-state prediction, the vehicles' physics) for half a
+second of a mission, and a real vehicle loop (:class:`vehicle_sim.runner.VehicleRunner`, its ground
+link streaming to a loopback port nobody reads) for a few wake-ups, which compiles the telemetry
+framing. Kernels a fleet needs beyond these still compile in the process that first uses them.
+
+A stamp file beside numba's cache (``heliform_core/__pycache__``, or ``NUMBA_CACHE_DIR``) names a
+digest of the sources, Python and numba; while it matches, :func:`is_warm` is true and ``heliform fleet
+up`` skips the warm-up (numba itself recompiles a kernel whose source file changed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import logging
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mission.model import Mission
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Packages whose sources hold kernels (or code the kernels inline).
+KERNEL_PACKAGES = ("heliform_core", "vehicle_sim", "agent", "heliform")
+DEFAULT_MISSION = ROOT / "examples" / "paper-cube.yaml"
+WARM_UP_TIMEOUT_S = 600.0
+"""How long a fleet waits for the warm-up process (a cold compile takes ~30 s on the reference machine)."""
+
+
+def sources_digest() -> str:
+    """Digest of every kernel package's sources, the Python version and the numba version."""
+    try:
+        import numba
+
+        numba_version = numba.__version__
+    except ImportError:  # pragma: no cover - numba is a declared dependency
+        numba_version = "none"
+    h = hashlib.sha256(f"{sys.version}|{numba_version}".encode())
+    for pkg in KERNEL_PACKAGES:
+        for path in sorted((ROOT / pkg).glob("*.py")):
+            h.update(path.name.encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:20]
+
+
+def stamp_path(digest: str | None = None) -> Path:
+    cache = os.environ.get("NUMBA_CACHE_DIR")
+    folder = Path(cache) if cache else ROOT / "heliform_core" / "__pycache__"
+    return folder / f"heliform-warm-{digest or sources_digest()}"
+
+
+def is_warm() -> bool:
+    """True if the kernels were compiled for these sources (a matching stamp exists)."""
+    from heliform_core.jit import JIT_ENABLED
+
+    return not JIT_ENABLED or stamp_path().exists()
+
+
+def _vehicle_loop(seconds: float) -> None:
+    """A real vehicle loop for ``seconds`` of wall time, streaming to an unread loopback port."""
+    import socket
+
+    from vehicle_sim.config import VehicleConfig
+    from vehicle_sim.runner import VehicleRunner
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))  # a port of ours, so that no one else's socket gets the datagrams
+        port = sink.getsockname()[1]
+        cfg = VehicleConfig(sysid=1, gcs=f"udpout:127.0.0.1:{port}", onboard="udpin:127.0.0.1:0")
+        runner = VehicleRunner(cfg, uid=1)
+        end = time.monotonic() + seconds
+        runner.run(lambda: time.monotonic() > end)
+
+
+def warm_up(mission_path: Path = DEFAULT_MISSION) -> float:
+    """Compile (or load) the kernels a fleet flying ``mission_path`` uses and write the stamp.
+
+    Returns the wall time it took [s].
+    """
+    from heliform import loopsim
+    from mission.load import load_file
+
+    t0 = time.perf_counter()
+    digest = sources_digest()
+    loopsim.run(load_file(mission_path), loopsim.LoopConfig(duration_s=0.5))
+    _vehicle_loop(0.3)
+    stamp = stamp_path(digest)
+    try:
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        for old in stamp.parent.glob("heliform-warm-*"):
+            old.unlink(missing_ok=True)
+        stamp.write_text(f"{time.time():.0f}\n", encoding="utf-8")
+    except OSError as exc:  # a read-only install: numba caches elsewhere; warm up every time
+        log.warning("cannot write the warm-up stamp %s: %s", stamp, exc)
+    return time.perf_counter() - t0
+
+
+def ensure_warm(run_dir: Path, mission: Mission | None = None) -> bool:
+    """Run ``heliform warm-up`` on ``mission`` in a child process unless :func:`is_warm`; True if it ran.
+
+    Its log is ``run_dir/warm-up.log``. A failed or timed-out warm-up is logged, not raised: the fleet
+    then compiles as it goes.
+    """
+    if is_warm():
+        return False
+    from mission.dump import dump
+
+    path = DEFAULT_MISSION
+    if mission is not None:
+        path = run_dir / "warm-up.yaml"
+        path.write_text(dump(mission), encoding="utf-8")
+    log_path = run_dir / "warm-up.log"
+    log.warning("compiling the numerical kernels once for these sources (about 30 s); log in %s", log_path)
+    with open(log_path, "ab") as out:
+        try:
+            subprocess.run(
+                [sys.executable, "-m", "heliform", "warm-up", str(path)],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                timeout=WARM_UP_TIMEOUT_S,
+                check=True,
+            )
+        except (subprocess.SubprocessError, OSError) as exc:
+            log.warning("kernel warm-up failed (%s); the fleet's processes compile as they go", exc)
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="heliform warm-up",
+        description="compile the numerical kernels into numba's on-disk cache (heliform fleet up does this "
+        "by itself when the sources changed)",
+    )
+    p.add_argument("mission", nargs="?", type=Path, default=DEFAULT_MISSION, help="mission to fly briefly")
+    p.add_argument("--check", action="store_true", help="say whether the cache is warm (exit 0) or cold (1)")
+    args = p.parse_args(argv)
+    if args.check:
+        warm = is_warm()
+        print("warm" if warm else "cold")
+        return 0 if warm else 1
+    from mission.model import MissionError
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        took_s = warm_up(args.mission)
+    except MissionError as exc:
+        print(f"heliform warm-up: {exc}", file=sys.stderr)
+        return 2
+    print(f"kernels ready in {took_s:.1f} s")
+    return 0
