@@ -21,7 +21,11 @@ needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason="without numba there is n
 def _heliform(*args: str, cache_dir: Path) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir), "PYTHONPATH": str(REPO)}
     return subprocess.run(
-        [sys.executable, "-m", "heliform", "warm-up", *args], env=env, capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "heliform", "warm-up", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
 
 
