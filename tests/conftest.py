@@ -23,6 +23,34 @@ REPO = Path(__file__).resolve().parents[1]
 # compiles a kernel or meets a busy neighbour takes far longer than hypothesis's default 200 ms.
 settings.register_profile("heliform", deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile("heliform")
+#: Modules whose tests fly a SITL fleet (processes in real time). They carry the ``fleet`` marker, and
+#: under pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``) they form one group that runs on one
+#: worker, one fleet at a time, while the other worker takes the rest: two fleets at once on a 2-core
+#: machine would miss control deadlines. ``pytest -m "not fleet"`` skips them.
+FLEET_MODULES = frozenset(
+    {
+        "test_fleet_bench",
+        "test_fleet_chaos",
+        "test_fleet_clock",
+        "test_fleet_faults",
+        "test_fleet_impaired",
+        "test_fleet_sitl",
+        "test_gcs_plugin",
+        "test_gcs_sitl",
+        "test_gcs_web",
+        "test_multihost_netns",
+    }
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.module is not None and item.module.__name__.rsplit(".", 1)[-1] in FLEET_MODULES:
+            item.add_marker(pytest.mark.fleet)
+        if item.get_closest_marker("fleet") is not None:
+            item.add_marker(pytest.mark.xdist_group("fleet"))
+
+
 #: The first start compiles the numba kernels (cached on disk afterwards).
 STARTUP_DEADLINE_S = 90.0
 

@@ -174,6 +174,7 @@ def test_a_bad_key_file_is_a_clear_error(tmp_path: Path) -> None:
     assert res.returncode == 2 and "short.key" in res.stderr
 
 
+@pytest.mark.fleet
 def test_a_signed_sitl_fleet_flies(tmp_path: Path) -> None:
     import asyncio
 
