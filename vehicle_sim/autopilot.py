@@ -23,6 +23,7 @@ Commands (COMMAND_LONG and COMMAND_INT alike; each gets a COMMAND_ACK to the sen
 
 from __future__ import annotations
 
+import heapq
 import logging
 import math
 from collections.abc import Hashable, Sequence
@@ -36,6 +37,9 @@ from heliform_core.mavfast import ActuatorTarget, Payload
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, HelicopterParams
 from heliform_core.trim import trim
 
+from heliform_core.mavjit import CRC_TABLE
+
+from . import kernels as K
 from . import telemetry as tm
 from .config import VehicleConfig
 from .flight import FlightManager
@@ -73,6 +77,14 @@ _MISSION_MSGS = frozenset(
 _PARAM_MSGS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"})
 #: Link-local protocols that are never forwarded.
 _NO_FORWARD = frozenset({"TIMESYNC", "BAD_DATA"})
+_ODOMETRY_ID = mavlink2.MAVLINK_MSG_ID_ODOMETRY
+
+#: What :meth:`VehicleCore.fast_tick` returns besides a frame length: take the general path
+#: (:meth:`VehicleCore.handle` for the datagram, then :meth:`VehicleCore.tick`).
+FAST_REFUSED = K.WAKE_REFUSED
+"""Nothing changed; the datagram (if any) is still to be handled."""
+FAST_GENERAL = K.WAKE_GENERAL
+"""The datagram was applied and physics ran; :meth:`VehicleCore.tick` does the rest (runs no steps)."""
 
 
 #: What the vehicle sends: pymavlink messages and the hand-framed state streams.
@@ -174,6 +186,24 @@ class VehicleCore:
         self.bad_frames = 0
         self.load_permille = 0
         self.unhandled = 0
+        self._onboard = self.link_roles.index("onboard") if "onboard" in self.link_roles else -1
+        self.fast_ok = False
+        """Whether :meth:`fast_tick` may serve the next wake-up (see :meth:`_refresh_fast`)."""
+        self._fast_until_sim_s = -math.inf
+        self._fast_until_wall_s = -math.inf
+        self._full_scale = np.array(self.flight._fs)
+        self.fast_frame = tm.ODOMETRY_TEMPLATE.copy()
+        """Where :meth:`fast_tick` frames ODOMETRY (uint8)."""
+
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the kernels of a wake-up, changing no state."""
+        self.sim.warm_up()
+        sim = self.sim
+        K.offboard_wake(
+            np.zeros(64, np.uint8), 0, sim.x.copy(), sim.u.copy(), sim.u_ext.copy(), sim._ctx.copy(),
+            np.zeros(4), self._full_scale, 0, sim.h_s, sim.steps, sim.physics_hz, 0.0, 0.0, 1.0, math.inf,
+            tm.ODOMETRY_TEMPLATE, self.fast_frame.copy(), 0, self.sysid, COMP_ID, CRC_TABLE,
+        )  # fmt: skip
 
     def begin_at(self, wall_s: float) -> None:
         """Physics begins at wall-clock ``wall_s`` [s since the Unix epoch]: with ``init_epoch``, an
@@ -282,7 +312,101 @@ class VehicleCore:
                 msg = built[mid]
                 if msg is not None:
                     out.append(_new_tuple(Outgoing, (link, msg, None, None)))
+        self._refresh_fast()
         return out
+
+    # --- the ordinary wake-up in OFFBOARD_FORMATION -----------------------------------------------
+    def _refresh_fast(self) -> None:
+        """Decide whether the coming wake-ups may take :meth:`fast_tick` (:attr:`fast_ok`).
+
+        Called at the end of every :meth:`tick`; :meth:`handle` stops the fast path until the next
+        tick (a message may change the mode, a stream or a mission transfer). The fast path needs
+        OFFBOARD_FORMATION with the external input steady (:attr:`Simulator.external_steady`), no
+        mission transfer and ODOMETRY streamed on the onboard link. It sends ODOMETRY itself until
+        anything else is due (another stream on any link, in simulated or wall time, or the heartbeat),
+        and leaves that wake-up's messages to :meth:`tick`.
+        """
+        self.fast_ok = False
+        ob = self._onboard
+        fl = self.flight
+        if (
+            ob < 0
+            or fl.mode != Mode.OFFBOARD_FORMATION
+            or fl.last_setpoint_s is None
+            or not self.sim.external_steady
+            or not self.mission.idle
+            or not self.schedules[ob].interval_s[_ODOMETRY_ID] > 0
+        ):
+            return
+        sim_until, wall_until = math.inf, self._next_heartbeat_s
+        for link, sched in enumerate(self.schedules):
+            for nxt, _order, mid in sched._sim_heap:
+                if nxt < sim_until and not (link == ob and mid == _ODOMETRY_ID):
+                    sim_until = nxt
+            if sched._wall_heap and sched._wall_heap[0][0] < wall_until:
+                wall_until = sched._wall_heap[0][0]
+        self._fast_until_sim_s = sim_until
+        self._fast_until_wall_s = wall_until
+        self.fast_ok = True
+
+    def fast_tick(
+        self, rx: np.ndarray, nrx: int, sim_arrival_s: float | None, wall_s: float, sim_target_s: float, seq: int
+    ) -> int:
+        """What :meth:`handle` of datagram ``rx[:nrx]`` and :meth:`tick` would do, in one compiled call
+        (:func:`vehicle_sim.kernels.offboard_wake`), while :attr:`fast_ok` (the caller checks).
+
+        ``rx[:nrx]`` (uint8; ``nrx`` 0: nothing received) is the only datagram of this wake-up, from a
+        known peer of the onboard link; ``sim_arrival_s`` its arrival [s; simulated] (None: unknown).
+        Returns the length of the ODOMETRY frame in :attr:`fast_frame` for the onboard link's stream
+        targets, framed with sequence number ``seq`` (0: none due); :data:`FAST_REFUSED` if the
+        datagram is not an ordinary setpoint (nothing changed: :meth:`handle` it, then :meth:`tick`);
+        :data:`FAST_GENERAL` if the setpoint was applied and physics ran but something else is due
+        (another stream, the heartbeat, the setpoint timeout, a crash): :meth:`tick` sends it all
+        (it runs no physics steps then).
+        """
+        sim = self.sim
+        steps = sim.steps
+        n = math.floor(sim_target_s * sim.physics_hz + 1e-9) - steps
+        if n < 0:
+            n = 0
+        t_end = (steps + n) * sim.h_s
+        ob = self._onboard
+        odom_heap = self.schedules[ob]._sim_heap
+        # Anything else due: ODOMETRY stays in the schedule, for tick() to send in its order.
+        others = t_end >= self._fast_until_sim_s or wall_s >= self._fast_until_wall_s
+        t_arrival = sim.t_s
+        if sim_arrival_s is not None and sim_arrival_s > t_arrival:
+            t_arrival = sim_arrival_s
+        fl = self.flight
+        code, status, sender = K.offboard_wake(
+            rx, nrx, sim.x, sim.u, sim.u_ext, sim._ctx, fl.last_setpoint_u, self._full_scale, n, sim.h_s,
+            steps, sim.physics_hz, t_arrival, fl.last_setpoint_s, self.settings["sp_timeout_s"],
+            math.inf if others else odom_heap[0][0], tm.ODOMETRY_TEMPLATE, self.fast_frame, seq, self.sysid,
+            COMP_ID, CRC_TABLE,
+        )  # fmt: skip
+        if code == FAST_REFUSED:
+            return code
+        if n:
+            sim.steps = steps + n
+            sim.t_s = sim.steps * sim.h_s
+        if sender >= 0:  # what handle() records of a setpoint (route_ids, FlightManager.setpoint)
+            self.router._seen[(sender >> 8, sender & 0xFF)] = ob
+            fl.last_setpoint_s = t_arrival
+            fl.setpoints_accepted += 1
+        if status == K.CRASHED:
+            sim._crash()
+        elif status >= 0:
+            sim.landed = status == K.LANDED
+        if others:
+            return FAST_GENERAL
+        if code > 0:  # ODOMETRY framed: rescheduled as StreamSchedule.due does (it is the heap's top)
+            sched = self.schedules[ob]
+            nxt, order, mid = odom_heap[0]
+            iv = sched.interval_s[mid]
+            nxt = t_end + iv if t_end - nxt > iv else nxt + iv
+            sched._next[mid] = nxt
+            heapq.heapreplace(odom_heap, (nxt, order, mid))
+        return code
 
     @property
     def stream_changes(self) -> int:
@@ -317,6 +441,7 @@ class VehicleCore:
         ``sim_s``: the simulated time it arrived [s], if known and not yet simulated; a setpoint takes
         effect then (else at the simulated time reached so far).
         """
+        self.fast_ok = False  # until the next tick() decides again
         t_sim = self.sim.t_s
         if sim_s is not None and sim_s > t_sim:
             t_sim = sim_s

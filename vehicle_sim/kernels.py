@@ -21,7 +21,7 @@ from heliform_core.fastio import rk4_inplace
 from heliform_core.io import tracker_io
 from heliform_core.jit import njit
 from heliform_core.mavfast import CRC_LEN, HEADER_LEN
-from heliform_core.mavjit import finish_frame
+from heliform_core.mavjit import crc_x25, finish_frame
 from heliform_core.model import saturate
 from heliform_core.smc import smc_law
 
@@ -216,3 +216,114 @@ def odometry_frame(
     return finish_frame(
         out, n - HEADER_LEN - CRC_LEN, msg_id, crc_extra, seq, sysid, compid, incompat_flags, crc_table
     )
+
+
+#: SET_ACTUATOR_CONTROL_TARGET's and ODOMETRY's wire constants for :func:`offboard_wake` (compile-time
+#: constants in the kernel; pymavlink's, checked in tests/test_vehicle_fastpath.py).
+SETPOINT_MSG_ID = 139
+SETPOINT_CRC_EXTRA = 168
+SETPOINT_PAYLOAD_LEN = 43  # time_usec (8), controls[8] (float32), group_mlx, target_system, target_component
+ODOMETRY_MSG_ID = 331
+ODOMETRY_CRC_EXTRA = 91
+#: What :func:`offboard_wake` returns as its first value besides a frame length (>= 0).
+WAKE_REFUSED = -1
+"""The datagram is not an ordinary setpoint for us: nothing was changed, the general path takes it."""
+WAKE_GENERAL = -2
+"""Physics ran, but the rest of the wake-up needs the general path (a crash, or the setpoint stream lost)."""
+
+
+@njit
+def offboard_wake(
+    rx: np.ndarray,
+    nrx: int,
+    x: np.ndarray,
+    u: np.ndarray,
+    u_ext: np.ndarray,
+    ctx: np.ndarray,
+    sp_u: np.ndarray,
+    full_scale: np.ndarray,
+    n_steps: int,
+    h: float,
+    steps: int,
+    physics_hz: float,
+    t_arrival: float,
+    last_sp_s: float,
+    sp_timeout_s: float,
+    odom_next_s: float,
+    template: np.ndarray,
+    out: np.ndarray,
+    seq: int,
+    sysid: int,
+    compid: int,
+    crc_table: np.ndarray,
+) -> tuple[int, int, int]:
+    """An ordinary wake-up in OFFBOARD_FORMATION in one call: setpoint, physics, ODOMETRY.
+
+    ``rx[:nrx]`` (uint8; ``nrx`` 0: nothing received) must be one unsigned MAVLink 2
+    SET_ACTUATOR_CONTROL_TARGET frame with a good CRC, group 0, addressed to (``sysid``, ``compid``),
+    not from ourselves, with controls 0-3 in [-1, 1]; anything else returns :data:`WAKE_REFUSED`
+    before any state changed. A setpoint is scaled by ``full_scale`` (4,) into ``sp_u`` and applied
+    from the physics step of its arrival ``t_arrival`` [s; simulated, not before ``steps * h``], as
+    :meth:`vehicle_sim.sim.Simulator.set_external` does with the external input already applied
+    (a step inside this batch, or at once, or from the next batch). Then :func:`advance` runs
+    ``n_steps`` steps of ``h`` [s] from step ``steps`` with the external input. If the batch ends
+    more than ``sp_timeout_s`` after the last setpoint (``last_sp_s``, or this one) or crashed, the
+    first value is :data:`WAKE_GENERAL`; else the ODOMETRY frame (as :func:`odometry_frame`) is
+    written to ``out`` if ``odom_next_s`` has come, and the first value is its length (0: not due).
+
+    Returns (that value, the status of :func:`advance` or -1 if no step ran, the setpoint's sender
+    ``src_system * 256 + src_component`` or -1 if none was applied).
+    """
+    sender = -1
+    switch = -1
+    if nrx > 0:
+        if nrx < HEADER_LEN + CRC_LEN or rx[0] != 0xFD or rx[2] != 0:
+            return WAKE_REFUSED, -1, -1
+        if rx[7] != (SETPOINT_MSG_ID & 0xFF) or rx[8] != (SETPOINT_MSG_ID >> 8) or rx[9] != 0:
+            return WAKE_REFUSED, -1, -1
+        plen = int(rx[1])
+        if nrx != plen + HEADER_LEN + CRC_LEN:
+            return WAKE_REFUSED, -1, -1
+        crc = crc_x25(rx, 1, nrx - CRC_LEN, 0xFFFF, crc_table)
+        crc = (crc >> 8) ^ int(crc_table[(crc ^ SETPOINT_CRC_EXTRA) & 0xFF])
+        if crc != int(rx[nrx - 2]) | (int(rx[nrx - 1]) << 8):
+            return WAKE_REFUSED, -1, -1
+        pay = np.zeros(SETPOINT_PAYLOAD_LEN + 1, np.uint8)  # truncated payloads are zero-padded
+        for i in range(min(plen, SETPOINT_PAYLOAD_LEN)):
+            pay[i] = rx[HEADER_LEN + i]
+        if pay[40] != 0 or pay[41] != sysid or pay[42] != compid:
+            return WAKE_REFUSED, -1, -1
+        if rx[5] == sysid and rx[6] == compid:
+            return WAKE_REFUSED, -1, -1
+        c = pay[8:40].view(np.float32)
+        u_new = np.empty(4)
+        for i in range(4):
+            ci = float(c[i])
+            if not (-1.0 <= ci <= 1.0):  # out of range or NaN: dropped and counted by the general path
+                return WAKE_REFUSED, -1, -1
+            u_new[i] = ci * full_scale[i]
+        for i in range(4):
+            sp_u[i] = u_new[i]
+            ctx[CTX_U_NEXT + i] = u_new[i]
+        last_sp_s = t_arrival
+        sender = int(rx[5]) * 256 + int(rx[6])
+        step = int(math.floor(t_arrival * physics_hz + 1e-9))
+        switch = step - steps if step > steps else 0
+        ctx[CTX_SWITCH_STEP] = float(switch)
+    status = -1
+    if n_steps > 0:
+        status = advance(x, u, u_ext, ctx, n_steps, h, steps * h, SOURCE_EXTERNAL)
+    if switch >= 0:
+        if switch >= n_steps:  # arrived in the batch's last step: applies from the next batch
+            for i in range(4):
+                u_ext[i] = ctx[CTX_U_NEXT + i]
+        ctx[CTX_SWITCH_STEP] = -1.0
+    t_end = (steps + n_steps) * h
+    if status == CRASHED or t_end - last_sp_s > sp_timeout_s:
+        return WAKE_GENERAL, status, sender
+    if not (odom_next_s <= t_end):
+        return 0, status, sender
+    n = odometry_frame(
+        x, t_end, template, out, seq, sysid, compid, 0, ODOMETRY_MSG_ID, ODOMETRY_CRC_EXTRA, crc_table
+    )
+    return n, status, sender

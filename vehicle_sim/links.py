@@ -225,6 +225,12 @@ class UdpLink:
                 log.debug("recvfrom: %s", exc)
             return []
         # (an AF_INET socket's addresses are (host, port) already)
+        return self.accept(data, addr, now_s)
+
+    def accept(
+        self, data: bytes, addr: Address, now_s: float
+    ) -> list[tuple[Address, mavlink2.MAVLink_message | ActuatorTarget]]:
+        """The (sender, message) pairs of datagram ``data`` from ``addr`` that the caller read itself."""
         self.datagrams_in += 1
         if self._fast_rx:
             try:

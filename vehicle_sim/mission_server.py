@@ -101,6 +101,11 @@ class MissionServer:
         """An upload is running."""
         return self._uploading
 
+    @property
+    def idle(self) -> bool:
+        """No upload or download is running: :meth:`tick` has nothing to do until a message comes."""
+        return not self._uploading and self._down_key is None
+
     # --- messages out -----------------------------------------------------------------------------
     def _ack(self, to: tuple[int, int], result: int, mission_type: int = MISSION) -> mavlink2.MAVLink_message:
         return _with_optional(

@@ -24,9 +24,12 @@ from pathlib import Path
 
 from heliform_core import signing
 
-from .autopilot import COMP_ID, Outgoing, VehicleCore
+import numpy as np
+
+from .autopilot import COMP_ID, FAST_GENERAL, FAST_REFUSED, Outgoing, VehicleCore
 from .config import VehicleConfig
-from .links import UdpLink
+from .links import _ANCILLARY_BYTES, _SOL_SOCKET, _TIMESPEC_SIZE, PEER_TIMEOUT_S, RECV_BUFFER_BYTES
+from .links import SO_TIMESTAMPNS, UdpLink, _unpack_timespec
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +85,17 @@ class VehicleRunner:
         for idx, link in enumerate(self.links):  # registration order = link order in poll()'s answer
             self._poller.register(link.fileno(), select.POLLIN)
             self._link_of_fd[link.fileno()] = idx
+        # The fast path (_fast_wake) serves the onboard link when it has no signing key.
+        onboard = self.links[1]
+        self._fast = onboard._fast_rx
+        self._fast_fd = onboard.fileno()
+        self._fast_peers = onboard._peers if onboard.mode == "udpin" else None
+        self._rx = np.zeros(RECV_BUFFER_BYTES, np.uint8)
+        self._rx_bufs = [memoryview(self._rx)]
+        self._frame = memoryview(self.core.fast_frame)
+        self._frame_len = len(self._frame)
+        self._stash: tuple[bytes, tuple[str, int], int] | None = None
+        """A datagram the fast path read but left to the general path: (data, sender, rx_realtime_ns)."""
 
     def close(self) -> None:
         for link in self.links:
@@ -110,6 +124,77 @@ class VehicleRunner:
             link.send_bytes(raw if raw is not None else link.pack(msg), addrs)  # type: ignore[arg-type]
             self.messages_out += 1
 
+    def _wake(self, now_s: float, clock: SimClock, target_s: float) -> bool:
+        """One wake-up's work at wall time ``now_s``, physics to ``target_s``; True if datagrams came.
+
+        The ordinary wake-up in OFFBOARD_FORMATION takes :meth:`_fast_wake`; every other one the
+        general path: :meth:`_receive_all`, then :meth:`VehicleCore.tick`.
+        """
+        core = self.core
+        fast = FAST_REFUSED
+        if self._fast and core.fast_ok:
+            fast = self._fast_wake(now_s, clock, target_s)
+            if fast >= 0:
+                return False
+        got = fast == FAST_REFUSED and self._receive_all(now_s, clock)
+        outs = core.tick(now_s, target_s)
+        if outs:
+            self._send(outs, now_s)
+        return got
+
+    def _fast_wake(self, now_s: float, clock: SimClock, target_s: float) -> int:
+        """The ordinary wake-up: at most one datagram, on the onboard link, from a known peer, handed
+        with the physics to :meth:`VehicleCore.fast_tick` (one compiled call), then ODOMETRY sent.
+
+        Returns what :meth:`VehicleCore.fast_tick` did; a datagram it refused (or one read here when
+        it cannot take the wake-up) waits in ``_stash`` for :meth:`_receive_all`.
+        """
+        ready = self._poller.poll(0)
+        nrx, sim_s, addr, rx_ns = 0, None, None, 0
+        link = self.links[1]
+        if ready:
+            if len(ready) != 1 or ready[0][0] != self._fast_fd:
+                return FAST_REFUSED
+            try:
+                nrx, ancillary, _flags, addr = link.sock.recvmsg_into(self._rx_bufs, _ANCILLARY_BYTES)
+            except OSError:  # e.g. ECONNREFUSED for an earlier send: the general path looks again
+                return FAST_REFUSED
+            if ancillary:  # as UdpLink.recv_one
+                level, kind, raw = ancillary[0]
+                if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TIMESPEC_SIZE:
+                    sec, nsec = _unpack_timespec(raw)
+                    rx_ns = sec * 1_000_000_000 + nsec
+                    # as _receive_all: clock.target of the receive time, never later than now
+                    wall = (rx_ns - self._realtime_to_mono_ns) * 1e-9
+                    if wall > now_s:
+                        wall = now_s
+                    sim_s = clock.sim0_s + (wall - clock.wall0_s) * clock.speed
+            peers = self._fast_peers
+            if (peers is not None and addr not in peers) or self._poller.poll(0):
+                self._stash = (bytes(self._rx_bufs[0][:nrx]), addr, rx_ns)
+                return FAST_REFUSED
+        packer = link.packer
+        n = self.core.fast_tick(self._rx, nrx, sim_s, now_s, target_s, packer.seq)
+        if n == FAST_REFUSED:
+            if nrx:
+                self._stash = (bytes(self._rx_bufs[0][:nrx]), addr, rx_ns)
+            return n
+        if nrx:  # what UdpLink.accept records of a setpoint
+            link.datagrams_in += 1
+            link.rx_realtime_ns = rx_ns
+            if self._fast_peers is not None:
+                self._fast_peers[addr] = now_s  # type: ignore[index]
+        if n > 0:
+            if now_s - link._oldest_peer_s > PEER_TIMEOUT_S:
+                targets = link.stream_targets(now_s)
+            else:
+                targets = link._targets
+            if targets:  # as _send and UdpLink.pack: no targets, no frame and no sequence number
+                packer.seq = (packer.seq + 1) & 0xFF
+                link.send_bytes(self._frame if n == self._frame_len else self._frame[:n], targets)
+                self.messages_out += 1
+        return n
+
     def _receive_all(self, now_s: float, clock: SimClock) -> bool:
         """Read and handle every waiting datagram; True if there was any.
 
@@ -118,11 +203,21 @@ class VehicleRunner:
         the simulated time of its arrival (a setpoint takes effect then, see :meth:`Simulator.set_external`).
         """
         ready = self._poller.poll(0)
-        if not ready:
+        stash = self._stash
+        if not ready and stash is None:
             return False
         core, links, link_of_fd = self.core, self.links, self._link_of_fd
         realtime_to_mono_ns = self._realtime_to_mono_ns
-        for _ in range(MAX_DATAGRAMS_PER_WAKE):
+        if stash is not None:  # read by _fast_wake, before anything ready now
+            self._stash = None
+            data, addr, rx_ns = stash
+            links[1].rx_realtime_ns = rx_ns
+            sim_s = clock.target(min(now_s, (rx_ns - realtime_to_mono_ns) * 1e-9)) if rx_ns else None
+            for addr, msg in links[1].accept(data, addr, now_s):
+                outs = core.handle(1, addr, msg, now_s, sim_s)
+                if outs:
+                    self._send(outs, now_s)
+        for _ in range(MAX_DATAGRAMS_PER_WAKE if ready else 0):
             if len(ready) == 1:  # the usual wake-up: one datagram on one link, nothing to order
                 idx = link_of_fd[ready[0][0]]
                 link = links[idx]
@@ -158,7 +253,7 @@ class VehicleRunner:
     def run(self, should_stop: Callable[[], bool]) -> None:
         cfg, core = self.cfg, self.core
         t0 = time.perf_counter()
-        core.sim.warm_up()
+        core.warm_up()
         log.info("physics kernels ready in %.1f s", time.perf_counter() - t0)
         try:
             self._write_ready()
@@ -188,13 +283,10 @@ class VehicleRunner:
                     log.warning("simulation %.3f s behind the clock: slipping", target - sim.t_s)
                     target = sim.t_s + period * cfg.speed
                     clock.slip_to(now, target)
-                if self._receive_all(now, clock) and core.stream_changes != stream_changes:
+                if self._wake(now, clock, target) and core.stream_changes != stream_changes:
                     # A command changed a stream's rate: wake as often as it needs.
                     stream_changes = core.stream_changes
                     period = min(base_period, core.fastest_stream_s(cfg.speed))
-                outs = core.tick(now, target)
-                if outs:
-                    self._send(outs, now)
                 wakes += 1
                 next_wake += period
                 if next_wake < now:

@@ -150,6 +150,12 @@ class Simulator:
         PACK_4D.pack_into(self.u_ext, 0, *u_si)
         self.source, self._source = Source.EXTERNAL, SOURCE_EXTERNAL
 
+    @property
+    def external_steady(self) -> bool:
+        """The external input applies, none is pending and the wind is constant: the state in which
+        :func:`vehicle_sim.kernels.offboard_wake` may stand in for :meth:`set_external` and :meth:`step`."""
+        return self._source == SOURCE_EXTERNAL and self._pending_step < 0 and self._wind_constant
+
     def _cancel_pending(self) -> None:
         if self._pending_step >= 0:
             self._pending_step = -1

@@ -228,11 +228,11 @@ def odometry_payload(t_s: float, s: list[float]) -> Payload:
 
 
 #: A whole ODOMETRY frame with the constant payload tail in place (the kernel fills in the rest).
-_ODOMETRY_TEMPLATE = np.frombuffer(
+ODOMETRY_TEMPLATE = np.frombuffer(
     bytes(HEADER_LEN + _ODOMETRY_HEAD.size) + _ODOMETRY_TAIL + bytes(CRC_LEN), dtype=np.uint8
 ).copy()
 #: Where the kernel frames (copied out at once; one vehicle loop per process, no threads share it).
-_ODOMETRY_SCRATCH = np.zeros_like(_ODOMETRY_TEMPLATE)
+_ODOMETRY_SCRATCH = np.zeros_like(ODOMETRY_TEMPLATE)
 
 
 class OdometryFrame(NamedTuple):
@@ -258,7 +258,7 @@ class OdometryFrame(NamedTuple):
         signed = signing is not None and signing.sign_outgoing
         out = _ODOMETRY_SCRATCH
         n = odometry_frame(
-            self.x, self.t_s, _ODOMETRY_TEMPLATE, out, seq, sysid, compid,
+            self.x, self.t_s, ODOMETRY_TEMPLATE, out, seq, sysid, compid,
             IFLAG_SIGNED if signed else 0, ODOMETRY.msg_id, ODOMETRY.crc_extra, CRC_TABLE,
         )  # fmt: skip
         data = out[:n].tobytes()
