@@ -241,7 +241,7 @@ def loop_work_us(wakes: int = 600, evict: bool = False) -> float:
     runner = VehicleRunner(cfg, uid=1)
     try:
         core = runner.core
-        core.sim.warm_up()
+        core.warm_up()
         dest = runner.links[1].sock.getsockname()
         mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=191)
         _x, u = trim(NOMINAL)
@@ -267,10 +267,7 @@ def loop_work_us(wakes: int = 600, evict: bool = False) -> float:
             if sent:
                 select.select([runner.links[1].sock], [], [], 0.1)  # the datagram is there
             t0 = time.perf_counter()
-            runner._receive_all(now, clock)
-            outs = core.tick(now, clock.target(now))
-            if outs:
-                runner._send(outs, now)
+            runner._wake(now, clock, clock.target(now))
             if k > 50:
                 costs.append(time.perf_counter() - t0)
             for sock in (agent, gcs):
@@ -285,6 +282,85 @@ def loop_work_us(wakes: int = 600, evict: bool = False) -> float:
         runner.close()
         agent.close()
         gcs.close()
+
+
+def calls_per_wake(wakes: int = 300) -> tuple[float, float]:
+    """Python-level calls (Python functions and C functions called from Python, as ``sys.setprofile``
+    sees them) per wake-up of the real :meth:`VehicleRunner.run` loop, in this process: (median, mean).
+
+    An agent thread streams hover setpoints at 100 Hz and asks for OFFBOARD_FORMATION; the wake-ups
+    are counted once it flies offboard. What a wake-up touches is what it costs on a VM's cold caches.
+    """
+    import threading
+
+    from vehicle_sim.config import VehicleConfig
+    from vehicle_sim.modes import Mode
+    from vehicle_sim.runner import VehicleRunner
+
+    agent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    agent.bind(("127.0.0.1", 0))
+    agent.setblocking(False)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.setblocking(False)
+    cfg = VehicleConfig(
+        sysid=SYSID, gcs=f"udpout:127.0.0.1:{gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0",
+        init_pos=(0.0, 0.0, -10.0),
+    )  # fmt: skip
+    runner = VehicleRunner(cfg, uid=1)
+    runner.core.warm_up()
+    dest = runner.links[1].sock.getsockname()
+    mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=191)
+    _x, u = trim(NOMINAL)
+    controls = [float(u[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)] + [0.0] * 4
+    done = threading.Event()
+
+    def play_agent() -> None:
+        t, k = time.monotonic(), 0
+        while not done.is_set():
+            agent.sendto(m.MAVLink_set_actuator_control_target_message(k, 0, SYSID, 1, controls).pack(mav), dest)
+            if k == 20:
+                cmd = m.MAVLink_command_long_message(SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0)
+                agent.sendto(cmd.pack(mav), dest)
+            for sock in (agent, gcs):
+                try:
+                    while True:
+                        sock.recv(65536)
+                except BlockingIOError:
+                    pass
+            k += 1
+            t += 0.01
+            time.sleep(max(0.0, t - time.monotonic()))
+
+    counts: list[int] = []
+    n = [0]
+
+    def profile(_frame: object, event: str, _arg: object) -> None:
+        if event == "call" or event == "c_call":
+            n[0] += 1
+
+    def should_stop() -> bool:  # called once per wake-up, between two of them
+        sys.setprofile(None)
+        if runner.core.mode == Mode.OFFBOARD_FORMATION:
+            counts.append(n[0])
+        n[0] = 0
+        if len(counts) >= wakes:
+            return True
+        sys.setprofile(profile)
+        return False
+
+    thread = threading.Thread(target=play_agent, daemon=True)
+    thread.start()
+    try:
+        runner.run(should_stop)  # closes the runner's sockets
+    finally:
+        sys.setprofile(None)
+        done.set()
+        thread.join()
+        agent.close()
+        gcs.close()
+    counts = counts[1:]  # the first one counted began before the mode change
+    return float(statistics.median(counts)), statistics.fmean(counts)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -304,6 +380,7 @@ def main(argv: list[str] | None = None) -> int:
     last = runs[-1]
     ext_us, builtin_us = physics_step_cost_us()
     work_warm, work_cold = loop_work_us(), loop_work_us(evict=True)
+    calls_median, calls_mean = calls_per_wake()
     cpus = [r["cpu_pct"] for r in runs]
     rows = [
         ("measured wall time", f"{last['wall_s']:.1f} s"),
@@ -330,6 +407,7 @@ def main(argv: list[str] | None = None) -> int:
             "loop work per 10 ms of flight, in-process",
             f"{work_warm:.0f} us warm, {work_cold:.0f} us cold caches",
         ),
+        ("Python-level calls per wake-up, in-process", f"median {calls_median:.0f}, mean {calls_mean:.1f}"),
     ]
     if last["loop"]:
         rows.append(("vehicle loop (from its log)", last["loop"]))

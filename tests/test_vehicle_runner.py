@@ -78,3 +78,72 @@ def test_a_setpoint_read_late_takes_effect_at_its_arrival(runner) -> None:
     assert before - 1e-3 <= arrival <= after + 1e-3 < clock.target(late) - 0.4
     core.tick(late, clock.target(late))
     assert core.sim.u[0] == pytest.approx(0.46 * 30.0)
+
+
+def _recv_all(sock: socket.socket) -> list[m.MAVLink_message]:
+    parser = m.MAVLink(None)
+    out = []
+    while select.select([sock], [], [], 0.2)[0]:
+        out += parser.parse_buffer(sock.recv(65536)) or []
+    return out
+
+
+def test_offboard_wakeups_take_the_fast_path_and_unusual_datagrams_still_get_answers(runner) -> None:
+    r, agent = runner
+    core = r.core
+    start = time.monotonic()
+    clock = SimClock(1.0, start, core.sim.t_s)
+    for _ in range(3):
+        _send_and_wait(r, agent, _setpoint(0.44))
+        r._wake(time.monotonic(), clock, clock.target(time.monotonic()))
+    _send_and_wait(
+        r, agent, m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0)
+    )
+    now = time.monotonic()
+    r._wake(now, clock, clock.target(now))
+    assert core.mode == Mode.OFFBOARD_FORMATION and core.fast_ok
+    _recv_all(agent)
+    accepted = core.flight.setpoints_accepted
+    fast_ticks = 0
+    real_fast_tick = core.fast_tick
+
+    def counting_fast_tick(*args):
+        nonlocal fast_ticks
+        fast_ticks += 1
+        return real_fast_tick(*args)
+
+    core.fast_tick = counting_fast_tick  # type: ignore[method-assign]
+    for _ in range(20):
+        _send_and_wait(r, agent, _setpoint(0.45))
+        now += 0.011  # a wake-up period later
+        r._wake(now, clock, clock.target(now))
+    got = _recv_all(agent)
+    odometry = [msg for msg in got if msg.get_type() == "ODOMETRY"]
+    assert fast_ticks >= 15 and core.flight.setpoints_accepted == accepted + 20
+    assert len(odometry) >= 15 and core.sim.u[0] == pytest.approx(0.45 * 30.0)
+    seqs = [msg.get_seq() for msg in got]
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))  # one sequence on the link
+    # A command while the fast path serves: read by it, handled by the general path, answered.
+    _send_and_wait(
+        r, agent, m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0, 0, 0)
+    )
+    now += 0.011  # a wake-up period later
+    r._wake(now, clock, clock.target(now))
+    acks = [msg for msg in _recv_all(agent) if msg.get_type() == "COMMAND_ACK"]
+    assert [a.result for a in acks] == [m.MAV_RESULT_ACCEPTED]
+    # A new peer's first setpoint: the general path learns the peer, streams then go to both.
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        other.bind(("127.0.0.1", 0))
+        _send_and_wait(r, other, _setpoint(0.47))
+        now += 0.011  # a wake-up period later
+        r._wake(now, clock, clock.target(now))
+        assert other.getsockname() in r.links[1]._peers
+        assert core.flight.last_setpoint_u[0] == pytest.approx(0.47 * 30.0)
+        for _ in range(3):
+            now += 0.011
+            r._wake(now, clock, clock.target(now))
+        assert core.sim.u[0] == pytest.approx(0.47 * 30.0)
+        assert any(msg.get_type() == "ODOMETRY" for msg in _recv_all(other))
+    finally:
+        other.close()
