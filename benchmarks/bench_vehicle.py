@@ -318,7 +318,9 @@ def calls_per_wake(wakes: int = 300) -> tuple[float, float]:
     def play_agent() -> None:
         t, k = time.monotonic(), 0
         while not done.is_set():
-            agent.sendto(m.MAVLink_set_actuator_control_target_message(k, 0, SYSID, 1, controls).pack(mav), dest)
+            agent.sendto(
+                m.MAVLink_set_actuator_control_target_message(k, 0, SYSID, 1, controls).pack(mav), dest
+            )
             if k == 20:
                 cmd = m.MAVLink_command_long_message(SYSID, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0)
                 agent.sendto(cmd.pack(mav), dest)

@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m
 
 from heliform_core.mavfast import ActuatorTarget, FrameError, decode_actuator_target
@@ -22,7 +24,7 @@ from heliform_core.mavframes import parse_datagram
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.trim import trim
 from vehicle_sim import kernels as K
-from vehicle_sim.autopilot import FAST_GENERAL, FAST_REFUSED, COMP_ID, VehicleCore
+from vehicle_sim.autopilot import COMP_ID, FAST_GENERAL, FAST_REFUSED, VehicleCore
 from vehicle_sim.config import VehicleConfig
 from vehicle_sim.modes import Mode
 
@@ -175,6 +177,20 @@ def test_ordinary_wakeups_take_the_fast_path_and_match_the_general_one() -> None
         _frame(m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0, 0, 0)),
         b"\xfd\x01junk",
     ],
+    ids=[
+        "out-of-range",
+        "nan",
+        "group-1",
+        "component-0",
+        "other-vehicle",
+        "from-ourselves",
+        "bad-crc",
+        "truncated",
+        "two-frames",
+        "heartbeat",
+        "command",
+        "junk",
+    ],
 )
 def test_unusual_datagrams_are_refused_unchanged_and_handled_by_the_general_path(data: bytes) -> None:
     ref, fast = pair = _pair()
@@ -230,7 +246,7 @@ def test_setpoint_timeout_and_crash_leave_the_fast_path_as_the_general_one_does(
     assert fast.core.mode == Mode.FAILSAFE_HOLD
     assert fast.codes[FAST_GENERAL] >= 1  # the fast path noticed the timeout
     t = _to_offboard(pair, t)
-    for k in range(200):  # full roll moment: the vehicle tumbles and crashes
+    for _ in range(200):  # full roll moment: the vehicle tumbles and crashes
         t += PERIOD_S
         for d in pair:
             d.wake(t, _setpoint([HOVER[0], 1.0, HOVER[2], HOVER[3]]), t - 0.006)
@@ -248,7 +264,41 @@ def test_setpoint_timeout_and_crash_leave_the_fast_path_as_the_general_one_does(
 
 def test_kernel_wire_constants_are_pymavlinks() -> None:
     sp, odo = m.MAVLink_set_actuator_control_target_message, m.MAVLink_odometry_message
-    assert (K.SETPOINT_MSG_ID, K.SETPOINT_CRC_EXTRA) == (sp.id, sp.crc_extra)
-    assert K.SETPOINT_PAYLOAD_LEN == sp.unpacker.size
-    assert (K.ODOMETRY_MSG_ID, K.ODOMETRY_CRC_EXTRA) == (odo.id, odo.crc_extra)
+    assert (sp.id, sp.crc_extra, sp.unpacker.size) == (
+        K.SETPOINT_MSG_ID, K.SETPOINT_CRC_EXTRA, K.SETPOINT_PAYLOAD_LEN
+    )  # fmt: skip
+    assert (odo.id, odo.crc_extra) == (K.ODOMETRY_MSG_ID, K.ODOMETRY_CRC_EXTRA)
     assert FAST_GENERAL != FAST_REFUSED and min(FAST_GENERAL, FAST_REFUSED) < 0
+
+
+def _offboard_pair() -> tuple[Driven, Driven, float]:
+    """A fresh pair in OFFBOARD_FORMATION, a few wake-ups into the stream."""
+    pair = _pair()
+    t = _to_offboard(pair, 0.0)
+    for _ in range(3):
+        t += PERIOD_S
+        for d in pair:
+            d.wake(t, _setpoint(HOVER), t - 0.004)
+    return pair[0], pair[1], t
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.one_of(
+        st.binary(max_size=80),
+        st.tuples(st.integers(0, 54), st.integers(0, 255)).map(
+            lambda iv: (lambda f: f[: iv[0]] + bytes([iv[1]]) + f[iv[0] + 1 :])(_setpoint(HOVER))
+        ),
+        st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=4, max_size=4).map(
+            _setpoint
+        ),
+    )
+)
+def test_any_datagram_does_on_the_fast_path_what_it_does_on_the_general_one(data: bytes) -> None:
+    """Random bytes, a setpoint with one byte changed, any float controls: refused unchanged, or the same."""
+    ref, fast, t = _offboard_pair()
+    for k in range(3):
+        t += PERIOD_S
+        for d in (ref, fast):
+            d.wake(t, data if k == 0 else None, t - 0.003)
+    _check_same(ref, fast)

@@ -122,7 +122,7 @@ def test_offboard_wakeups_take_the_fast_path_and_unusual_datagrams_still_get_ans
     assert fast_ticks >= 15 and core.flight.setpoints_accepted == accepted + 20
     assert len(odometry) >= 15 and core.sim.u[0] == pytest.approx(0.45 * 30.0)
     seqs = [msg.get_seq() for msg in got]
-    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))  # one sequence on the link
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))  # one sequence on the link
     # A command while the fast path serves: read by it, handled by the general path, answered.
     _send_and_wait(
         r, agent, m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0, 0, 0)

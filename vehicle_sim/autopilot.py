@@ -34,10 +34,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core.mavfast import ActuatorTarget, Payload
+from heliform_core.mavjit import CRC_TABLE
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, HelicopterParams
 from heliform_core.trim import trim
-
-from heliform_core.mavjit import CRC_TABLE
 
 from . import kernels as K
 from . import telemetry as tm
@@ -350,7 +349,13 @@ class VehicleCore:
         self.fast_ok = True
 
     def fast_tick(
-        self, rx: np.ndarray, nrx: int, sim_arrival_s: float | None, wall_s: float, sim_target_s: float, seq: int
+        self,
+        rx: np.ndarray,
+        nrx: int,
+        sim_arrival_s: float | None,
+        wall_s: float,
+        sim_target_s: float,
+        seq: int,
     ) -> int:
         """What :meth:`handle` of datagram ``rx[:nrx]`` and :meth:`tick` would do, in one compiled call
         (:func:`vehicle_sim.kernels.offboard_wake`), while :attr:`fast_ok` (the caller checks).

@@ -50,10 +50,12 @@ Address = tuple[str, int]
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS); the socket module does not name it.
 SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
-_TIMESPEC_SIZE = _TIMESPEC.size
-_unpack_timespec = _TIMESPEC.unpack_from
+TIMESPEC_SIZE = _TIMESPEC.size
+unpack_timespec = _TIMESPEC.unpack_from
+"""(seconds, nanoseconds) of an SO_TIMESTAMPNS control message's data."""
 _SOL_SOCKET = socket.SOL_SOCKET
-_ANCILLARY_BYTES = 64
+ANCILLARY_BYTES = 64
+"""Room for the control messages of one ``recvmsg`` (the receive time)."""
 
 
 class Framed(Protocol):
@@ -209,12 +211,12 @@ class UdpLink:
         """
         try:
             if self.stamped:
-                data, ancillary, _flags, addr = self.sock.recvmsg(RECV_BUFFER_BYTES, _ANCILLARY_BYTES)
+                data, ancillary, _flags, addr = self.sock.recvmsg(RECV_BUFFER_BYTES, ANCILLARY_BYTES)
                 self.rx_realtime_ns = 0
                 if ancillary:  # the only control message asked for: SO_TIMESTAMPNS
                     level, kind, raw = ancillary[0]
-                    if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TIMESPEC_SIZE:
-                        sec, nsec = _unpack_timespec(raw)
+                    if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= TIMESPEC_SIZE:
+                        sec, nsec = unpack_timespec(raw)
                         self.rx_realtime_ns = sec * 1_000_000_000 + nsec
             else:
                 data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)

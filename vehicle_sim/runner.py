@@ -18,20 +18,29 @@ import json
 import logging
 import os
 import select
+import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from heliform_core import signing
-
 import numpy as np
 
-from .autopilot import COMP_ID, FAST_GENERAL, FAST_REFUSED, Outgoing, VehicleCore
+from heliform_core import signing
+
+from .autopilot import COMP_ID, FAST_REFUSED, Outgoing, VehicleCore
 from .config import VehicleConfig
-from .links import _ANCILLARY_BYTES, _SOL_SOCKET, _TIMESPEC_SIZE, PEER_TIMEOUT_S, RECV_BUFFER_BYTES
-from .links import SO_TIMESTAMPNS, UdpLink, _unpack_timespec
+from .links import (
+    ANCILLARY_BYTES,
+    PEER_TIMEOUT_S,
+    RECV_BUFFER_BYTES,
+    SO_TIMESTAMPNS,
+    TIMESPEC_SIZE,
+    UdpLink,
+    unpack_timespec,
+)
 
 log = logging.getLogger(__name__)
+_SOL_SOCKET = socket.SOL_SOCKET
 
 MAX_LAG_S = 0.25
 """Largest simulated-time backlog [s] the loop catches up on; beyond it the clock slips."""
@@ -156,13 +165,13 @@ class VehicleRunner:
             if len(ready) != 1 or ready[0][0] != self._fast_fd:
                 return FAST_REFUSED
             try:
-                nrx, ancillary, _flags, addr = link.sock.recvmsg_into(self._rx_bufs, _ANCILLARY_BYTES)
+                nrx, ancillary, _flags, addr = link.sock.recvmsg_into(self._rx_bufs, ANCILLARY_BYTES)
             except OSError:  # e.g. ECONNREFUSED for an earlier send: the general path looks again
                 return FAST_REFUSED
             if ancillary:  # as UdpLink.recv_one
                 level, kind, raw = ancillary[0]
-                if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TIMESPEC_SIZE:
-                    sec, nsec = _unpack_timespec(raw)
+                if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= TIMESPEC_SIZE:
+                    sec, nsec = unpack_timespec(raw)
                     rx_ns = sec * 1_000_000_000 + nsec
                     # as _receive_all: clock.target of the receive time, never later than now
                     wall = (rx_ns - self._realtime_to_mono_ns) * 1e-9
@@ -210,10 +219,10 @@ class VehicleRunner:
         realtime_to_mono_ns = self._realtime_to_mono_ns
         if stash is not None:  # read by _fast_wake, before anything ready now
             self._stash = None
-            data, addr, rx_ns = stash
+            data, sender, rx_ns = stash
             links[1].rx_realtime_ns = rx_ns
             sim_s = clock.target(min(now_s, (rx_ns - realtime_to_mono_ns) * 1e-9)) if rx_ns else None
-            for addr, msg in links[1].accept(data, addr, now_s):
+            for addr, msg in links[1].accept(data, sender, now_s):
                 outs = core.handle(1, addr, msg, now_s, sim_s)
                 if outs:
                     self._send(outs, now_s)
