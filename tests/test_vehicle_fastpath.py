@@ -146,7 +146,7 @@ def test_ordinary_wakeups_take_the_fast_path_and_match_the_general_one() -> None
     t = _to_offboard(pair, 0.0)
     rng = np.random.default_rng(1)
     for k in range(400):
-        t += PERIOD_S
+        t += PERIOD_S * float(rng.choice([1.0, 1.0, 1.0, 0.93, 1.08, 0.4, 1.6, 2.7]))  # late, early
         c = [HOVER[0] + 0.01 * math.sin(k / 9), 0.002 * rng.standard_normal(), HOVER[2], HOVER[3]]
         # arrivals anywhere in the period: before what is simulated, inside the batch, in its last step
         arrival = t - PERIOD_S * float(rng.choice([1.3, 0.95, 0.5, 0.05, 0.0004, 0.0]))
@@ -158,7 +158,7 @@ def test_ordinary_wakeups_take_the_fast_path_and_match_the_general_one() -> None
     assert fast.fast_wakes > 300  # GCS streams and the heartbeat take the general path
     assert fast.core.mode == Mode.OFFBOARD_FORMATION
     odometry = [f for f in fast.sent[1] if f[7] | (f[8] << 8) == m.MAVLINK_MSG_ID_ODOMETRY]
-    assert len(odometry) >= 395
+    assert len(odometry) >= 300  # one per 10 ms of simulated time at most, as on the general path
 
 
 @pytest.mark.parametrize(

@@ -19,6 +19,10 @@ Commands (COMMAND_LONG and COMMAND_INT alike; each gets a COMMAND_ACK to the sen
 * MAV_CMD_REQUEST_MESSAGE (param1 = id), MAV_CMD_SET_MESSAGE_INTERVAL (param1 = id, param2 = interval
   [us], 0 default, -1 off; per link), MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES.
 * Anything else: MAV_RESULT_UNSUPPORTED. A message id the vehicle cannot send: DENIED.
+
+:meth:`VehicleCore.fast_tick` does the ordinary OFFBOARD_FORMATION wake-up (one setpoint in, physics,
+ODOMETRY out) in one compiled call, exactly as :meth:`VehicleCore.handle` and :meth:`VehicleCore.tick`
+would; it refuses, changing nothing, whatever it does not cover, and those stay the reference.
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@ external input at a given step (a setpoint that arrived between two wake-ups tak
 The integration is :func:`heliform_core.fastio.rk4_inplace` (the same RK4 as
 :func:`heliform_core.model.rk4_step`, without its allocations). :func:`odometry_frame` turns the
 state into the 100 Hz ODOMETRY frame in one compiled call (quaternion, body velocity, float32 payload,
-header and CRC), byte-identical to pymavlink's.
+header and CRC), byte-identical to pymavlink's. :func:`offboard_wake` is a whole ordinary wake-up in
+OFFBOARD_FORMATION: it decodes and validates the received setpoint frame (or refuses it, changing
+nothing), applies it from its arrival step, runs :func:`advance` and frames ODOMETRY.
 """
 
 from __future__ import annotations
@@ -265,7 +267,8 @@ def offboard_wake(
     before any state changed. A setpoint is scaled by ``full_scale`` (4,) into ``sp_u`` and applied
     from the physics step of its arrival ``t_arrival`` [s; simulated, not before ``steps * h``], as
     :meth:`vehicle_sim.sim.Simulator.set_external` does with the external input already applied
-    (a step inside this batch, or at once, or from the next batch). Then :func:`advance` runs
+    (at once, at a step inside this batch, or from the next batch: ``u_ext`` is set after this one,
+    where the general path keeps it pending until then, the same physics). Then :func:`advance` runs
     ``n_steps`` steps of ``h`` [s] from step ``steps`` with the external input. If the batch ends
     more than ``sp_timeout_s`` after the last setpoint (``last_sp_s``, or this one) or crashed, the
     first value is :data:`WAKE_GENERAL`; else the ODOMETRY frame (as :func:`odometry_frame`) is

@@ -16,7 +16,9 @@ the simulated instant it arrived however late the loop reads it.
 The hot paths skip pymavlink (:mod:`heliform_core.mavfast`, byte-identical): on a link without a
 signing key an unsigned SET_ACTUATOR_CONTROL_TARGET datagram is decoded by hand, and the state streams
 arrive here as :class:`~heliform_core.mavfast.Payload` (or ODOMETRY's compiled framer) and are framed
-(and signed, with a key) by hand.
+(and signed, with a key) by hand. (The runner's fast path reads the onboard socket itself, decodes in
+:func:`vehicle_sim.kernels.offboard_wake` and records here what :meth:`UdpLink.accept` would; a
+datagram it does not take is passed to :meth:`UdpLink.accept`.)
 """
 
 from __future__ import annotations

@@ -10,6 +10,15 @@ period. One wake-up per period keeps the CPU cost low: on a VM every wake-up fin
 costs a few hundred microseconds, so the loop never wakes per datagram.
 If the simulation falls more than :data:`MAX_LAG_S` behind (a stalled process, a slow machine), the
 clock slips instead of running a burst of catch-up steps, and a warning is logged.
+
+The ordinary wake-up in OFFBOARD_FORMATION (at most one datagram, on an unsigned onboard link, from a
+known peer; nothing due but ODOMETRY) takes a fast path with the same semantics: the datagram is read
+into a buffer and handed with the physics to one compiled call (:meth:`VehicleCore.fast_tick`, which
+decodes and applies a setpoint at its arrival instant, steps and frames ODOMETRY), then ODOMETRY is
+sent: about 20 Python-level calls instead of about 60. Anything else (another message, a second
+datagram, signing, a stream or the heartbeat due, a mode or mission change, the setpoint timeout, a
+crash) goes the general way, :meth:`VehicleRunner._receive_all` and :meth:`VehicleCore.tick`, which
+stays the reference (``tests/test_vehicle_fastpath.py`` checks that both give the same state and bytes).
 """
 
 from __future__ import annotations
