@@ -95,6 +95,8 @@ class VehicleRunner:
             raise
         self.core = VehicleCore(cfg, uid, ["gcs", "onboard"])
         self.messages_out = 0
+        self.fast_wakes = 0
+        """Wake-ups served entirely by the fast path (:meth:`_fast_wake`)."""
         # CLOCK_REALTIME - CLOCK_MONOTONIC [ns], to place kernel receive times on the loop's clock;
         # refreshed every second (a step of the realtime clock is clamped to the wake-up time).
         self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
@@ -153,6 +155,7 @@ class VehicleRunner:
         if self._fast and core.fast_ok:
             fast = self._fast_wake(now_s, clock, target_s)
             if fast >= 0:
+                self.fast_wakes += 1
                 return False
         got = fast == FAST_REFUSED and self._receive_all(now_s, clock)
         outs = core.tick(now_s, target_s)
@@ -315,8 +318,10 @@ class VehicleRunner:
                     load_wall0, load_cpu0 = now, cpu
                     self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
             log.info(
-                "loop: %d wake-ups, %.1f us of work per wake-up (receive, physics, send); %d messages out",
+                "loop: %d wake-ups (%d on the fast path), %.1f us of work per wake-up"
+                " (receive, physics, send); %d messages out",
                 wakes,
+                self.fast_wakes,
                 t_work / max(1, wakes) * 1e6,
                 self.messages_out,
             )
