@@ -16,7 +16,9 @@ the simulated instant it arrived however late the loop reads it.
 The hot paths skip pymavlink (:mod:`heliform_core.mavfast`, byte-identical): on a link without a
 signing key an unsigned SET_ACTUATOR_CONTROL_TARGET datagram is decoded by hand, and the state streams
 arrive here as :class:`~heliform_core.mavfast.Payload` (or ODOMETRY's compiled framer) and are framed
-(and signed, with a key) by hand.
+(and signed, with a key) by hand. (The runner's fast path reads the onboard socket itself, decodes in
+:func:`vehicle_sim.kernels.offboard_wake` and records here what :meth:`UdpLink.accept` would; a
+datagram it does not take is passed to :meth:`UdpLink.accept`.)
 """
 
 from __future__ import annotations
@@ -50,10 +52,12 @@ Address = tuple[str, int]
 #: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS); the socket module does not name it.
 SO_TIMESTAMPNS = 35
 _TIMESPEC = struct.Struct("@qq")
-_TIMESPEC_SIZE = _TIMESPEC.size
-_unpack_timespec = _TIMESPEC.unpack_from
+TIMESPEC_SIZE = _TIMESPEC.size
+unpack_timespec = _TIMESPEC.unpack_from
+"""(seconds, nanoseconds) of an SO_TIMESTAMPNS control message's data."""
 _SOL_SOCKET = socket.SOL_SOCKET
-_ANCILLARY_BYTES = 64
+ANCILLARY_BYTES = 64
+"""Room for the control messages of one ``recvmsg`` (the receive time)."""
 
 
 class Framed(Protocol):
@@ -209,12 +213,12 @@ class UdpLink:
         """
         try:
             if self.stamped:
-                data, ancillary, _flags, addr = self.sock.recvmsg(RECV_BUFFER_BYTES, _ANCILLARY_BYTES)
+                data, ancillary, _flags, addr = self.sock.recvmsg(RECV_BUFFER_BYTES, ANCILLARY_BYTES)
                 self.rx_realtime_ns = 0
                 if ancillary:  # the only control message asked for: SO_TIMESTAMPNS
                     level, kind, raw = ancillary[0]
-                    if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= _TIMESPEC_SIZE:
-                        sec, nsec = _unpack_timespec(raw)
+                    if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= TIMESPEC_SIZE:
+                        sec, nsec = unpack_timespec(raw)
                         self.rx_realtime_ns = sec * 1_000_000_000 + nsec
             else:
                 data, addr = self.sock.recvfrom(RECV_BUFFER_BYTES)
@@ -225,6 +229,12 @@ class UdpLink:
                 log.debug("recvfrom: %s", exc)
             return []
         # (an AF_INET socket's addresses are (host, port) already)
+        return self.accept(data, addr, now_s)
+
+    def accept(
+        self, data: bytes, addr: Address, now_s: float
+    ) -> list[tuple[Address, mavlink2.MAVLink_message | ActuatorTarget]]:
+        """The (sender, message) pairs of datagram ``data`` from ``addr`` that the caller read itself."""
         self.datagrams_in += 1
         if self._fast_rx:
             try:
