@@ -22,11 +22,11 @@ from typing import Protocol
 
 import numpy as np
 
-from heliform_core import law
+from heliform_core import law, lawstep
 from heliform_core.fleetsim import smooth_blend
 from heliform_core.io import lalpha_io, ll_io, tracker_io
 from heliform_core.mesh import Formation, Slot, formation_shape, params_from_positions, topological_order
-from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, extrapolate
+from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, extrapolate_state
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
 from heliform_core.smc import ANGLE_MASK, Gains
 
@@ -97,12 +97,20 @@ class _Blend:
     start: np.ndarray
     target: np.ndarray
     start_rate: np.ndarray | None = None
+    _rest: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def ref(self, t_s: float) -> np.ndarray:
-        out = np.zeros((3, 4))
+        """(3, 4) [value; rate; acceleration] of the desired outputs at ``t_s``. Once the blend is over
+        (every tick in steady flight) the same read-only array, at rest on the target."""
         if t_s >= self.t0_s + self.duration_s:
-            out[0] = self.target  # over (the usual case, every tick in steady flight): at rest on target
-            return out
+            rest = self._rest
+            if rest is None:
+                rest = np.zeros((3, 4))
+                rest[0] = self.target
+                rest.flags.writeable = False  # shared by every call: a caller must not change it
+                self._rest = rest
+            return rest
+        out = np.zeros((3, 4))
         if self.start_rate is None or self.duration_s <= 0.0:
             for j in range(4):
                 out[:, j] = smooth_blend(
@@ -165,6 +173,10 @@ class FormationController:
     from its own command: on lossy, jittery links that command is noisy, and each follower of a follower
     would pass the noise on, amplified, down the chain."""
     _ff: dict[int, tuple[int, tuple[float, ...]]] = field(default_factory=dict, repr=False)
+    _leaders_cache: tuple[Slot | None, tuple[int, ...]] = field(default=(None, ()), init=False, repr=False)
+    _formation_cache: tuple[str, Slot | None, tuple[int, ...]] = field(
+        default=("", None, ()), init=False, repr=False
+    )
 
     def __post_init__(self) -> None:
         self._P = self.params.packed()
@@ -189,7 +201,21 @@ class FormationController:
 
     @property
     def leaders(self) -> tuple[int, ...]:
-        return tuple(int(h) for h in self.slot.leaders)
+        """The sysids this helicopter flies on now (its slot's leaders; computed once per slot)."""
+        slot, ids = self._leaders_cache
+        if slot is not self._slot:
+            ids = tuple(int(h) for h in self.slot.leaders)
+            self._leaders_cache = (self._slot, ids)
+        return ids
+
+    def _formation_slot(self) -> tuple[Slot, tuple[int, ...]]:
+        """This helicopter's slot in the current formation and its leaders (once per formation)."""
+        name, slot, ids = self._formation_cache
+        if slot is None or name != self.formation:
+            slot = self._slot_in(self.formation)
+            ids = tuple(int(h) for h in slot.leaders)
+            self._formation_cache = (self.formation, slot, ids)
+        return slot, ids
 
     @property
     def depth(self) -> int:
@@ -300,7 +326,16 @@ class FormationController:
         return slot, None
 
     def _check_leaders(self, neighbours: Mapping[int, NeighbourState], t_ns: int) -> None:
-        formation_slot = self._slot_in(self.formation)
+        formation_slot, formation_leaders = self._formation_slot()
+        if not self.lost:  # the usual case, every tick in steady flight: flying the slot, nobody gone
+            stale_s = self.plan.stale_after_s
+            for h in formation_leaders:
+                rec = neighbours.get(h)
+                if rec is not None and ((t_ns - rec.stamp_ns) * 1e-9 > stale_s or rec.flags & FLAG_FAILSAFE):
+                    break
+            else:
+                self._recovered_since_ns = None
+                return
         # Only a leader once heard can be lost: one not heard yet (start-up) is waited for, not flown around.
         gone = {
             int(h)
@@ -326,22 +361,31 @@ class FormationController:
 
     def _filtered(self, rec: NeighbourState) -> NeighbourState:
         """``rec`` with its accelerations low-passed over the sender's records (see ``feedforward_tau_s``)."""
-        tau = self.feedforward_tau_s
-        if tau <= 0.0:
+        if self.feedforward_tau_s <= 0.0:
             return rec
+        return NeighbourState(rec.sysid, rec.seq, rec.stamp_ns, self._filtered_state(rec), rec.flags)
+
+    def _filtered_state(self, rec: NeighbourState) -> tuple[float, ...]:
+        """The state of :meth:`_filtered` (plain floats, no record built: this runs per leader every tick)."""
+        tau = self.feedforward_tau_s
         s = rec.state
-        acc = s[6:9] + s[15:18]  # plain floats: this runs per leader every tick
+        if tau <= 0.0:
+            return s
+        stamp = rec.stamp_ns
         old = self._ff.get(rec.sysid)
-        if old is None or rec.stamp_ns < old[0] or (rec.stamp_ns - old[0]) * 1e-9 > 4.0 * tau + 0.5:
-            filt = acc  # first record, or after a gap: start from it
-        elif rec.stamp_ns == old[0]:
+        if old is None or stamp < old[0] or (stamp - old[0]) * 1e-9 > 4.0 * tau + 0.5:
+            filt = s[6:9] + s[15:18]  # first record, or after a gap: start from it
+        elif stamp == old[0]:
             filt = old[1]
         else:
-            a = 1.0 - math.exp(-(rec.stamp_ns - old[0]) * 1e-9 / tau)
-            filt = tuple(f + a * (v - f) for f, v in zip(old[1], acc, strict=True))
-        self._ff[rec.sysid] = (rec.stamp_ns, filt)
-        st = s[0:6] + filt[0:3] + s[9:15] + filt[3:6]
-        return NeighbourState(rec.sysid, rec.seq, rec.stamp_ns, st, rec.flags)
+            a = 1.0 - math.exp(-(stamp - old[0]) * 1e-9 / tau)
+            f0, f1, f2, f3, f4, f5 = old[1]
+            filt = (
+                f0 + a * (s[6] - f0), f1 + a * (s[7] - f1), f2 + a * (s[8] - f2),
+                f3 + a * (s[15] - f3), f4 + a * (s[16] - f4), f5 + a * (s[17] - f5),
+            )  # fmt: skip
+        self._ff[rec.sysid] = (stamp, filt)
+        return s[0:6] + filt[0:3] + s[9:15] + filt[3:6]
 
     def _run_timeline(self, t_ns: int) -> None:
         t_s = self.mission_time_s(t_ns)
@@ -355,69 +399,88 @@ class FormationController:
 
     def step(self, t_ns: int, x: np.ndarray, neighbours: Mapping[int, NeighbourState]) -> Step:
         """One control instant at fleet time ``t_ns`` with own state ``x`` (12,)."""
-        if self.t0_ns is None:
+        t0_ns = self.t0_ns
+        if t0_ns is None:
             return Step(None, "waiting for the mission start")
-        self._run_timeline(t_ns)
+        if self._next_timeline < len(self.plan.timeline):
+            self._run_timeline(t_ns)
         if self.leader_fallback:
             self._check_leaders(neighbours, t_ns)
-        t_s = self.mission_time_s(t_ns)
+        t_s = (t_ns - t0_ns) * 1e-9
         slot = self.slot
         recs: list[np.ndarray] = []
         stale: list[int] = []
+        stale_s = self.plan.stale_after_s
         for lead in self.leaders:
             rec = neighbours.get(lead)
-            if (
-                rec is None
-                or (t_ns - rec.stamp_ns) * 1e-9 > self.plan.stale_after_s
-                or rec.flags & FLAG_FAILSAFE
-            ):
+            if rec is None or (t_ns - rec.stamp_ns) * 1e-9 > stale_s or rec.flags & FLAG_FAILSAFE:
                 stale.append(lead)
             else:
-                recs.append(extrapolate(self._filtered(rec), t_ns))
+                recs.append(extrapolate_state(self._filtered_state(rec), rec.stamp_ns, t_ns))
         if stale:
             return Step(
                 None,
                 "leader(s) " + ", ".join(map(str, stale)) + " stale or missing",
                 stale_leaders=tuple(stale),
             )
-        try:
-            if slot.scheme == "leader":
-                y, yd, f, b = tracker_io(x, self._P, _ZERO3)
-            elif slot.scheme == "l-alpha":
-                y, yd, f, b = lalpha_io(x, recs[0], self._P, _ZERO3)
-            else:
-                y, yd, f, b = ll_io(x, recs[0], recs[1], self._P, _ZERO3)
-        except ValueError as exc:
-            return Step(None, f"singular geometry: {exc}")
-        assert self._blend is not None
-        if slot.scheme == "leader":
+        scheme = slot.scheme
+        blend = self._blend
+        assert blend is not None
+        if self._measure_start or (scheme == "leader" and self._path_offset is None):
+            # Where the outputs are is needed before the reference (a blend's start, the path's anchor):
+            # evaluated here, and once more by the compiled step below (same kernel, same numbers).
+            try:
+                if scheme == "leader":
+                    y, yd, _f, _b = tracker_io(x, self._P, _ZERO3)
+                elif scheme == "l-alpha":
+                    y, yd, _f, _b = lalpha_io(x, recs[0], self._P, _ZERO3)
+                else:
+                    y, yd, _f, _b = ll_io(x, recs[0], recs[1], self._P, _ZERO3)
+            except ValueError as exc:
+                return Step(None, f"singular geometry: {exc}")
+        else:
+            y = yd = None
+        if scheme == "leader":
             ref = self.plan.path.sample(np.array([t_s]))[0]
             if self._path_offset is None:
                 # The fleet has flown on since the mission was planned: start the path where the lead is.
+                assert y is not None
                 self._path_offset = np.zeros(4)
                 if self.anchor_path:
                     self._path_offset[0:3] = y[0:3] - ref[0, 0:3] - np.asarray(slot.params[0:3])
             ref[0] += self._path_offset
             if self._measure_start:
-                start = _unwrapped(
-                    np.array(y, dtype=float) - ref[0], self._blend.target, ANGLE_MASK["leader"]
-                )
+                assert y is not None and yd is not None
+                start = _unwrapped(np.array(y, dtype=float) - ref[0], blend.target, ANGLE_MASK["leader"])
                 rate = np.array(yd, dtype=float) - ref[1]
-                self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target, rate)
+                self._blend = blend = _Blend(t_s, blend.duration_s, start, blend.target, rate)
                 self._measure_start = False
-            ref[0] += self._blend.ref(t_s)[0]
+            ref[0] += blend.ref(t_s)[0]
         else:
             if self._measure_start:
                 # Start the blend where the outputs are and as fast as they move: s = 0, no command jump.
-                start = _unwrapped(np.array(y, dtype=float), self._blend.target, ANGLE_MASK[slot.scheme])
+                assert y is not None and yd is not None
+                start = _unwrapped(np.array(y, dtype=float), blend.target, ANGLE_MASK[scheme])
                 rate = np.array(yd, dtype=float)
-                self._blend = _Blend(t_s, self._blend.duration_s, start, self._blend.target, rate)
+                self._blend = blend = _Blend(t_s, blend.duration_s, start, blend.target, rate)
                 self._measure_start = False
-            ref = self._blend.ref(t_s)
-        # Eq. (74), saturation and the own record in one compiled call (heliform_core.law).
-        out = np.empty(law.OUT_SIZE)
-        mask, gains = ANGLE_MASK[slot.scheme], self._gains_packed[slot.scheme]
-        code = law.law_tail(y, yd, f, b, ref, gains, mask, self._lo, self._hi, x, self._P, _ZERO3, out)
+            ref = blend.ref(t_s)
+        # Description, Eq. (74), saturation and the own record in one compiled call (heliform_core.lawstep).
+        out = np.empty(lawstep.OUT_SIZE)
+        mask, gains = ANGLE_MASK[scheme], self._gains_packed[scheme]
+        try:
+            if scheme == "leader":
+                code = lawstep.tracker_step(x, ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out)
+            elif scheme == "l-alpha":
+                code = lawstep.lalpha_step(
+                    x, recs[0], ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out
+                )
+            else:
+                code = lawstep.ll_step(
+                    x, recs[0], recs[1], ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out
+                )
+        except ValueError as exc:
+            return Step(None, f"singular geometry: {exc}")
         if code == law.NON_FINITE:
             return Step(None, "non-finite command refused")
         self.seq = (self.seq + 1) & 0xFFFFFFFF
@@ -427,7 +490,7 @@ class FormationController:
             status="ok",
             u_cmd=out[law.U_CMD],
             saturated=code == law.SATURATED,
-            y=y,
+            y=out[lawstep.Y],
             error=out[law.ERROR],
             record=record,
         )

@@ -1,6 +1,7 @@
 """CPU and memory of one agent process: a real vehicle process, one leader's records over Zenoh at 100 Hz.
 
-Run: ``python benchmarks/bench_agent.py [--seconds 20] [--status-peers 31] [--profile FILE]``. Prints a
+Run: ``python benchmarks/bench_agent.py [--seconds 20] [--status-peers 31] [--profile FILE]
+[--count-calls FILE]``. Prints a
 table; the issue's target is <= 3 % of one core per process (32 helicopters on 2 cores).
 
 Set-up, all on loopback: a real ``python -m vehicle_sim`` (sysid 2, 1 kHz physics, ODOMETRY at 100 Hz,
@@ -183,9 +184,13 @@ class FakeLeader:
             p.undeclare()
 
 
-def spawn(args: list[str], log_path: Path, profile: str | None = None) -> subprocess.Popen[bytes]:
+def spawn(
+    args: list[str], log_path: Path, profile: str | None = None, count_calls: str | None = None
+) -> subprocess.Popen[bytes]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     prof = ["-m", "cProfile", "-o", profile] if profile else []
+    if count_calls:  # python benchmarks/_count_calls.py OUT AGENT-ARGS (instead of -m agent)
+        args = [str(REPO / "benchmarks" / "_count_calls.py"), count_calls, *args[2:]]
     with log_path.open("wb") as out:
         return subprocess.Popen(
             [sys.executable, *prof, *args],
@@ -292,6 +297,7 @@ async def run(args: argparse.Namespace, tmp: Path) -> dict[str, object]:
             ],
             alog,
             args.profile,
+            args.count_calls,
         )
         await client.wait_for_vehicles([FOLLOWER], timeout_s=60)
         await client.upload(FOLLOWER, items)
@@ -346,6 +352,11 @@ def main(argv: list[str] | None = None) -> int:
         "--followers", type=int, default=1, help="Zenoh sessions subscribed to the agent's records"
     )
     ap.add_argument("--profile", metavar="FILE", help="run the agent under cProfile, stats to FILE")
+    ap.add_argument(
+        "--count-calls",
+        metavar="FILE",
+        help="count the agent's Python calls per steady-flight tick (sys.setprofile), JSON to FILE",
+    )
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args(argv)
     imp_cpu, imp_rss = import_cost()

@@ -157,8 +157,14 @@ def extrapolate(rec: NeighbourState, t_ns: int, max_s: float = MAX_EXTRAPOLATION
     Plain float arithmetic on the record's tuple: it runs every control tick, and a numpy operation on
     a 3-vector costs more than its arithmetic.
     """
-    tau = min(max(0.0, (t_ns - rec.stamp_ns) * 1e-9), max_s)
-    s = rec.state
+    return extrapolate_state(rec.state, rec.stamp_ns, t_ns, max_s)
+
+
+def extrapolate_state(
+    s: tuple[float, ...], stamp_ns: int, t_ns: int, max_s: float = MAX_EXTRAPOLATION_S
+) -> np.ndarray:
+    """:func:`extrapolate` of a record's 18 state values ``s`` stamped ``stamp_ns`` (no record needed)."""
+    tau = min(max(0.0, (t_ns - stamp_ns) * 1e-9), max_s)
     if tau == 0.0:
         return np.array(s, dtype=np.float64)
     px, py, pz, vx, vy, vz, ax, ay, az, phi, theta, psi, wx, wy, wz, dwx, dwy, dwz = s

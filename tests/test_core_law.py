@@ -1,12 +1,17 @@
-"""heliform_core.law.law_tail is exactly smc_law + saturate + kinematics, in one call."""
+"""heliform_core.law.law_tail is exactly smc_law + saturate + kinematics, in one call; heliform_core.lawstep
+is exactly the input-output description followed by law_tail."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from heliform_core import law
+from heliform_core import law, lawstep
+from heliform_core.io import lalpha_io, ll_io, tracker_io
 from heliform_core.model import kinematics, saturate
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.smc import ANGLE_MASK, PRESET_100HZ, smc_law
@@ -49,3 +54,35 @@ def test_a_non_finite_command_is_flagged_and_not_saturated_into_use() -> None:
     )
     assert code == law.NON_FINITE
     assert np.all(out[law.U] == -1.0) and np.all(out[law.RECORD] == -1.0)  # untouched
+
+
+@settings(max_examples=100, deadline=None)  # the first example compiles the kernels
+@given(seed=st.integers(0, 2**32 - 1), scheme=st.sampled_from(["leader", "l-alpha", "l-l"]))
+def test_lawstep_is_the_description_then_law_tail(seed: int, scheme: str) -> None:
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=12) * [5, 5, 5, 1, 1, 1, 0.3, 0.3, 0.5, 0.5, 0.5, 0.5]
+    lead1 = rng.normal(size=18) * 0.3
+    lead1[0:3] += [0.0, -5.0, 0.0]
+    lead2 = rng.normal(size=18) * 0.3
+    lead2[0:3] += [-5.0, 0.0, 0.0]
+    ref = rng.normal(size=(3, 4))
+    gains, mask = PRESET_100HZ[scheme].packed(), ANGLE_MASK[scheme]
+    out = np.full(lawstep.OUT_SIZE, np.nan)
+    want = np.full(law.OUT_SIZE, np.nan)
+    if scheme == "leader":
+        y, yd, f, b = tracker_io(x, P, W)
+        code = lawstep.tracker_step(x, ref, gains, mask, LO, HI, P, W, out)
+    elif scheme == "l-alpha":
+        y, yd, f, b = lalpha_io(x, lead1, P, W)
+        code = lawstep.lalpha_step(x, lead1, ref, gains, mask, LO, HI, P, W, out)
+    else:
+        try:
+            y, yd, f, b = ll_io(x, lead1, lead2, P, W)
+        except ValueError as exc:  # a singular geometry: refused the same way
+            with pytest.raises(ValueError, match=re.escape(str(exc))):
+                lawstep.ll_step(x, lead1, lead2, ref, gains, mask, LO, HI, P, W, out)
+            return
+        code = lawstep.ll_step(x, lead1, lead2, ref, gains, mask, LO, HI, P, W, out)
+    assert code == law.law_tail(y, yd, f, b, ref, gains, mask, LO, HI, x, P, W, want)
+    assert np.array_equal(out[: law.OUT_SIZE], want, equal_nan=True)
+    assert np.array_equal(out[lawstep.Y], y)
