@@ -84,13 +84,24 @@ def odometry_time_usec(frame: bytes) -> int:
     return int.from_bytes(frame[10:18], "little")
 
 
+#: Ancillary buffer size for :func:`recv_stamped`'s ``recvmsg`` (one timespec).
+CMSG_SPACE = _CMSG_SPACE
+
+
+def kernel_stamp(cdata: bytes) -> int | None:
+    """The receive time [ns since the epoch] in an SO_TIMESTAMPNS control message's data (None if short)."""
+    if len(cdata) < _TIMESPEC.size:
+        return None
+    sec, nsec = _TIMESPEC.unpack_from(cdata)
+    return int(sec * 1_000_000_000 + nsec)
+
+
 def recv_stamped(sock: socket.socket) -> tuple[bytes, Any, int | None]:
     """(datagram, address, kernel receive time [ns since the epoch] or None)."""
     data, anc, _flags, addr = sock.recvmsg(65535, _CMSG_SPACE)
     for level, kind, cdata in anc:
         if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
-            sec, nsec = _TIMESPEC.unpack_from(cdata)
-            return data, addr, sec * 1_000_000_000 + nsec
+            return data, addr, kernel_stamp(cdata)
     return data, addr, None
 
 

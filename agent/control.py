@@ -101,13 +101,13 @@ class _Blend:
 
     def ref(self, t_s: float) -> np.ndarray:
         """(3, 4) [value; rate; acceleration] of the desired outputs at ``t_s``. Once the blend is over
-        (every tick in steady flight) the same read-only array, at rest on the target."""
+        (every tick in steady flight) the same array every call, at rest on the target: callers read it
+        and never change it. (Not flagged read-only: numba compiles a kernel anew for read-only arrays.)"""
         if t_s >= self.t0_s + self.duration_s:
             rest = self._rest
             if rest is None:
                 rest = np.zeros((3, 4))
                 rest[0] = self.target
-                rest.flags.writeable = False  # shared by every call: a caller must not change it
                 self._rest = rest
             return rest
         out = np.zeros((3, 4))

@@ -73,18 +73,20 @@ def replayed_state(
     if not sent or t_end <= t:
         return state
     x = np.asarray(state, dtype=float)
-    # The command in force at t: the newest sent at or before t - latency (else the oldest known).
-    k = 0
-    while k + 1 < len(sent) and sent[k + 1][0] + latency_s <= t:
-        k += 1
+    # The command in force at t: the newest sent at or before t - latency (else the oldest known). Found
+    # from the newest end (``sent`` is in time order): the state is at most a few commands old.
+    n = len(sent)
+    k = n - 1
+    while k > 0 and sent[k][0] + latency_s > t:
+        k -= 1
     while t < t_end - 1e-9:
-        t_next = sent[k + 1][0] + latency_s if k + 1 < len(sent) else t_end
+        t_next = sent[k + 1][0] + latency_s if k + 1 < n else t_end
         t_next = min(max(t_next, t), t_end)
         while t < t_next - 1e-9:
             h = min(max_step_s, t_next - t)
             x = np.asarray(rk4_step(x, sent[k][1], h, _P_NOMINAL, _ZERO_WIND))
             t += h
-        if k + 1 < len(sent):
+        if k + 1 < n:
             k += 1
         t = t_next
     return x

@@ -16,6 +16,7 @@ import logging
 import math
 import os
 import resource
+import select
 import socket
 import time
 from collections import deque
@@ -36,7 +37,14 @@ from heliform_core.mission_item import MissionItem
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
 from heliform_core.simtime import check_speed
 
-from .clock import AgentClock, enable_rx_timestamps, odometry_time_usec, recv_stamped
+from .clock import (
+    CMSG_SPACE,
+    SO_TIMESTAMPNS,
+    AgentClock,
+    enable_rx_timestamps,
+    kernel_stamp,
+    odometry_time_usec,
+)
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
@@ -171,7 +179,8 @@ class Agent:
         # Room for a burst (a vehicle catching up after a stall) between two 10 ms ticks.
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         enable_rx_timestamps(self.sock)  # TIMESYNC replies' arrival, not the tick that reads them
-        self._rx_ns = 0
+        self._poll = select.poll()
+        self._poll.register(self.sock.fileno(), select.POLLIN)
         self.mav = mavlink2.MAVLink(None, srcSystem=cfg.sysid, srcComponent=fc.AGENT_COMPONENT)
         self.rx = mavlink2.MAVLink(None)
         self.rx.robust_parsing = True
@@ -238,46 +247,52 @@ class Agent:
             log.debug("send failed: %s", exc)
 
     def _read(self, now: float) -> None:
+        # Usually one ODOMETRY waits per tick: it is received at once, and a poll after each datagram
+        # tells whether another waits (two system calls, and no exception for the empty socket but on
+        # the ticks that find none). The receive is clock.recv_stamped inline.
+        poll, recvmsg, rx, sysid = self._poll.poll, self.sock.recvmsg, self.rx, self.cfg.sysid
         while True:
             try:
-                data, addr, kernel_ns = recv_stamped(self.sock)
-            except (BlockingIOError, InterruptedError):
+                data, anc, _flags, addr = recvmsg(65535, CMSG_SPACE)
+            except OSError:  # empty (BlockingIOError), or a socket error: the next tick tries again
                 return
-            except OSError:
-                return
+            kernel_ns = None
+            for level, kind_, cdata in anc:
+                if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS:
+                    kernel_ns = kernel_stamp(cdata)
             if self.peer is None:
                 self.peer = addr
-            self._rx_ns = self.clock.rx_local_ns(kernel_ns)
             self._rx_kernel_ns = kernel_ns
-            kind, state = triage(self.rx, data, self.cfg.sysid)  # ODOMETRY without pymavlink objects
+            kind, state = triage(rx, data, sysid)  # ODOMETRY without pymavlink objects
             if kind is Triage.ODOMETRY:
-                self._take_odometry(state, odometry_time_usec(data), kernel_ns)
-                continue
-            if kind is Triage.BAD:
+                self._take_odometry(state, odometry_time_usec(data), kernel_ns)  # type: ignore[arg-type]
+            elif kind is Triage.DECODE:
+                msgs, bad = parse_datagram(self.rx, data)  # never raises
+                self.stats.bad_frames += bad
+                for m in msgs:
+                    if m.get_srcSystem() == self.cfg.sysid or m.get_type() == "COMMAND_INT":
+                        self._handle(m, now)  # own vehicle's messages, and commands routed to us
+            elif kind is Triage.BAD:
                 self.stats.bad_frames += 1
             elif kind is Triage.BAD_ODOMETRY:
                 self.stats.bad_odometry += 1
-            if kind is not Triage.DECODE:
-                continue
-            msgs, bad = parse_datagram(self.rx, data)  # never raises
-            self.stats.bad_frames += bad
-            for m in msgs:
-                if m.get_srcSystem() == self.cfg.sysid or m.get_type() == "COMMAND_INT":
-                    self._handle(m, now)  # own vehicle's messages, and commands routed to us
+            if not poll(0):
+                return
 
     def _take_odometry(self, state: np.ndarray, time_usec: int, kernel_ns: int | None) -> None:
         """Hold a decoded ODOMETRY unless it is older than the held one (reordered or duplicated)."""
         wall_ns = time.time_ns()
         rx_ns = kernel_ns if kernel_ns is not None else wall_ns
+        clock = self.clock
         # Arrival and sampling both on the simulated scale (the vehicle's clock runs at the simulation's
         # rate), so that their difference is a steady offset plus the trip at any --speed.
-        arrival = self.clock.sim_s(time.monotonic() - (wall_ns - rx_ns) * 1e-9)
-        rx_sim_s = self.clock.time.from_wall_ns(rx_ns) * 1e-9
+        arrival = (time.monotonic() - (wall_ns - rx_ns) * 1e-9) * clock.speed  # clock.sim_s, inline
+        rx_sim_s = clock.time.from_wall_ns(rx_ns) * 1e-9
         if not self.odometry.offer(time_usec, arrival, rx_sim_s - time_usec * 1e-6):
             return  # counted by OdometryAge (stats "stale_odometry")
         self.state = state
         self.state_at = arrival
-        self.state_age_s = self.clock.odometry_age(time_usec)
+        self.state_age_s = clock.odometry_age(time_usec) if clock.sync else 0.0
 
     # --- protocol -------------------------------------------------------------------------------
     def _handle(self, m: mavlink2.MAVLink_message, now: float) -> None:
@@ -290,7 +305,7 @@ class Agent:
             except BadOdometry:
                 self.stats.bad_odometry += 1
         elif kind == "TIMESYNC":
-            self.clock.on_timesync(m.tc1, m.ts1, self._rx_ns)
+            self.clock.on_timesync(m.tc1, m.ts1, self.clock.rx_local_ns(self._rx_kernel_ns))
         elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
             self._set_vehicle_mode(int(m.custom_mode))
         elif (
@@ -508,13 +523,15 @@ class Agent:
     def _control(self, now: float) -> None:
         """One control step; ``now`` is the tick's monotonic wall reading [s]."""
         ctl = self.controller
-        t_ns = self.clock.now_ns()
-        self._apply_pending(t_ns)
-        sim_now = self.clock.sim_s(now)
+        clock = self.clock
+        t_ns = clock.now_ns()
+        if self._pending:
+            self._apply_pending(t_ns)
+        sim_now = now * clock.speed  # clock.sim_s, inline
         if ctl is None or self.state is None or sim_now - self.state_at > STATE_MAX_AGE_S:
             return
         t0 = time.perf_counter()
-        neighbours = self.clock.convert(self.table.newest)
+        neighbours = clock.convert(self.table.newest) if clock.corrections else self.table.newest
         step = ctl.step(t_ns, self._predicted_state(sim_now), neighbours)
         self.stats.compute_s.append(time.perf_counter() - t0)
         self.phases.mark("law")
@@ -522,15 +539,15 @@ class Agent:
         leaders = ctl.leaders
         if leaders != self._flown_leaders:  # a fallback began or ended, or the formation changed
             self._follow(ctl)
-        for lead in leaders:
-            rec = neighbours.get(lead)
-            if rec is not None and step.u is not None:
-                self.stats.neighbour_age_s.append((t_ns - rec.stamp_ns) * 1e-9)
         if step.u is None or step.record is None:
             return
+        for lead in leaders:
+            rec = neighbours.get(lead)
+            if rec is not None:
+                self.stats.neighbour_age_s.append((t_ns - rec.stamp_ns) * 1e-9)
         self.last_error = step.error
         self._last_u = step.u
-        t_mission = ctl.mission_time_s(t_ns)
+        t_mission = (t_ns - ctl.t0_ns) * 1e-9 if ctl.t0_ns is not None else math.nan  # ctl.mission_time_s
         if step.error is not None and t_mission >= self._next_series_s:
             self._next_series_s = math.floor(t_mission * 10.0 + 1.0) / 10.0
             self.series.append((round(t_mission, 3), *(float(v) for v in step.error)))
@@ -566,13 +583,14 @@ class Agent:
         setpoints sent meanwhile and the nominal model (a Smith predictor): the loop's delay compensated.
         ``now`` on the loop's simulated scale [s]."""
         assert self.state is not None
+        ctl = self.controller
         return replayed_state(
             self.state,
-            self._odometry_age_s(now),
+            self.odometry.age_s(now),  # self._odometry_age_s, inline
             self._sent,
             now,
             SETPOINT_LATENCY_S,
-            lead_s=hold_lead_s(1.0 / self.controller.plan.rate_hz) if self.controller is not None else 0.0,
+            lead_s=hold_lead_s(1.0 / ctl.plan.rate_hz) if ctl is not None else 0.0,
         )
 
     def _odometry_age_s(self, now: float) -> float:
