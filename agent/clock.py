@@ -40,7 +40,6 @@ TIMESYNC with the vehicle compares the vehicle's clock (simulated time since boo
 
 from __future__ import annotations
 
-import dataclasses
 import socket
 import struct
 import time
@@ -142,6 +141,8 @@ class AgentClock:
         on the host's clock by its own reckoning (the injected offset taken out): fleet-wide agreement
         on these is what clock sync is for, and a test on one host can check it."""
         self._next_update = 0
+        self._converted: dict[int, tuple[NeighbourState, int, NeighbourState]] = {}
+        """Per sender: (record, correction, converted record) of :meth:`convert`'s last conversion."""
         self._tracked: tuple[frozenset[int], frozenset[int]] | None = None
 
     def local_ns(self) -> int:
@@ -241,12 +242,25 @@ class AgentClock:
 
     def convert(self, neighbours: Mapping[int, NeighbourState]) -> Mapping[int, NeighbourState]:
         """The records with their stamps read on our fleet clock."""
-        if not self.corrections:
+        corrections = self.corrections
+        if not corrections:
             return neighbours
         out = {}
+        cache = self._converted
         for s, rec in neighbours.items():
-            c = self.corrections.get(s, 0)
-            out[s] = dataclasses.replace(rec, stamp_ns=rec.stamp_ns + c) if c else rec
+            c = corrections.get(s, 0)
+            if not c:
+                out[s] = rec
+                continue
+            # Per tick and neighbour: a record already converted with this correction is reused, and a
+            # new one is built directly (dataclasses.replace costs several times as much).
+            hit = cache.get(s)
+            if hit is not None and hit[0] is rec and hit[1] == c:
+                out[s] = hit[2]
+            else:
+                conv = NeighbourState(rec.sysid, rec.seq, rec.stamp_ns + c, rec.state, rec.flags)
+                cache[s] = (rec, c, conv)
+                out[s] = conv
         return out
 
     def note(self, label: str, fleet_ns: int) -> None:
