@@ -34,7 +34,7 @@ from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
-from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode
+from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode, stamp_of
 from heliform_core.simtime import check_speed
 
 from .clock import (
@@ -189,7 +189,9 @@ class Agent:
             signing.apply(self.rx, cfg.signing_key, link_id=3)
         self.table = NeighbourTable()
         self.clock = AgentClock(cfg.sysid, cfg.clock_offset_ns, cfg.clock_sync, speed=cfg.speed)
-        self.link = NeighbourLink(cfg.zenoh, cfg.fleet, cfg.sysid, [], local_ns=self.clock.local_ns)
+        self.link = NeighbourLink(
+            cfg.zenoh, cfg.fleet, cfg.sysid, [], local_ns=self.clock.local_ns, rings=True
+        )
         self.stats = LoopStats(speed=cfg.speed)
         self.phases = PhaseClock()
         self._direct_leaders: set[int] = set()
@@ -449,13 +451,29 @@ class Agent:
             for out in self.download.poll(now):
                 self.send(out)
             self._finish_download()
-        self.clock.poll(self.link, self.controller, self.send)
-        while self.link.inbox:
-            payload, rx_ns, key_sysid = self.link.inbox.popleft()
-            rec = self.table.receive(payload, rx_ns, expect_sysid=key_sysid)
+        link, clock, table = self.link, self.clock, self.table
+        clock.poll(link, self.controller, self.send)
+        if link.rings:
+            # The followed leaders' full-rate streams, every sample in arrival order, read now (the
+            # link's module doc): the table decodes, checks and counts each as it did from the inbox.
+            now_ns = clock.local_ns()
+            for lead, sub in link.rings.items():
+                recv = sub.try_recv
+                while (sample := recv()) is not None:
+                    table.receive(sample.payload.to_bytes(), now_ns, expect_sysid=lead)
+            while link.probes:  # their slow-stream copies, stamped on arrival: the transport latency
+                payload, rx_ns = link.probes.popleft()
+                stamped = stamp_of(payload)
+                if stamped is not None:
+                    sysid, stamp = stamped
+                    stamp += clock.corrections.get(sysid, 0)
+                    self.stats.latency_s.append((clock.to_fleet(rx_ns) - stamp) * 1e-9)
+        while link.inbox:
+            payload, rx_ns, key_sysid = link.inbox.popleft()
+            rec = table.receive(payload, rx_ns, expect_sysid=key_sysid)
             if rec is not None:
-                stamp = rec.stamp_ns + self.clock.corrections.get(rec.sysid, 0)
-                self.stats.latency_s.append((self.clock.to_fleet(rx_ns) - stamp) * 1e-9)
+                stamp = rec.stamp_ns + clock.corrections.get(rec.sysid, 0)
+                self.stats.latency_s.append((clock.to_fleet(rx_ns) - stamp) * 1e-9)
         while self.link.status_inbox:
             key, raw = self.link.status_inbox.popleft()
             try:

@@ -21,6 +21,14 @@ Subscriber callbacks run on Zenoh's threads: they only append bytes to a deque t
 arrival is stamped there with ``local_ns`` (the agent's local clock), so a clock exchange's receive
 times do not include the wait for the loop; the loop answers clock queries on its next tick (the
 server's hold time t3 - t2 does not count in the round trip).
+
+With ``rings=True`` (the agent's choice) the full-rate record streams of the followed leaders have no
+callback: Zenoh keeps their samples in a ring channel (:data:`RING_CAPACITY` each, in arrival order)
+that the loop reads at its tick (:attr:`NeighbourLink.rings`). A Python callback per sample costs
+Zenoh's receiving thread the GIL and a sample object 100 times a second per leader (about 1 % of a core
+each on the reference machine); the loop is awake at its tick anyway. What the ring cannot give is
+the arrival time, so the transport latency is measured on the slow-stream copies of the same records
+(one in :data:`SLOW_EVERY`, stamped on arrival by a callback: :attr:`NeighbourLink.probes`).
 """
 
 from __future__ import annotations
@@ -155,6 +163,11 @@ def _direct(fn: Callable[[Any], None]) -> Any:
     return zenoh.handlers.Callback(fn, indirect=False) if DIRECT_CALLBACKS else fn
 
 
+#: Samples a full-rate stream's ring channel holds between two reads (2.5 s at 100 Hz; the oldest go
+#: first when a stalled loop lets it fill, as the inbox's bound does).
+RING_CAPACITY = 256
+
+
 class NeighbourLink:
     """Publishes this helicopter's records and collects its leaders' (newest-first is the table's job)."""
 
@@ -165,12 +178,21 @@ class NeighbourLink:
         sysid: int,
         leaders: Sequence[int],
         local_ns: Callable[[], int] = time.time_ns,
+        rings: bool = False,
     ) -> None:
         self.fleet = fleet
         self.sysid = sysid
         self.local_ns = local_ns
+        self.use_rings = rings
+        """Full-rate streams into :attr:`rings` (read by the loop) instead of callbacks into the inbox."""
         self.inbox: deque[tuple[bytes, int, int]] = deque(maxlen=1024)
         """(payload, local receive time [ns], sysid in the key) triples, stamped on arrival."""
+        self.rings: dict[int, Any] = {}
+        """With ``rings``: per followed leader, the subscriber of its full-rate stream, a ring channel
+        (``try_recv()`` gives its oldest unread sample, None when there is none)."""
+        self.probes: deque[tuple[bytes, int]] = deque(maxlen=256)
+        """With ``rings``: (payload, local receive time [ns]) of the followed leaders' slow-stream copies,
+        stamped on arrival: for the transport latency only (the records come through :attr:`rings`)."""
         self.clock_queries: deque[tuple[Any, bytes, int]] = deque(maxlen=256)
         """(query, payload, local receive time [ns]) of peers' clock queries, for the loop to answer."""
         self.clock_replies: deque[tuple[bytes, int, int]] = deque(maxlen=256)
@@ -184,6 +206,8 @@ class NeighbourLink:
         self._token = self.session.liveliness().declare_token(alive_key(fleet, sysid))
         self._subs: dict[tuple[int, bool], Any] = {}
         """Subscribers by (leader sysid, slow stream)."""
+        self._probes: dict[int, Any] = {}
+        """With ``rings``: slow-stream subscribers of the followed leaders, for :attr:`probes`."""
         self.follow(leaders)
         self.status_inbox: deque[tuple[str, bytes]] = deque(maxlen=256)
         self._status_subs: dict[int | None, Any] = {}
@@ -202,9 +226,20 @@ class NeighbourLink:
         want = {(lead, False) for lead in full} | {(w, True) for w in watched if w not in full}
         for lead, slow in sorted(want - set(self._subs)):
             key = slow_state_key(self.fleet, lead) if slow else state_key(self.fleet, lead)
-            self._subs[(lead, slow)] = self.session.declare_subscriber(key, _direct(self._on_state))
+            if slow or not self.use_rings:
+                self._subs[(lead, slow)] = self.session.declare_subscriber(key, _direct(self._on_state))
+            else:
+                sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(RING_CAPACITY))
+                self._subs[(lead, slow)] = sub
+                self.rings[lead] = sub
+                self._probes[lead] = self.session.declare_subscriber(
+                    slow_state_key(self.fleet, lead), _direct(self._on_probe)
+                )
         for k in set(self._subs) - want:
             self._subs.pop(k).undeclare()
+            if not k[1] and k[0] in self.rings:
+                del self.rings[k[0]]
+                self._probes.pop(k[0]).undeclare()
 
     @property
     def following(self) -> tuple[set[int], set[int]]:
@@ -213,6 +248,9 @@ class NeighbourLink:
 
     def _on_state(self, sample: Any) -> None:
         self.inbox.append((bytes(sample.payload.to_bytes()), self.local_ns(), _key_sysid(sample.key_expr)))
+
+    def _on_probe(self, sample: Any) -> None:
+        self.probes.append((sample.payload.to_bytes(), self.local_ns()))
 
     def _on_clock_query(self, query: Any) -> None:
         t2 = self.local_ns()
@@ -275,6 +313,8 @@ class NeighbourLink:
 
     def close(self) -> None:
         for s in self._subs.values():
+            s.undeclare()
+        for s in self._probes.values():
             s.undeclare()
         self._live_sub.undeclare()
         for s in self._status_subs.values():

@@ -96,6 +96,20 @@ def decode(payload: bytes | bytearray | memoryview) -> NeighbourState:
     return NeighbourState(sysid=sysid, seq=seq, stamp_ns=stamp_ns, state=tuple(vals), flags=flags)
 
 
+_HEAD = struct.Struct("<2sBBHHIq")
+
+
+def stamp_of(payload: bytes) -> tuple[int, int] | None:
+    """(sysid, fleet timestamp [ns]) of a record payload without decoding its state (None if it is not
+    a record of this version): for statistics on copies of records that are decoded elsewhere."""
+    if len(payload) != RECORD_SIZE:
+        return None
+    magic, version, _flags, sysid, _res, _seq, stamp_ns = _HEAD.unpack_from(payload)
+    if magic != MAGIC or version != VERSION:
+        return None
+    return sysid, stamp_ns
+
+
 def _seq_newer(a: int, b: int) -> bool:
     """True if sequence number a is newer than b (32-bit serial-number arithmetic)."""
     return a != b and ((a - b) & 0xFFFFFFFF) < 0x80000000

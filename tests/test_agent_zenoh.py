@@ -14,7 +14,7 @@ from conftest import neighbour_record as _rec
 from conftest import wait_until as _wait
 
 from agent.zenoh_link import SLOW_EVERY, NeighbourLink, ZenohConfig
-from heliform_core.neighbour import NeighbourState, NeighbourTable, encode
+from heliform_core.neighbour import NeighbourState, NeighbourTable, decode, encode, stamp_of
 
 
 def _exchange(a: NeighbourLink, b: NeighbourLink) -> None:
@@ -333,3 +333,47 @@ def test_a_lost_router_does_not_stop_the_neighbour_traffic(layout: str) -> None:
         for link in links:
             link.close()
         routers.close()
+
+
+def test_ring_streams_give_every_record_in_order_and_probes_their_slow_copies() -> None:
+    pa, pb = _port(), _port()
+    a = NeighbourLink(ZenohConfig("peer", (f"tcp/127.0.0.1:{pa}",), (f"tcp/127.0.0.1:{pb}",)), "t", 1, [])
+    b = None
+    try:
+        b = NeighbourLink(
+            ZenohConfig("peer", (f"tcp/127.0.0.1:{pb}",), (f"tcp/127.0.0.1:{pa}",)), "t", 2, [1], rings=True
+        )
+        assert set(b.rings) == {1} and b.following == ({1}, set())
+        ring = b.rings[1]
+        seqs: list[int] = []
+        table = NeighbourTable()
+        seq = 0
+
+        def heard(n: int) -> Callable[[], bool]:
+            def cond() -> bool:
+                nonlocal seq
+                for _ in range(SLOW_EVERY):
+                    seq += 1
+                    a.publish(_rec(1, seq))
+                while (sample := ring.try_recv()) is not None:  # what the agent's loop does per tick
+                    rec = table.receive(sample.payload.to_bytes(), time.time_ns(), expect_sysid=1)
+                    assert rec is not None
+                    seqs.append(rec.seq)
+                return len(seqs) >= n and len(b.probes) >= 2
+
+            return cond
+
+        _wait(heard(3 * SLOW_EVERY), 10.0, "the full stream through the ring")
+        assert not b.inbox  # no callback for the full-rate stream
+        tail = seqs[-2 * SLOW_EVERY :]
+        assert tail == list(range(tail[0], tail[0] + len(tail)))  # every record, once, in order
+        payload, rx_ns = b.probes.popleft()
+        probe = decode(payload)
+        assert probe.seq % SLOW_EVERY == 0 and rx_ns >= probe.stamp_ns  # a stamped slow copy
+        assert stamp_of(payload) == (1, probe.stamp_ns) and stamp_of(b"HF") is None
+        b.follow([], watched=[1])  # no longer followed: the ring and its probe go, the slow stream stays
+        assert not b.rings and b.following == (set(), {1})
+    finally:
+        if b is not None:
+            b.close()
+        a.close()
