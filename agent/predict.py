@@ -16,6 +16,7 @@ import numpy as np
 
 from heliform_core.model import rk4_step
 from heliform_core.params import NOMINAL
+from heliform_core.predictjit import rk4_span
 
 #: Typical time from our setpoint to its use by the vehicle [s]: the loopback trip, as the vehicle applies
 #: a setpoint at its kernel receive time (vehicle_sim.runner), not at its next wake-up.
@@ -79,13 +80,15 @@ def replayed_state(
     k = n - 1
     while k > 0 and sent[k][0] + latency_s > t:
         k -= 1
+    out = np.empty(12)
     while t < t_end - 1e-9:
         t_next = sent[k + 1][0] + latency_s if k + 1 < n else t_end
         t_next = min(max(t_next, t), t_end)
-        while t < t_next - 1e-9:
-            h = min(max_step_s, t_next - t)
-            x = np.asarray(rk4_step(x, sent[k][1], h, _P_NOMINAL, _ZERO_WIND))
-            t += h
+        if t < t_next - 1e-9:  # the span's RK4 steps of at most max_step_s, in one compiled call
+            rk4_span(
+                x, np.asarray(sent[k][1], dtype=float), t, t_next, max_step_s, _P_NOMINAL, _ZERO_WIND, out
+            )
+            x = out
         if k + 1 < n:
             k += 1
         t = t_next

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from agent.control import FormationController, Plan
 from agent.predict import predicted_state, replayed_state
@@ -125,3 +126,41 @@ def test_odometry_age_reads_the_extra_trip_from_the_time_stamps_and_refuses_olde
     assert age.extra_s < 1e-9
     # A vehicle rebooted (its time_usec counts from 0 again): taken at once, with its new clock offset.
     assert age.offer(5_000, 3.5, 3.5 + 77.0 - 0.005) and age.sample_us == 5_000 and age.extra_s == 0.0
+
+
+def _replayed_step_by_step(state, sample_age_s, sent, now_s, latency_s, max_step_s=0.01, lead_s=0.0):  # type: ignore[no-untyped-def]
+    """replayed_state as it was written before its spans were integrated in one compiled call."""
+    t = now_s - sample_age_s
+    t_end = min(now_s + latency_s + lead_s, t + 0.1)
+    if not sent or t_end <= t:
+        return state
+    x = np.asarray(state, dtype=float)
+    k = 0
+    while k + 1 < len(sent) and sent[k + 1][0] + latency_s <= t:
+        k += 1
+    while t < t_end - 1e-9:
+        t_next = sent[k + 1][0] + latency_s if k + 1 < len(sent) else t_end
+        t_next = min(max(t_next, t), t_end)
+        while t < t_next - 1e-9:
+            h = min(max_step_s, t_next - t)
+            x = np.asarray(model.rk4_step(x, sent[k][1], h, P, W0))
+            t += h
+        if k + 1 < len(sent):
+            k += 1
+        t = t_next
+    return x
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_replay_is_exactly_the_step_by_step_integration(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    x0, u0 = _hover()
+    x0 = x0 + rng.normal(size=12) * 0.1
+    now = 5.0
+    n = int(rng.integers(1, 17))
+    times = np.sort(now - rng.uniform(0.0, 0.15, size=n))
+    sent = [(float(t), u0 + rng.normal(size=4) * 0.3) for t in times]
+    age, latency, lead = float(rng.uniform(0.0, 0.12)), float(rng.uniform(0.0, 0.005)), 0.005
+    got = replayed_state(x0, age, sent, now, latency, lead_s=lead)
+    want = _replayed_step_by_step(x0, age, sent, now, latency, lead_s=lead)
+    assert np.array_equal(got, want)
