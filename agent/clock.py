@@ -213,13 +213,13 @@ class AgentClock:
         if not self.sync:
             link.clock_replies.clear()
             return
-        if send_vehicle is not None and (ts1 := self.vehicle.due(self.local_sim_ns())) is not None:
+        now = self.local_ns()  # one reading for the whole poll (it runs every tick)
+        if send_vehicle is not None and (ts1 := self.vehicle.due(self.time.from_wall_ns(now))) is not None:
             send_vehicle(mavlink2.MAVLink_timesync_message(0, ts1))
         changed = False
         while link.clock_replies:
             payload, t4, key_sysid = link.clock_replies.popleft()
             changed |= self.fleet.on_reply(payload, t4, key_sysid)
-        now = self.local_ns()
         if ctl is None or not (changed or now >= self._next_update):
             return
         self._next_update = now + _UPDATE_NS
