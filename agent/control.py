@@ -426,6 +426,8 @@ class FormationController:
         scheme = slot.scheme
         blend = self._blend
         assert blend is not None
+        y: np.ndarray | None = None
+        yd: np.ndarray | None = None
         if self._measure_start or (scheme == "leader" and self._path_offset is None):
             # Where the outputs are is needed before the reference (a blend's start, the path's anchor):
             # evaluated here, and once more by the compiled step below (same kernel, same numbers).
@@ -438,8 +440,6 @@ class FormationController:
                     y, yd, _f, _b = ll_io(x, recs[0], recs[1], self._P, _ZERO3)
             except ValueError as exc:
                 return Step(None, f"singular geometry: {exc}")
-        else:
-            y = yd = None
         if scheme == "leader":
             ref = self.plan.path.sample(np.array([t_s]))[0]
             if self._path_offset is None:

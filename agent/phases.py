@@ -25,12 +25,15 @@ class PhaseClock:
         self._on = False
         self._t = 0
 
-    def begin(self) -> None:
+    def begin(self) -> bool:
+        """Start a tick; True if it is timed (a caller may leave out the :meth:`mark` calls otherwise:
+        they do nothing then)."""
         self.ticks += 1
         self._on = self.ticks > self._skip and self.ticks % self.sample_every == 0
         if self._on:
             self.sampled += 1
             self._t = time.thread_time_ns()
+        return self._on
 
     def mark(self, phase: str) -> None:
         if self._on:

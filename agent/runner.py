@@ -18,6 +18,7 @@ import os
 import resource
 import select
 import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -37,14 +38,7 @@ from heliform_core.mission_item import MissionItem
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode, stamp_of
 from heliform_core.simtime import check_speed
 
-from .clock import (
-    CMSG_SPACE,
-    SO_TIMESTAMPNS,
-    AgentClock,
-    enable_rx_timestamps,
-    kernel_stamp,
-    odometry_time_usec,
-)
+from .clock import CMSG_SPACE, SO_TIMESTAMPNS, AgentClock, enable_rx_timestamps
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
@@ -52,6 +46,7 @@ from .predict import SETPOINT_LATENCY_S, OdometryAge, hold_lead_s, replayed_stat
 from .zenoh_link import NeighbourLink, ZenohConfig
 
 log = logging.getLogger("heliform.agent")
+_TIMESPEC = struct.Struct("@qq")  # SO_TIMESTAMPNS's payload (as agent.clock reads it)
 
 MODE_ARMED_IDLE = 1
 MODE_OFFBOARD = 2
@@ -194,6 +189,8 @@ class Agent:
         )
         self.stats = LoopStats(speed=cfg.speed)
         self.phases = PhaseClock()
+        self._timed = False
+        """Whether the phase clock times this tick."""
         self._direct_leaders: set[int] = set()
         self._flown_leaders: tuple[int, ...] = ()
         self._status_neighbours: set[int] = set()
@@ -260,14 +257,16 @@ class Agent:
                 return
             kernel_ns = None
             for level, kind_, cdata in anc:
-                if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS:
-                    kernel_ns = kernel_stamp(cdata)
+                if level == socket.SOL_SOCKET and kind_ == SO_TIMESTAMPNS and len(cdata) >= 16:
+                    sec, nsec = _TIMESPEC.unpack_from(cdata)  # clock.kernel_stamp, inline
+                    kernel_ns = sec * 1_000_000_000 + nsec
             if self.peer is None:
                 self.peer = addr
             self._rx_kernel_ns = kernel_ns
             kind, state = triage(rx, data, sysid)  # ODOMETRY without pymavlink objects
             if kind is Triage.ODOMETRY:
-                self._take_odometry(state, odometry_time_usec(data), kernel_ns)  # type: ignore[arg-type]
+                # time_usec: the payload's first field (clock.odometry_time_usec, inline)
+                self._take_odometry(state, int.from_bytes(data[10:18], "little"), kernel_ns)  # type: ignore[arg-type]
             elif kind is Triage.DECODE:
                 msgs, bad = parse_datagram(self.rx, data)  # never raises
                 self.stats.bad_frames += bad
@@ -483,7 +482,8 @@ class Agent:
                 continue
             if sysid != self.cfg.sysid and isinstance(doc, dict):
                 self.peer_status[sysid] = doc
-        self._maybe_rejoin()
+        if self.controller is not None and self.controller.t0_ns is None:
+            self._maybe_rejoin()  # (nothing to do for a flying agent: every tick, a call less)
         flying = self.controller is not None and self.controller.t0_ns is not None
         if flying is not self._status_flying:
             self._status_flying = flying
@@ -552,7 +552,8 @@ class Agent:
         neighbours = clock.convert(self.table.newest) if clock.corrections else self.table.newest
         step = ctl.step(t_ns, self._predicted_state(sim_now), neighbours)
         self.stats.compute_s.append(time.perf_counter() - t0)
-        self.phases.mark("law")
+        if self._timed:
+            self.phases.mark("law")
         self.status = step.status
         leaders = ctl.leaders
         if leaders != self._flown_leaders:  # a fallback began or ended, or the formation changed
@@ -670,13 +671,17 @@ class Agent:
                     if late > wall_period:
                         self.stats.misses += 1
                         next_tick = now  # do not try to catch up missed ticks
-                    self.phases.begin()
+                    # Marks only on the timed ticks (one in ten): a call less each otherwise.
+                    timed = self._timed = self.phases.begin()
                     self._read(now)
-                    self.phases.mark("read")
+                    if timed:
+                        self.phases.mark("read")
                     self._periodic(now)
-                    self.phases.mark("periodic")
+                    if timed:
+                        self.phases.mark("periodic")
                     self._control(now)
-                    self.phases.mark("send")
+                    if self._timed:  # (a mission start resets the phase clock mid-tick)
+                        self.phases.mark("send")
                     if self.controller is not None and self.controller.plan.rate_hz != rate:
                         rate = self.controller.plan.rate_hz
                         period = 1.0 / rate

@@ -37,11 +37,13 @@ def main() -> int:
 
     orig_begin, orig_mark = phases.PhaseClock.begin, phases.PhaseClock.mark
 
-    def begin(self: phases.PhaseClock) -> None:
-        orig_begin(self)
+    def begin(self: phases.PhaseClock) -> bool:
+        on = orig_begin(self)
         if self.ticks > self._skip > 0:
             state["ticks"] += 1
             sys.setprofile(prof)
+            return True  # the loop then calls mark() every tick, "send" ending the count
+        return on
 
     def mark(self: phases.PhaseClock, phase: str) -> None:
         if phase == "send":
