@@ -25,8 +25,9 @@ import numpy as np
 from heliform_core import law, lawstep
 from heliform_core.fleetsim import smooth_blend
 from heliform_core.io import lalpha_io, ll_io, tracker_io
+from heliform_core.lawstep import extrapolated
 from heliform_core.mesh import Formation, Slot, formation_shape, params_from_positions, topological_order
-from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, extrapolate_state
+from heliform_core.neighbour import FLAG_FAILSAFE, MAX_EXTRAPOLATION_S, NeighbourState
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
 from heliform_core.smc import ANGLE_MASK, Gains
 
@@ -408,7 +409,8 @@ class FormationController:
             self._check_leaders(neighbours, t_ns)
         t_s = (t_ns - t0_ns) * 1e-9
         slot = self.slot
-        recs: list[np.ndarray] = []
+        states: list[tuple[float, ...]] = []
+        taus: list[float] = []
         stale: list[int] = []
         stale_s = self.plan.stale_after_s
         for lead in self.leaders:
@@ -416,7 +418,9 @@ class FormationController:
             if rec is None or (t_ns - rec.stamp_ns) * 1e-9 > stale_s or rec.flags & FLAG_FAILSAFE:
                 stale.append(lead)
             else:
-                recs.append(extrapolate_state(self._filtered_state(rec), rec.stamp_ns, t_ns))
+                # Filtered here, extrapolated to t_ns by the compiled step (extrapolate_state's horizon).
+                states.append(self._filtered_state(rec))
+                taus.append(min(max(0.0, (t_ns - rec.stamp_ns) * 1e-9), MAX_EXTRAPOLATION_S))
         if stale:
             return Step(
                 None,
@@ -431,6 +435,7 @@ class FormationController:
         if self._measure_start or (scheme == "leader" and self._path_offset is None):
             # Where the outputs are is needed before the reference (a blend's start, the path's anchor):
             # evaluated here, and once more by the compiled step below (same kernel, same numbers).
+            recs = [extrapolated(st, tau) for st, tau in zip(states, taus, strict=True)]
             try:
                 if scheme == "leader":
                     y, yd, _f, _b = tracker_io(x, self._P, _ZERO3)
@@ -465,20 +470,22 @@ class FormationController:
                 self._blend = blend = _Blend(t_s, blend.duration_s, start, blend.target, rate)
                 self._measure_start = False
             ref = blend.ref(t_s)
-        # Description, Eq. (74), saturation and the own record in one compiled call (heliform_core.lawstep).
+        # Extrapolation, description, Eq. (74), saturation and the own record in one compiled call
+        # (heliform_core.lawstep).
         out = np.empty(lawstep.OUT_SIZE)
         mask, gains = ANGLE_MASK[scheme], self._gains_packed[scheme]
         try:
             if scheme == "leader":
                 code = lawstep.tracker_step(x, ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out)
             elif scheme == "l-alpha":
-                code = lawstep.lalpha_step(
-                    x, recs[0], ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out
+                code = lawstep.lalpha_record_step(
+                    x, states[0], taus[0], ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out
                 )
             else:
-                code = lawstep.ll_step(
-                    x, recs[0], recs[1], ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out
-                )
+                code = lawstep.ll_record_step(
+                    x, states[0], taus[0], states[1], taus[1], ref, gains, mask, self._lo, self._hi, self._P,
+                    _ZERO3, out,
+                )  # fmt: skip
         except ValueError as exc:
             return Step(None, f"singular geometry: {exc}")
         if code == law.NON_FINITE:

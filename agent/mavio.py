@@ -5,7 +5,10 @@ SET_ACTUATOR_CONTROL_TARGET, group 0: ``controls[0:4] = u / full_scale`` with th
 T_T / 5 N); the rest 0.
 
 Both run every control tick, so they are plain float arithmetic (a numpy call per 3-vector costs more
-than the math) and the setpoint is packed by :mod:`heliform_core.mavlite`, byte-identical to pymavlink.
+than the math) and the setpoint is packed as :mod:`heliform_core.mavlite` packs it, byte-identical to
+pymavlink (an unsigned one inline, with a single CRC call; ``tests/test_agent_mavio.py``). Likewise the
+own vehicle's unsigned ODOMETRY on a link without a key is checked and decoded by :func:`triage` in one
+frame, every step of the general path (frame, CRC, signing check, fields, state) inline.
 """
 
 from __future__ import annotations

@@ -1,12 +1,13 @@
 """The agent's real-time loop: MAVLink to its vehicle, Zenoh to its neighbours, the law in between.
 
-One thread runs everything, waking once per control tick to drain the vehicle socket, run the law and
-publish; Zenoh callbacks only queue bytes. Fleet timestamps are on the fleet clock (:mod:`agent.clock`:
-the lead's wall clock as estimated over Zenoh, scaled to simulated time at ``--speed``), the loop's
-schedule on ``time.monotonic``: a tick every ``Tc / speed`` wall seconds, each a control step of ``Tc``
-simulated seconds. Durations of the physics (ODOMETRY ages, the setpoints' replay) are simulated seconds
-(:meth:`AgentClock.sim_s`); link housekeeping (heartbeats, parameter polls, the mission download, status,
-OFFBOARD retries) runs on the wall clock.
+One thread runs everything, waking once per control tick to drain the vehicle socket and the leaders'
+record rings (:mod:`agent.zenoh_link`), run the law and publish; Zenoh callbacks only queue bytes.
+Fleet timestamps are on the fleet clock (:mod:`agent.clock`: the lead's wall clock as estimated over
+Zenoh, scaled to simulated time at ``--speed``), the loop's schedule on ``time.monotonic``: a tick every
+``Tc / speed`` wall seconds, each a control step of ``Tc`` simulated seconds. Durations of the physics
+(ODOMETRY ages, the setpoints' replay) are simulated seconds (:meth:`AgentClock.sim_s`); link
+housekeeping (heartbeats, parameter polls, the mission download, status, OFFBOARD retries) runs on the
+wall clock.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from heliform_core import law, lawstep
 from heliform_core.io import lalpha_io, ll_io, tracker_io
 from heliform_core.model import kinematics, saturate
+from heliform_core.neighbour import MAX_EXTRAPOLATION_S, extrapolate_state
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.smc import ANGLE_MASK, PRESET_100HZ, smc_law
 
@@ -86,3 +87,32 @@ def test_lawstep_is_the_description_then_law_tail(seed: int, scheme: str) -> Non
     assert code == law.law_tail(y, yd, f, b, ref, gains, mask, LO, HI, x, P, W, want)
     assert np.array_equal(out[: law.OUT_SIZE], want, equal_nan=True)
     assert np.array_equal(out[lawstep.Y], y)
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), dt_ms=st.sampled_from([0.0, 0.3, 3.0, 17.0, 600.0]))
+def test_record_steps_extrapolate_as_neighbour_does(seed: int, dt_ms: float) -> None:
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=12) * [5, 5, 5, 1, 1, 1, 0.3, 0.3, 0.5, 0.5, 0.5, 0.5]
+    s1 = tuple(float(v) for v in rng.normal(size=18) * 0.3 + np.r_[0.0, -5.0, 0.0, [0.0] * 15])
+    s2 = tuple(float(v) for v in rng.normal(size=18) * 0.3 + np.r_[-5.0, 0.0, 0.0, [0.0] * 15])
+    t_ns = 10**12 + round(dt_ms * 1e6)
+    tau = min(max(0.0, (t_ns - 10**12) * 1e-9), MAX_EXTRAPOLATION_S)
+    e1, e2 = extrapolate_state(s1, 10**12, t_ns), extrapolate_state(s2, 10**12, t_ns)
+    assert np.array_equal(lawstep.extrapolated(s1, tau), e1)
+    ref = rng.normal(size=(3, 4))
+    for scheme in ("l-alpha", "l-l"):
+        gains, mask = PRESET_100HZ[scheme].packed(), ANGLE_MASK[scheme]
+        got, want = np.full(lawstep.OUT_SIZE, np.nan), np.full(lawstep.OUT_SIZE, np.nan)
+        try:
+            if scheme == "l-alpha":
+                code = lawstep.lalpha_step(x, e1, ref, gains, mask, LO, HI, P, W, want)
+                assert lawstep.lalpha_record_step(x, s1, tau, ref, gains, mask, LO, HI, P, W, got) == code
+            else:
+                code = lawstep.ll_step(x, e1, e2, ref, gains, mask, LO, HI, P, W, want)
+                assert (
+                    lawstep.ll_record_step(x, s1, tau, s2, tau, ref, gains, mask, LO, HI, P, W, got) == code
+                )
+        except ValueError:  # a singular geometry (both raise it: the same description)
+            continue
+        assert np.array_equal(got, want, equal_nan=True)
