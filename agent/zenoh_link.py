@@ -200,7 +200,8 @@ class NeighbourLink:
         self.liveliness: deque[tuple[int, bool]] = deque(maxlen=1024)
         self.session = zenoh.open(cfg.build())
         self._pub = self.session.declare_publisher(state_key(fleet, sysid), express=EXPRESS)
-        self._slow_pub = self.session.declare_publisher(slow_state_key(fleet, sysid))
+        # Express too: the slow copies are where a follower reading rings measures the transport latency.
+        self._slow_pub = self.session.declare_publisher(slow_state_key(fleet, sysid), express=EXPRESS)
         self._published = 0
         self._status = self.session.declare_publisher(status_key(fleet, sysid))
         self._token = self.session.liveliness().declare_token(alive_key(fleet, sysid))
