@@ -12,9 +12,9 @@ floats) followed by the outputs ``y`` (:data:`Y`), so it needs :data:`OUT_SIZE` 
 geometry raises ``ValueError`` as the description does.
 
 The followers' steps that take the leaders' records (:func:`lalpha_record_step`, :func:`ll_record_step`)
-also extrapolate them to the control instant (:func:`extrapolated`, the same arithmetic as
-:func:`heliform_core.neighbour.extrapolate_state`): plain float arithmetic costs more in Python on cold
-caches than a compiled call does.
+also extrapolate them to the control instant (:func:`extrapolated`, which
+:func:`heliform_core.neighbour.extrapolate_state` calls too): plain float arithmetic costs more in Python
+on cold caches than a compiled call does.
 """
 
 from __future__ import annotations
@@ -92,8 +92,10 @@ def ll_step(
 
 @njit
 def extrapolated(s: tuple[float, ...], tau: float) -> np.ndarray:
-    """A record's 18 state values ``s`` moved ``tau`` [s] ahead (already clipped to [0, max]), as
-    :func:`heliform_core.neighbour.extrapolate_state` computes it (same operations in the same order)."""
+    """A record's 18 state values ``s`` moved ``tau`` [s] ahead (already clipped to [0, max]): positions
+    and velocities with the held acceleration, body rates with the held angular acceleration, and the
+    Euler angles driven by the body rates at mid-horizon (Eq. 2). The one implementation of
+    :func:`heliform_core.neighbour.extrapolate_state`."""
     px, py, pz, vx, vy, vz, ax, ay, az, phi, theta, psi, wx, wy, wz, dwx, dwy, dwz = s
     out = np.empty(18)
     if tau == 0.0:

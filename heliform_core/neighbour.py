@@ -179,22 +179,8 @@ def extrapolate_state(
 ) -> np.ndarray:
     """:func:`extrapolate` of a record's 18 state values ``s`` stamped ``stamp_ns`` (no record needed)."""
     tau = min(max(0.0, (t_ns - stamp_ns) * 1e-9), max_s)
-    if tau == 0.0:
-        return np.array(s, dtype=np.float64)
-    px, py, pz, vx, vy, vz, ax, ay, az, phi, theta, psi, wx, wy, wz, dwx, dwy, dwz = s
-    h = 0.5 * tau * tau
-    # Body rates at mid-horizon drive the Euler angles (Eq. 2); rates and accelerations held otherwise.
-    mx, my, mz = wx + 0.5 * dwx * tau, wy + 0.5 * dwy * tau, wz + 0.5 * dwz * tau
-    cf, sf, ct, tt = math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta)
-    return np.array(
-        [
-            px + vx * tau + ax * h, py + vy * tau + ay * h, pz + vz * tau + az * h,
-            vx + ax * tau, vy + ay * tau, vz + az * tau,
-            ax, ay, az,
-            phi + (mx + sf * tt * my + cf * tt * mz) * tau,
-            theta + (cf * my - sf * mz) * tau,
-            psi + (sf * my + cf * mz) / ct * tau,
-            wx + dwx * tau, wy + dwy * tau, wz + dwz * tau,
-            dwx, dwy, dwz,
-        ]
-    )  # fmt: skip
+    # The arithmetic is the compiled kernel the agents' law step uses, imported here so that decoding
+    # records (a ground station's work) does not load numba.
+    from .lawstep import extrapolated
+
+    return extrapolated(tuple(s), tau)
