@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.metadata
 import logging
 import os
 import subprocess
@@ -39,18 +40,20 @@ ROOT = Path(__file__).resolve().parents[1]
 KERNEL_PACKAGES = ("heliform_core", "vehicle_sim", "agent", "heliform")
 DEFAULT_MISSION = ROOT / "examples" / "paper-cube.yaml"
 WARM_UP_TIMEOUT_S = 600.0
-"""How long a fleet waits for the warm-up process (a cold compile takes ~30 s on the reference machine)."""
+"""How long a fleet waits for the warm-up process (a cold compile took 30–50 s on the reference machine)."""
+
+
+def _numba_version() -> str | None:
+    """numba's version from its metadata, without importing it (a fleet's GCS process never needs it)."""
+    try:
+        return importlib.metadata.version("numba")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - numba is a declared dependency
+        return None
 
 
 def sources_digest() -> str:
     """Digest of every kernel package's sources, the Python version and the numba version."""
-    try:
-        import numba
-
-        numba_version = numba.__version__
-    except ImportError:  # pragma: no cover - numba is a declared dependency
-        numba_version = "none"
-    h = hashlib.sha256(f"{sys.version}|{numba_version}".encode())
+    h = hashlib.sha256(f"{sys.version}|{_numba_version()}".encode())
     for pkg in KERNEL_PACKAGES:
         for path in sorted((ROOT / pkg).glob("*.py")):
             h.update(path.name.encode())
@@ -65,10 +68,11 @@ def stamp_path(digest: str | None = None) -> Path:
 
 
 def is_warm() -> bool:
-    """True if the kernels were compiled for these sources (a matching stamp exists)."""
-    from heliform_core.jit import JIT_ENABLED
-
-    return not JIT_ENABLED or stamp_path().exists()
+    """True if the kernels were compiled for these sources (a matching stamp exists), or run without numba
+    (``HELIFORM_NO_JIT``, as :mod:`heliform_core.jit` reads it, or no numba installed)."""
+    if os.environ.get("HELIFORM_NO_JIT", "") not in ("", "0") or _numba_version() is None:
+        return True
+    return stamp_path().exists()
 
 
 def _vehicle_loop(seconds: float) -> None:
@@ -125,7 +129,7 @@ def ensure_warm(run_dir: Path, mission: Mission | None = None) -> bool:
         path = run_dir / "warm-up.yaml"
         path.write_text(dump(mission), encoding="utf-8")
     log_path = run_dir / "warm-up.log"
-    log.warning("compiling the numerical kernels once for these sources (about 30 s); log in %s", log_path)
+    log.warning("compiling the numerical kernels once for these sources (under a minute): %s", log_path)
     with open(log_path, "ab") as out:
         try:
             subprocess.run(
