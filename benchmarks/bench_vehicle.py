@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any, NamedTuple
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -216,18 +217,29 @@ def run_once(args: argparse.Namespace) -> dict | None:
     }
 
 
-def loop_work_us(wakes: int = 600, evict: bool = False) -> float:
-    """Median CPU work [us] of the vehicle loop per 10 ms of flight, in this process (no sleeping).
+class _InProcessVehicle(NamedTuple):
+    """A real VehicleRunner on 127.0.0.1 sockets (kernels loaded) and the sockets that play its peers."""
 
-    A real VehicleRunner on 127.0.0.1 sockets, driven wake-up by wake-up with a hover setpoint every
-    10 ms, as in the subprocess measurement. The figure does not depend on what else the machine runs,
-    unlike the process's CPU time; ``evict`` sweeps 96 MiB between wake-ups, so that every wake-up starts
-    with cold caches (what a VM shared with other work sees).
-    """
-    import numpy as np
+    runner: Any
+    agent: socket.socket
+    """Plays the onboard agent: sends to ``dest``."""
+    gcs: socket.socket
+    """The ground station the runner streams to (non-blocking; drain it)."""
+    dest: tuple[str, int]
+    mav: Any
+    """A pymavlink packer as the agent (sysid SYSID, component 191)."""
+    controls: list[float]
+    """Hover setpoint controls (normalised, 8 values)."""
 
+    def close(self) -> None:
+        self.runner.close()
+        self.agent.close()
+        self.gcs.close()
+
+
+def _in_process_vehicle() -> _InProcessVehicle:
     from vehicle_sim.config import VehicleConfig
-    from vehicle_sim.runner import SimClock, VehicleRunner
+    from vehicle_sim.runner import VehicleRunner
 
     agent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     agent.bind(("127.0.0.1", 0))
@@ -238,14 +250,35 @@ def loop_work_us(wakes: int = 600, evict: bool = False) -> float:
         sysid=SYSID, gcs=f"udpout:127.0.0.1:{gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0",
         init_pos=(0.0, 0.0, -10.0),
     )  # fmt: skip
-    runner = VehicleRunner(cfg, uid=1)
     try:
-        core = runner.core
-        core.warm_up()
-        dest = runner.links[1].sock.getsockname()
-        mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=191)
-        _x, u = trim(NOMINAL)
-        controls = [float(u[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)] + [0.0] * 4
+        runner = VehicleRunner(cfg, uid=1)
+    except BaseException:
+        agent.close()
+        gcs.close()
+        raise
+    runner.core.warm_up()
+    _x, u = trim(NOMINAL)
+    controls = [float(u[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)] + [0.0] * 4
+    mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=191)
+    return _InProcessVehicle(runner, agent, gcs, runner.links[1].sock.getsockname(), mav, controls)
+
+
+def loop_work_us(wakes: int = 600, evict: bool = False) -> float:
+    """Median CPU work [us] of the vehicle loop per 10 ms of flight, in this process (no sleeping).
+
+    A real VehicleRunner on 127.0.0.1 sockets, driven wake-up by wake-up with a hover setpoint every
+    10 ms, as in the subprocess measurement. The figure does not depend on what else the machine runs,
+    unlike the process's CPU time; ``evict`` sweeps 96 MiB between wake-ups, so that every wake-up starts
+    with cold caches (what a VM shared with other work sees).
+    """
+    import numpy as np
+
+    from vehicle_sim.runner import SimClock
+
+    v = _in_process_vehicle()
+    runner, agent, gcs, dest, mav, controls = v.runner, v.agent, v.gcs, v.dest, v.mav, v.controls
+    cfg, core = runner.cfg, runner.core
+    try:
         junk = np.zeros(96 * 2**20 // 8)
         period = 1.0 / cfg.wake_hz
         per_10ms = round(0.01 / period)
@@ -279,9 +312,7 @@ def loop_work_us(wakes: int = 600, evict: bool = False) -> float:
                     pass
         return float(np.median(costs)) * 1e6 * per_10ms
     finally:
-        runner.close()
-        agent.close()
-        gcs.close()
+        v.close()
 
 
 def calls_per_wake(wakes: int = 300) -> tuple[float, float]:
@@ -293,26 +324,11 @@ def calls_per_wake(wakes: int = 300) -> tuple[float, float]:
     """
     import threading
 
-    from vehicle_sim.config import VehicleConfig
     from vehicle_sim.modes import Mode
-    from vehicle_sim.runner import VehicleRunner
 
-    agent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    agent.bind(("127.0.0.1", 0))
+    v = _in_process_vehicle()
+    runner, agent, gcs, dest, mav, controls = v.runner, v.agent, v.gcs, v.dest, v.mav, v.controls
     agent.setblocking(False)
-    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    gcs.bind(("127.0.0.1", 0))
-    gcs.setblocking(False)
-    cfg = VehicleConfig(
-        sysid=SYSID, gcs=f"udpout:127.0.0.1:{gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0",
-        init_pos=(0.0, 0.0, -10.0),
-    )  # fmt: skip
-    runner = VehicleRunner(cfg, uid=1)
-    runner.core.warm_up()
-    dest = runner.links[1].sock.getsockname()
-    mav = m.MAVLink(None, srcSystem=SYSID, srcComponent=191)
-    _x, u = trim(NOMINAL)
-    controls = [float(u[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)] + [0.0] * 4
     done = threading.Event()
 
     def play_agent() -> None:
@@ -359,8 +375,7 @@ def calls_per_wake(wakes: int = 300) -> tuple[float, float]:
         sys.setprofile(None)
         done.set()
         thread.join()
-        agent.close()
-        gcs.close()
+        v.close()  # (run() closed the runner's sockets already; closing again is harmless)
     counts = counts[1:]  # the first one counted began before the mode change
     return float(statistics.median(counts)), statistics.fmean(counts)
 
