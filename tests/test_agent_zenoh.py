@@ -59,38 +59,52 @@ def test_peers_exchange_records_and_see_liveliness(peers: tuple[NeighbourLink, N
     _wait(lambda: (1, True) in b.liveliness, 5.0, "liveliness of 1")
 
 
+class _Bursts:
+    """Publishes helicopter 1's records from ``pub``, SLOW_EVERY per poll, and collects the sequence
+    numbers ``drain`` reads on the other side."""
+
+    def __init__(self, pub: NeighbourLink, drain: Callable[[], list[int]]) -> None:
+        self.pub, self.drain = pub, drain
+        self.seq = 0
+        self.seqs: list[int] = []
+
+    def until(self, n: int, also: Callable[[], bool] = lambda: True) -> Callable[[], bool]:
+        """A condition for ``_wait``: one burst, then whether ``n`` records (and ``also``) are in."""
+
+        def cond() -> bool:
+            for _ in range(SLOW_EVERY):
+                self.seq += 1
+                self.pub.publish(_rec(1, self.seq))
+            self.seqs += self.drain()
+            return len(self.seqs) >= n and also()
+
+        return cond
+
+
 def test_a_watched_ancestor_is_heard_on_the_slow_stream_until_it_is_followed(
     peers: tuple[NeighbourLink, NeighbourLink],
 ) -> None:
     a, b = peers
     b.follow([], watched=[1])
     assert b.following == (set(), {1})
-    seqs: list[int] = []
-    seq = 0
 
-    def heard(n: int) -> Callable[[], bool]:
-        def cond() -> bool:
-            nonlocal seq
-            for _ in range(SLOW_EVERY):
-                seq += 1
-                a.publish(_rec(1, seq))
-            while b.inbox:
-                payload, rx_ns, key_sysid = b.inbox.popleft()
-                table = NeighbourTable()
-                rec = table.receive(payload, rx_ns, expect_sysid=key_sysid)
-                assert rec is not None and key_sysid == 1
-                seqs.append(rec.seq)
-            return len(seqs) >= n
+    def from_inbox() -> list[int]:
+        seqs = []
+        while b.inbox:
+            payload, rx_ns, key_sysid = b.inbox.popleft()
+            rec = NeighbourTable().receive(payload, rx_ns, expect_sysid=key_sysid)
+            assert rec is not None and key_sysid == 1
+            seqs.append(rec.seq)
+        return seqs
 
-        return cond
-
-    _wait(heard(5), 10.0, "five records on the slow stream")
-    assert all(s % SLOW_EVERY == 0 for s in seqs)  # only every SLOW_EVERY-th record
+    burst = _Bursts(a, from_inbox)
+    _wait(burst.until(5), 10.0, "five records on the slow stream")
+    assert all(s % SLOW_EVERY == 0 for s in burst.seqs)  # only every SLOW_EVERY-th record
     b.follow([1], watched=[1])  # followed now: the full stream (and no slow duplicate)
     assert b.following == ({1}, set())
-    seqs.clear()
-    _wait(heard(3 * SLOW_EVERY), 10.0, "the full stream")
-    tail = seqs[-2 * SLOW_EVERY :]
+    burst.seqs.clear()
+    _wait(burst.until(3 * SLOW_EVERY), 10.0, "the full stream")
+    tail = burst.seqs[-2 * SLOW_EVERY :]
     assert tail == list(range(tail[0], tail[0] + len(tail)))  # every record, once
 
 
@@ -344,28 +358,22 @@ def test_ring_streams_give_every_record_in_order_and_probes_their_slow_copies() 
             ZenohConfig("peer", (f"tcp/127.0.0.1:{pb}",), (f"tcp/127.0.0.1:{pa}",)), "t", 2, [1], rings=True
         )
         assert set(b.rings) == {1} and b.following == ({1}, set())
-        ring = b.rings[1]
-        seqs: list[int] = []
-        table = NeighbourTable()
-        seq = 0
+        ring, table = b.rings[1], NeighbourTable()
 
-        def heard(n: int) -> Callable[[], bool]:
-            def cond() -> bool:
-                nonlocal seq
-                for _ in range(SLOW_EVERY):
-                    seq += 1
-                    a.publish(_rec(1, seq))
-                while (sample := ring.try_recv()) is not None:  # what the agent's loop does per tick
-                    rec = table.receive(sample.payload.to_bytes(), time.time_ns(), expect_sysid=1)
-                    assert rec is not None
-                    seqs.append(rec.seq)
-                return len(seqs) >= n and len(b.probes) >= 2
+        def from_ring() -> list[int]:
+            seqs = []
+            while (sample := ring.try_recv()) is not None:  # what the agent's loop does per tick
+                rec = table.receive(sample.payload.to_bytes(), time.time_ns(), expect_sysid=1)
+                assert rec is not None
+                seqs.append(rec.seq)
+            return seqs
 
-            return cond
-
-        _wait(heard(3 * SLOW_EVERY), 10.0, "the full stream through the ring")
+        burst = _Bursts(a, from_ring)
+        _wait(
+            burst.until(3 * SLOW_EVERY, lambda: len(b.probes) >= 2), 10.0, "the full stream through the ring"
+        )
         assert not b.inbox  # no callback for the full-rate stream
-        tail = seqs[-2 * SLOW_EVERY :]
+        tail = burst.seqs[-2 * SLOW_EVERY :]
         assert tail == list(range(tail[0], tail[0] + len(tail)))  # every record, once, in order
         payload, rx_ns = b.probes.popleft()
         probe = decode(payload)
