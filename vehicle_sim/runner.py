@@ -19,15 +19,21 @@ sent: about 20 Python-level calls instead of about 60. Anything else (another me
 datagram, signing, a stream or the heartbeat due, a mode or mission change, the setpoint timeout, a
 crash) goes the general way, :meth:`VehicleRunner._receive_all` and :meth:`VehicleCore.tick`, which
 stays the reference (``tests/test_vehicle_fastpath.py`` checks that both give the same state and bytes).
+Runs of ordinary wake-ups, sleep included, go through one compiled call (:mod:`vehicle_sim.steady`)
+that hands back the first wake-up it cannot serve; :meth:`VehicleRunner._steady_run` writes back what
+it changed (``tests/test_vehicle_steady.py``).
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 import logging
 import os
 import select
 import socket
+import struct
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,11 +41,16 @@ from pathlib import Path
 import numpy as np
 
 from heliform_core import signing
+from heliform_core.jit import JIT_ENABLED
+from heliform_core.mavjit import CRC_TABLE
 
-from .autopilot import COMP_ID, FAST_REFUSED, Outgoing, VehicleCore
+from . import kernels as K
+from . import telemetry as tm
+from .autopilot import _ODOMETRY_ID, COMP_ID, FAST_REFUSED, Outgoing, VehicleCore
 from .config import VehicleConfig
 from .links import (
     ANCILLARY_BYTES,
+    MAX_PEERS,
     PEER_TIMEOUT_S,
     RECV_BUFFER_BYTES,
     SO_TIMESTAMPNS,
@@ -47,12 +58,15 @@ from .links import (
     UdpLink,
     unpack_timespec,
 )
+from .sysjit import address_of, sockaddr_in
 
 log = logging.getLogger(__name__)
 _SOL_SOCKET = socket.SOL_SOCKET
 
 MAX_LAG_S = 0.25
 """Largest simulated-time backlog [s] the loop catches up on; beyond it the clock slips."""
+STEADY_MAX_WAKES = 50
+"""Wake-ups one compiled steady run does at most (0.5 s at 100 Hz: the stop flag is read between runs)."""
 MAX_DATAGRAMS_PER_WAKE = 512
 """Datagrams read per link and wake-up at most (the rest waits for the next one)."""
 
@@ -79,10 +93,54 @@ class SimClock:
         self.slips += 1
 
 
+def steady_available() -> bool:
+    """Whether :mod:`vehicle_sim.steady` can run here: compiled kernels, 64-bit Linux."""
+    return JIT_ENABLED and sys.platform.startswith("linux") and struct.calcsize("P") == 8
+
+
+class _SteadyBuffers:
+    """What :func:`vehicle_sim.steady.steady_wakes` reads and writes, allocated once per runner."""
+
+    def __init__(self, runner: VehicleRunner) -> None:
+        from . import steady as S
+
+        self.S = S
+        onboard = runner.links[1]
+        self.iv = np.zeros(S.IV_SIZE, np.int64)
+        self.fv = np.zeros(S.FV_SIZE, np.float64)
+        fds = [onboard.fileno()] + [lk.fileno() for lk in runner.links if lk is not onboard]
+        self.pfd = np.zeros(2 * len(fds), np.int32)
+        self.pfd[0::2] = fds
+        self.rx = runner._rx
+        self.name = np.zeros(16, np.uint8)
+        self.ctl = np.zeros(ANCILLARY_BYTES, np.uint8)
+        self.iov = np.array([self.rx.ctypes.data, len(self.rx)], np.uint64)
+        self.msghdr = np.array(
+            [
+                self.name.ctypes.data,
+                len(self.name),
+                self.iov.ctypes.data,
+                1,
+                self.ctl.ctypes.data,
+                len(self.ctl),
+                0,
+            ],
+            np.uint64,
+        )
+        self.peers = np.zeros((MAX_PEERS + 1, 16), np.uint8)
+        self.seen = np.zeros(MAX_PEERS + 1)
+        self.targets = np.zeros((MAX_PEERS + 1, 16), np.uint8)
+        self.ts = np.zeros(2, np.int64)
+        self.peer_list: list[tuple[str, int]] = []
+        self.target_list: list[tuple[str, int]] | None = None
+
+
 class VehicleRunner:
     """Opens the links, runs the loop until ``should_stop()`` is true, closes everything."""
 
-    def __init__(self, cfg: VehicleConfig, uid: int, ready_file: str | Path | None = None) -> None:
+    def __init__(
+        self, cfg: VehicleConfig, uid: int, ready_file: str | Path | None = None, steady: bool = True
+    ) -> None:
         self.cfg = cfg
         self.ready_file = Path(ready_file) if ready_file else None
         self.links: list[UdpLink] = []
@@ -116,6 +174,9 @@ class VehicleRunner:
         self._frame_len = len(self._frame)
         self._stash: tuple[bytes, tuple[str, int], int] | None = None
         """A datagram the fast path read but left to the general path: (data, sender, rx_realtime_ns)."""
+        self._steady = _SteadyBuffers(self) if steady and self._fast and steady_available() else None
+        """The compiled loop's buffers (:mod:`vehicle_sim.steady`); None: every wake-up from Python."""
+        self.steady_runs = 0
 
     def close(self) -> None:
         for link in self.links:
@@ -157,8 +218,17 @@ class VehicleRunner:
             if fast >= 0:
                 self.fast_wakes += 1
                 return False
-        got = fast == FAST_REFUSED and self._receive_all(now_s, clock)
+        if fast == FAST_REFUSED:
+            return self._general_wake(now_s, clock, target_s)
         outs = core.tick(now_s, target_s)
+        if outs:
+            self._send(outs, now_s)
+        return False
+
+    def _general_wake(self, now_s: float, clock: SimClock, target_s: float) -> bool:
+        """The general path: every waiting datagram handled, then :meth:`VehicleCore.tick`."""
+        got = self._receive_all(now_s, clock)
+        outs = self.core.tick(now_s, target_s)
         if outs:
             self._send(outs, now_s)
         return got
@@ -215,6 +285,122 @@ class VehicleRunner:
                 link.send_bytes(self._frame if n == self._frame_len else self._frame[:n], targets)
                 self.messages_out += 1
         return n
+
+    def _steady_warm_up(self) -> None:
+        """Load (or compile) the steady loop before the first wake-up: a call that does no wake-up."""
+        b = self._steady
+        assert b is not None
+        sim, core = self.core.sim, self.core
+        b.S.steady_wakes(
+            np.zeros_like(b.iv), b.fv.copy(), b.pfd.copy(), b.msghdr.copy(), b.ctl.copy(), b.name.copy(),
+            b.peers.copy(), b.seen.copy(), b.targets.copy(), b.ts.copy(), b.rx, sim.x.copy(), sim.u.copy(),
+            sim.u_ext.copy(), sim._ctx.copy(), core.flight.last_setpoint_u.copy(), core._full_scale,
+            tm.ODOMETRY_TEMPLATE, core.fast_frame.copy(), CRC_TABLE,
+        )  # fmt: skip
+
+    def _steady_run(
+        self,
+        clock: SimClock,
+        next_wake: float,
+        period: float,
+        load_until: float,
+        max_lag_s: float,
+        max_wakes: int = STEADY_MAX_WAKES,
+    ) -> tuple[int, float, float, float]:
+        """Ordinary wake-ups in one compiled call (:mod:`vehicle_sim.steady`) until one needs Python.
+
+        Returns (reason, wall time of the pending wake-up or of the return [s], next wake-up [s], work
+        time of the wake-ups done [s]); every Python object the wake-ups touched is brought up to date
+        as :meth:`_fast_wake` and :meth:`VehicleCore.fast_tick` would have left it.
+        """
+        b = self._steady
+        assert b is not None
+        S, iv, fv = b.S, b.iv, b.fv
+        core, sim, link = self.core, self.core.sim, self.links[1]
+        ob = core._onboard
+        sched = core.schedules[ob]
+        peers = self._fast_peers
+        if peers is None:
+            iv[S.I_NPEERS] = -1
+        else:
+            if list(peers) != b.peer_list:
+                b.peer_list = list(peers)
+                for k, addr in enumerate(b.peer_list):
+                    b.peers[k] = np.frombuffer(sockaddr_in(addr), np.uint8)
+            iv[S.I_NPEERS] = len(b.peer_list)
+            for k, addr in enumerate(b.peer_list):
+                b.seen[k] = peers[addr]
+        targets = link._targets
+        if targets is not b.target_list:
+            b.target_list = targets
+            for k, addr in enumerate(targets):
+                b.targets[k] = np.frombuffer(sockaddr_in(addr), np.uint8)
+        iv[S.I_FD] = link.fileno()
+        iv[S.I_NFDS] = len(b.pfd) // 2
+        iv[S.I_NTARGETS] = len(targets)
+        iv[S.I_SYSID], iv[S.I_COMPID] = core.sysid, COMP_ID
+        iv[S.I_MAX_WAKES] = max_wakes
+        iv[S.I_RT2MONO] = self._realtime_to_mono_ns
+        iv[S.I_SEQ] = link.packer.seq
+        iv[S.I_STEPS] = sim.steps
+        iv[S.I_REASON :] = 0
+        iv[S.I_SENDER] = iv[S.I_STATUS] = -1
+        odom_next = sched._next[_ODOMETRY_ID]
+        fv[:] = (
+            period, clock.sim0_s, clock.wall0_s, clock.speed, sim.physics_hz, sim.h_s,
+            core.settings["sp_timeout_s"], sched.interval_s[_ODOMETRY_ID], core._fast_until_sim_s,
+            core._fast_until_wall_s, link._oldest_peer_s + PEER_TIMEOUT_S, load_until, max_lag_s,
+            next_wake, core.flight.last_setpoint_s, odom_next, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+        fl = core.flight
+        S.steady_wakes(
+            iv, fv, b.pfd, b.msghdr, b.ctl, b.name, b.peers, b.seen, b.targets, b.ts, b.rx, sim.x, sim.u,
+            sim.u_ext, sim._ctx, fl.last_setpoint_u, core._full_scale, tm.ODOMETRY_TEMPLATE, core.fast_frame,
+            CRC_TABLE,
+        )  # fmt: skip
+        self.steady_runs += 1
+        # Write back what the wake-ups changed (VehicleCore.fast_tick's and _fast_wake's records).
+        steps = int(iv[S.I_STEPS])
+        if steps != sim.steps:
+            sim.steps = steps
+            sim.t_s = steps * sim.h_s
+        accepted = int(iv[S.I_ACCEPTED])
+        if accepted:
+            fl.last_setpoint_s = float(fv[S.F_LAST_SP])
+            fl.setpoints_accepted += accepted
+            sender = int(iv[S.I_SENDER])
+            core.router._seen[(sender >> 8, sender & 0xFF)] = ob
+        status = int(iv[S.I_STATUS])
+        if status == K.CRASHED:
+            sim._crash()
+        elif status >= 0:
+            sim.landed = status == K.LANDED
+        if iv[S.I_ODOM_MOVED]:
+            nxt = float(fv[S.F_ODOM_NEXT])
+            sched._next[_ODOMETRY_ID] = nxt
+            heap = sched._sim_heap
+            for i, (_t, order, mid) in enumerate(heap):
+                if mid == _ODOMETRY_ID:
+                    heap[i] = (nxt, order, mid)
+                    heapq.heapify(heap)
+                    break
+        datagrams = int(iv[S.I_DATAGRAMS])
+        if datagrams:
+            link.datagrams_in += datagrams
+            link.rx_realtime_ns = int(iv[S.I_RX_NS])
+            if peers is not None:
+                for k, addr in enumerate(b.peer_list):
+                    peers[addr] = float(b.seen[k])
+        link.packer.seq = int(iv[S.I_SEQ])
+        link.send_errors += int(iv[S.I_SEND_ERRORS])
+        self.messages_out += int(iv[S.I_SENT])
+        self.fast_wakes += int(iv[S.I_WAKES])
+        reason = int(iv[S.I_REASON])
+        if reason == S.R_STASH:
+            n = int(iv[S.I_STASH_LEN])
+            self._stash = (bytes(self._rx[:n]), address_of(bytes(b.name[:8])), int(iv[S.I_STASH_RX_NS]))
+        now = float(fv[S.F_NOW]) if reason in (S.R_WAKE, S.R_STASH, S.R_GENERAL) else time.monotonic()
+        return reason, now, float(fv[S.F_NEXT_WAKE]), float(fv[S.F_T_WORK])
 
     def _receive_all(self, now_s: float, clock: SimClock) -> bool:
         """Read and handle every waiting datagram; True if there was any.
@@ -275,6 +461,8 @@ class VehicleRunner:
         cfg, core = self.cfg, self.core
         t0 = time.perf_counter()
         core.warm_up()
+        if self._steady is not None:
+            self._steady_warm_up()
         log.info("physics kernels ready in %.1f s", time.perf_counter() - t0)
         try:
             self._write_ready()
@@ -290,21 +478,45 @@ class VehicleRunner:
             wakes, t_work = 0, 0.0
             max_lag_s = MAX_LAG_S * max(1.0, cfg.speed)
             sim, monotonic, sleep = core.sim, time.monotonic, time.sleep
+            steady = self._steady is not None
+            if steady:
+                from .steady import R_DONE, R_GENERAL, R_SIGNAL, R_STASH
             while not should_stop():
                 t = monotonic()
                 t_work += t - now  # the previous wake-up's (0 on the first pass)
-                delay = next_wake - t
-                if delay > 0:
-                    # One wake-up per period: datagrams wait in the socket buffers until then and are
-                    # applied at their arrival instants (see the module docstring).
-                    sleep(delay)
-                now = monotonic()
+                pending = 0
+                if steady and core.fast_ok:
+                    # Ordinary wake-ups without the interpreter, until one needs it (vehicle_sim.steady).
+                    pending, now, next_wake, work = self._steady_run(
+                        clock, next_wake, period, load_wall0 + 1.0, max_lag_s
+                    )
+                    t_work += work
+                    done = int(self._steady.iv[self._steady.S.I_WAKES])  # type: ignore[union-attr]
+                    wakes += done
+                    if pending in (R_SIGNAL, R_DONE):
+                        continue
+                else:
+                    delay = next_wake - t
+                    if delay > 0:
+                        # One wake-up per period: datagrams wait in the socket buffers until then and
+                        # are applied at their arrival instants (see the module docstring).
+                        sleep(delay)
+                    now = monotonic()
                 target = clock.target(now)
                 if target - sim.t_s > max_lag_s:
                     log.warning("simulation %.3f s behind the clock: slipping", target - sim.t_s)
                     target = sim.t_s + period * cfg.speed
                     clock.slip_to(now, target)
-                if self._wake(now, clock, target) and core.stream_changes != stream_changes:
+                if pending == R_GENERAL:  # physics done, setpoint applied: tick() finishes the wake-up
+                    outs = core.tick(now, target)
+                    if outs:
+                        self._send(outs, now)
+                    woke = False
+                elif pending == R_STASH:  # the datagram it read goes the general way
+                    woke = self._general_wake(now, clock, target)
+                else:
+                    woke = self._wake(now, clock, target)
+                if woke and core.stream_changes != stream_changes:
                     # A command changed a stream's rate: wake as often as it needs.
                     stream_changes = core.stream_changes
                     period = min(base_period, core.fastest_stream_s(cfg.speed))
@@ -318,10 +530,11 @@ class VehicleRunner:
                     load_wall0, load_cpu0 = now, cpu
                     self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
             log.info(
-                "loop: %d wake-ups (%d on the fast path), %.1f us of work per wake-up"
-                " (receive, physics, send); %d messages out",
+                "loop: %d wake-ups (%d on the fast path, in %d compiled runs), %.1f us of work per"
+                " wake-up (receive, physics, send); %d messages out",
                 wakes,
                 self.fast_wakes,
+                self.steady_runs,
                 t_work / max(1, wakes) * 1e6,
                 self.messages_out,
             )

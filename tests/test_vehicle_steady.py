@@ -1,0 +1,259 @@
+"""The vehicle's compiled steady loop (vehicle_sim.steady) against the Python fast path, on real sockets.
+
+A real :class:`VehicleRunner` (its UDP links on loopback) is flown into OFFBOARD_FORMATION by real
+datagrams from an agent socket. Then each steady run is compared with a copy of the core taken before
+it and driven through :meth:`VehicleCore.fast_tick` with the same wake-up time and receive stamp (what
+:meth:`VehicleRunner._fast_wake` would have done): the state must be bit-identical and the ODOMETRY the
+agent socket receives byte-identical. The exits (another link's datagram, an unknown sender, a message
+that is not a setpoint, another stream due, a signal) must change nothing and leave the datagram to the
+general path.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import select
+import signal
+import socket
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as m
+
+from heliform_core.params import DEFAULT_LIMITS, NOMINAL
+from heliform_core.trim import trim
+from vehicle_sim import steady as S
+from vehicle_sim.autopilot import VehicleCore
+from vehicle_sim.config import VehicleConfig
+from vehicle_sim.modes import Mode
+from vehicle_sim.runner import SimClock, VehicleRunner, steady_available
+
+pytestmark = pytest.mark.skipif(not steady_available(), reason="needs compiled kernels on 64-bit Linux")
+
+SYS = 5
+_X, _U = trim(NOMINAL)
+HOVER = [float(_U[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)]
+AGENT = m.MAVLink(None, srcSystem=SYS, srcComponent=191)
+
+
+def _frame(msg: m.MAVLink_message) -> bytes:
+    return bytes(msg.pack(AGENT))
+
+
+def _setpoint(c: list[float]) -> bytes:
+    return _frame(m.MAVLink_set_actuator_control_target_message(0, 0, SYS, 1, c + [0.0] * 4))
+
+
+def _udp() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+class Rig:
+    """A vehicle runner, an agent socket (its known peer) and a GCS socket, all on loopback."""
+
+    def __init__(self) -> None:
+        self.agent, self.gcs, self.stranger = _udp(), _udp(), _udp()
+        cfg = VehicleConfig(
+            sysid=SYS, gcs=f"udpout:127.0.0.1:{self.gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0",
+            init_pos=(0.0, 0.0, -10.0),
+        )  # fmt: skip
+        self.runner = VehicleRunner(cfg, uid=1)
+        self.runner.core.warm_up()
+        self.runner._steady_warm_up()
+        host, port = self.runner.links[1].url.split(":")[1:]
+        self.onboard = (host, int(port))
+        self.gcs_addr = self.runner.links[0].sock.getsockname()
+        self.clock = SimClock(1.0, time.monotonic(), self.runner.core.sim.t_s)
+
+    def close(self) -> None:
+        self.runner.close()
+        for s in (self.agent, self.gcs, self.stranger):
+            s.close()
+
+    def send(self, data: bytes, sock: socket.socket | None = None, to: tuple[str, int] | None = None) -> None:
+        """Send ``data`` and wait until the vehicle's socket has it (a deadline, not a sleep)."""
+        (sock or self.agent).sendto(data, to or self.onboard)
+        fd = self.runner.links[1 if to is None else 0].fileno()
+        p = select.poll()
+        p.register(fd, select.POLLIN)
+        assert p.poll(2000), "datagram never arrived"
+
+    def python_wake(self, data: bytes | None = None) -> None:
+        """One wake-up the runner's Python way (general or fast path)."""
+        if data is not None:
+            self.send(data)
+        now = time.monotonic()
+        self.runner._wake(now, self.clock, self.clock.target(now))
+
+    def to_offboard(self) -> None:
+        for _ in range(5):
+            self.python_wake(_setpoint(HOVER))
+            time.sleep(0.002)  # (let simulated time advance between wake-ups)
+        self.python_wake(
+            _frame(m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0))
+        )
+        assert self.runner.core.mode == Mode.OFFBOARD_FORMATION
+        for _ in range(3):
+            time.sleep(0.002)
+            self.python_wake(_setpoint(HOVER))
+        assert self.runner.core.fast_ok
+        while self.agent_frames():  # drop what the set-up sent
+            pass
+
+    def agent_frames(self) -> list[bytes]:
+        out = []
+        self.agent.setblocking(False)
+        while True:
+            try:
+                out.append(self.agent.recv(65536))
+            except BlockingIOError:
+                return out
+
+    def steady(self, max_wakes: int = 1, next_wake: float | None = None) -> tuple[int, float]:
+        reason, now, _next, _work = self.runner._steady_run(
+            self.clock, time.monotonic() if next_wake is None else next_wake, 0.002, math.inf, 0.25, max_wakes
+        )
+        return reason, now
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    r = Rig()
+    try:
+        r.to_offboard()
+        yield r
+    finally:
+        r.close()
+
+
+def _state(core: VehicleCore) -> tuple:
+    s, f = core.sim, core.flight
+    sched = core.schedules[core._onboard]
+    return (
+        s.x.tobytes(), s.u.tobytes(), s.u_ext.tobytes(), s._ctx.tobytes(), s.steps, s.t_s, s.landed,
+        s.crashes,
+        f.mode, f.last_setpoint_s, f.last_setpoint_u.tobytes(), f.setpoints_accepted, f.setpoints_dropped,
+        dict(core.router._seen), sorted(sched._sim_heap), dict(sched._next),
+    )  # fmt: skip
+
+
+def _reference(rig: Rig, ref: VehicleCore, data: bytes | None, now: float, seq: int) -> bytes:
+    """What the Python fast path does on core ``ref`` for this wake-up; returns the frame it sends."""
+    runner = rig.runner
+    rx = np.zeros(65536, np.uint8)
+    nrx, sim_arrival = 0, None
+    if data is not None:
+        nrx = len(data)
+        rx[:nrx] = np.frombuffer(data, np.uint8)
+        rx_ns = int(runner._steady.iv[S.I_RX_NS])  # type: ignore[union-attr]
+        assert rx_ns > 0  # the kernel's receive time was read
+        wall = min(now, (rx_ns - runner._realtime_to_mono_ns) * 1e-9)
+        sim_arrival = rig.clock.target(wall)
+    n = ref.fast_tick(rx, nrx, sim_arrival, now, rig.clock.target(now), seq)
+    assert n >= 0
+    return bytes(ref.fast_frame[:n])
+
+
+def test_steady_wakeups_match_the_python_fast_path_bit_for_bit(rig: Rig) -> None:
+    rng = np.random.default_rng(3)
+    frames = 0
+    for k in range(60):
+        time.sleep(float(rng.choice([0.0, 0.001, 0.003, 0.011])))  # wake-ups late, early, several steps
+        data = None
+        if k % 5 != 2:
+            c = [HOVER[0] + 0.02 * math.sin(k / 7), 0.003 * float(rng.standard_normal()), HOVER[2], HOVER[3]]
+            data = _setpoint(c)
+            rig.send(data)
+        ref = copy.deepcopy(rig.runner.core)
+        seq = rig.runner.links[1].packer.seq
+        reason, now = rig.steady()
+        if reason == S.R_WAKE:  # another stream or the heartbeat due: the Python path does the wake-up
+            rig.runner._wake(now, rig.clock, rig.clock.target(now))
+            rig.agent_frames()
+            continue
+        assert reason == S.R_DONE, k
+        woke = float(rig.runner._steady.fv[S.F_NOW])  # type: ignore[union-attr]  # the wake-up's time
+        expected = _reference(rig, ref, data, woke, seq)
+        assert _state(rig.runner.core) == _state(ref), k
+        got = rig.agent_frames()
+        assert got == ([expected] if expected else []), k
+        frames += bool(expected)
+    assert frames > 20
+    assert rig.runner.core.mode == Mode.OFFBOARD_FORMATION
+
+
+def test_several_wakeups_in_one_run_stream_odometry_with_consecutive_sequence_numbers(rig: Rig) -> None:
+    rig.runner.core._fast_until_sim_s = rig.runner.core._fast_until_wall_s = math.inf  # nothing else due
+    seq = rig.runner.links[1].packer.seq
+    steps = rig.runner.core.sim.steps
+    reason, _now = rig.steady(max_wakes=8)
+    assert reason == S.R_DONE
+    frames = rig.agent_frames()
+    assert 1 <= len(frames) <= 8
+    assert [f[4] for f in frames] == [(seq + i) & 0xFF for i in range(len(frames))]
+    assert all(f[7] | (f[8] << 8) == m.MAVLINK_MSG_ID_ODOMETRY for f in frames)
+    assert rig.runner.links[1].packer.seq == (seq + len(frames)) & 0xFF
+    assert rig.runner.core.sim.steps > steps
+    assert rig.runner.fast_wakes >= 8
+
+
+@pytest.mark.parametrize("case", ["unknown-sender", "heartbeat", "out-of-range", "gcs-link", "stream-due"])
+def test_a_wakeup_it_cannot_serve_changes_nothing_and_goes_the_general_way(rig: Rig, case: str) -> None:
+    runner = rig.runner
+    data = None
+    if case == "unknown-sender":
+        data = _setpoint(HOVER)
+        rig.send(data, rig.stranger)
+    elif case == "heartbeat":
+        data = _frame(m.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3))
+        rig.send(data)
+    elif case == "out-of-range":
+        data = _setpoint([1.5, 0.0, 0.0, 0.0])
+        rig.send(data)
+    elif case == "gcs-link":
+        rig.send(_frame(m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)), rig.gcs, rig.gcs_addr)
+    else:
+        runner.core._fast_until_sim_s = runner.core.sim.t_s  # a GCS stream due now
+    before = _state(runner.core)
+    reason, now = rig.steady()
+    assert _state(runner.core) == before
+    assert rig.agent_frames() == []
+    if case in ("gcs-link", "stream-due"):
+        assert reason == S.R_WAKE
+        assert runner._stash is None
+    else:
+        assert reason == S.R_STASH
+        assert runner._stash is not None
+        stashed, sender, rx_ns = runner._stash
+        assert stashed == data and rx_ns > 0
+        who = rig.stranger if case == "unknown-sender" else rig.agent
+        assert sender == who.getsockname()
+    assert now <= time.monotonic()
+    # The general path then takes it as it always does (the out-of-range setpoint is counted, the
+    # vehicle stays in OFFBOARD_FORMATION).
+    dropped = runner.core.flight.setpoints_dropped
+    runner._general_wake(now, rig.clock, rig.clock.target(now))
+    assert runner._stash is None
+    assert runner.core.mode == Mode.OFFBOARD_FORMATION
+    if case == "out-of-range":
+        assert runner.core.flight.setpoints_dropped == dropped + 1
+
+
+def test_a_signal_interrupts_the_sleep_and_returns_to_python(rig: Rig) -> None:
+    hits = []
+    old = signal.signal(signal.SIGALRM, lambda *_: hits.append(1))
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.05)
+        t0 = time.monotonic()
+        reason, _ = rig.steady(next_wake=t0 + 30.0)  # would sleep 30 s
+        assert reason == S.R_SIGNAL
+        assert time.monotonic() - t0 < 10.0
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert hits == [1]  # the Python handler ran once the loop returned

@@ -1,0 +1,257 @@
+"""The vehicle's steady loop: many ordinary OFFBOARD wake-ups in one compiled call, system calls included.
+
+On this kind of machine (a VM, every wake-up finds the caches cold) what a 100 Hz vehicle costs beyond
+the sleep itself is the Python it runs per wake-up, even on the fast path (:meth:`VehicleRunner._fast_wake`,
+about 20 calls). :func:`steady_wakes` runs the same wake-ups without the interpreter: it sleeps to the
+next wake-up (``clock_nanosleep``, absolute), polls the links, receives the onboard datagram with its
+kernel time stamp, hands it with the physics to :func:`vehicle_sim.kernels.offboard_wake` (the fast
+path's kernel, the same semantics) and sends ODOMETRY to the stream targets, until a wake-up needs
+anything else. Then it returns, and the runner does that wake-up the usual way:
+
+* :data:`R_WAKE`: woke at ``fv[F_NOW]`` and did nothing (another link has data, another stream or the
+  heartbeat is due, the setpoint may have timed out, the clock must slip, the once-a-second accounting,
+  the stream targets may have gone stale, a socket error);
+* :data:`R_STASH`: as ``R_WAKE``, but the datagram it read (``rx[:iv[I_STASH_LEN]]``, sender in the
+  ``name`` buffer, receive time ``iv[I_STASH_RX_NS]``) is not an ordinary setpoint from a known peer,
+  or another one waits: the general path handles it;
+* :data:`R_GENERAL`: the setpoint was applied and the physics ran, but the kernel says something else
+  happened (the setpoint timeout, a crash): :meth:`VehicleCore.tick` finishes the wake-up;
+* :data:`R_DONE`: ``iv[I_MAX_WAKES]`` wake-ups done, or a setpoint came from a new sender (the router
+  records senders); :data:`R_SIGNAL`: the sleep was interrupted (a signal for the Python handler).
+
+Everything the Python objects keep (simulation steps, last setpoint, counters, peers' times, the
+ODOMETRY schedule, the sequence number) travels in the two arrays ``iv`` and ``fv`` and is written back by
+:meth:`VehicleRunner._steady_run`. ``tests/test_vehicle_steady.py`` drives a real vehicle socket both ways
+and checks that state and frames are identical.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from heliform_core.jit import njit
+
+from . import kernels as K
+from .sysjit import (
+    CLOCK_MONOTONIC,
+    MSG_DONTWAIT,
+    POLLIN,
+    SOCKADDR_IN_BYTES,
+    TIMER_ABSTIME,
+    c_clock_gettime,
+    c_clock_nanosleep,
+    c_poll,
+    c_recvmsg,
+    c_sendto,
+)
+
+R_SIGNAL, R_WAKE, R_STASH, R_GENERAL, R_DONE = 1, 2, 3, 4, 5
+
+# iv (int64): in, in/out and out slots
+I_FD, I_NFDS, I_NPEERS, I_NTARGETS, I_SYSID, I_COMPID, I_MAX_WAKES, I_RT2MONO = range(8)
+I_SEQ, I_STEPS = 8, 9
+I_REASON, I_WAKES, I_ACCEPTED, I_SENDER, I_STATUS, I_DATAGRAMS, I_RX_NS, I_SENT, I_SEND_ERRORS = range(10, 19)
+I_STASH_LEN, I_STASH_RX_NS, I_ODOM_MOVED = 19, 20, 21
+IV_SIZE = 22
+# fv (float64)
+F_PERIOD, F_SIM0, F_WALL0, F_SPEED, F_PHYSICS_HZ, F_H, F_SP_TIMEOUT, F_ODOM_IV = range(8)
+F_FAST_UNTIL_SIM, F_FAST_UNTIL_WALL, F_TARGETS_UNTIL, F_LOAD_UNTIL, F_MAX_LAG = range(8, 13)
+F_NEXT_WAKE, F_LAST_SP, F_ODOM_NEXT = 13, 14, 15
+F_NOW, F_TARGET, F_T_WORK = 16, 17, 18
+FV_SIZE = 19
+
+_SOL_SOCKET, _SO_TIMESTAMPNS = 1, 35
+_CMSG_HEADER_BYTES = 16  # cmsg_len (size_t), cmsg_level, cmsg_type (int)
+
+
+@njit
+def _monotonic(ts: np.ndarray) -> float:
+    c_clock_gettime(CLOCK_MONOTONIC, ts.ctypes.data)
+    return float(ts[0]) + float(ts[1]) * 1e-9
+
+
+@njit
+def _le(buf: np.ndarray, off: int, nbytes: int) -> np.int64:
+    """Little-endian unsigned integer of ``nbytes`` bytes of ``buf`` at ``off`` (C struct fields)."""
+    v = np.int64(0)
+    for i in range(nbytes - 1, -1, -1):
+        v = (v << 8) | np.int64(buf[off + i])
+    return v
+
+
+@njit
+def steady_wakes(
+    iv: np.ndarray,
+    fv: np.ndarray,
+    pfd: np.ndarray,
+    msghdr: np.ndarray,
+    ctl: np.ndarray,
+    name: np.ndarray,
+    peers: np.ndarray,
+    seen: np.ndarray,
+    targets: np.ndarray,
+    ts: np.ndarray,
+    rx: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    u_ext: np.ndarray,
+    ctx: np.ndarray,
+    sp_u: np.ndarray,
+    full_scale: np.ndarray,
+    template: np.ndarray,
+    out: np.ndarray,
+    crc_table: np.ndarray,
+) -> int:
+    """Ordinary wake-ups until one needs the Python path; returns the reason (also ``iv[I_REASON]``).
+
+    ``pfd`` (int32, 2 per link: fd, events | revents << 16) polls every link, the onboard one (``iv[I_FD]``)
+    first; ``msghdr`` (uint64, 7) points at ``rx`` (one iovec), ``name`` (16 bytes) and ``ctl`` (64 bytes);
+    ``peers`` (uint8, (n, 16)): the onboard link's known peers as ``struct sockaddr_in`` (``iv[I_NPEERS]``
+    < 0: any sender), ``seen`` their last-heard wall times [s]; ``targets`` (uint8, (n, 16)): where
+    ODOMETRY goes. The rest is :func:`vehicle_sim.kernels.offboard_wake`'s.
+    """
+    fd = int(iv[I_FD])
+    nfds = int(iv[I_NFDS])
+    npeers = int(iv[I_NPEERS])
+    ntargets = int(iv[I_NTARGETS])
+    sysid, compid = int(iv[I_SYSID]), int(iv[I_COMPID])
+    rt2mono = iv[I_RT2MONO]
+    period, sim0, wall0, speed = fv[F_PERIOD], fv[F_SIM0], fv[F_WALL0], fv[F_SPEED]
+    physics_hz, h, sp_timeout, odom_iv = fv[F_PHYSICS_HZ], fv[F_H], fv[F_SP_TIMEOUT], fv[F_ODOM_IV]
+    until_sim, until_wall = fv[F_FAST_UNTIL_SIM], fv[F_FAST_UNTIL_WALL]
+    targets_until, load_until, max_lag = fv[F_TARGETS_UNTIL], fv[F_LOAD_UNTIL], fv[F_MAX_LAG]
+    name_len = msghdr[1]
+    ctl_len = msghdr[5]
+    first_sender = -1
+    reason = R_DONE
+    wakes = 0
+    while wakes < iv[I_MAX_WAKES]:
+        next_wake = fv[F_NEXT_WAKE]
+        if next_wake > _monotonic(ts):
+            sec = math.floor(next_wake)
+            ts[0] = np.int64(sec)
+            ts[1] = min(np.int64((next_wake - sec) * 1e9), np.int64(999_999_999))
+            if c_clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ts.ctypes.data, 0) != 0:
+                reason = R_SIGNAL
+                break
+        now = _monotonic(ts)
+        target = sim0 + (now - wall0) * speed
+        fv[F_NOW] = now
+        fv[F_TARGET] = target
+        steps = iv[I_STEPS]
+        t_s = steps * h
+        n = np.int64(math.floor(target * physics_hz + 1e-9)) - steps
+        if n < 0:
+            n = 0
+        t_end = (steps + n) * h
+        last_sp = fv[F_LAST_SP]
+        if (
+            target - t_s > max_lag
+            or now >= load_until
+            or now > targets_until
+            or t_end >= until_sim
+            or now >= until_wall
+            or t_end - last_sp > sp_timeout
+        ):
+            reason = R_WAKE
+            break
+        for k in range(nfds):
+            pfd[2 * k + 1] = POLLIN
+        ready = c_poll(pfd.ctypes.data, nfds, 0)
+        if ready < 0:
+            reason = R_WAKE
+            break
+        nrx = 0
+        rx_ns = np.int64(0)
+        t_arrival = t_s
+        peer = -1
+        if ready > 0:
+            if ready != 1 or (pfd[1] >> 16) == 0:  # only the onboard link (the first) may have data
+                reason = R_WAKE
+                break
+            msghdr[1] = name_len
+            msghdr[5] = ctl_len
+            got = c_recvmsg(fd, msghdr.ctypes.data, MSG_DONTWAIT)
+            if got < 0:
+                reason = R_WAKE
+                break
+            nrx = got
+            if (
+                msghdr[5] >= _CMSG_HEADER_BYTES + 16
+                and _le(ctl, 0, 8) >= _CMSG_HEADER_BYTES + 16
+                and _le(ctl, 8, 4) == _SOL_SOCKET
+                and _le(ctl, 12, 4) == _SO_TIMESTAMPNS
+            ):  # the receive time, as UdpLink.recv_one reads it
+                rx_ns = _le(ctl, 16, 8) * 1_000_000_000 + _le(ctl, 24, 8)
+                wall = (rx_ns - rt2mono) * 1e-9
+                if wall > now:
+                    wall = now
+                sim_arrival = sim0 + (wall - wall0) * speed
+                if sim_arrival > t_arrival:
+                    t_arrival = sim_arrival
+            if npeers >= 0:
+                for k in range(npeers):
+                    same = True
+                    for b in range(8):  # family, port, address
+                        if peers[k, b] != name[b]:
+                            same = False
+                            break
+                    if same:
+                        peer = k
+                        break
+            if (npeers >= 0 and peer < 0) or c_poll(pfd.ctypes.data, nfds, 0) != 0:
+                iv[I_STASH_LEN] = nrx
+                iv[I_STASH_RX_NS] = rx_ns
+                reason = R_STASH
+                break
+        code, status, sender = K.offboard_wake(
+            rx, nrx, x, u, u_ext, ctx, sp_u, full_scale, n, h, steps, physics_hz, t_arrival, last_sp,
+            sp_timeout, fv[F_ODOM_NEXT], template, out, iv[I_SEQ], sysid, compid, crc_table,
+        )  # fmt: skip
+        if code == K.WAKE_REFUSED:
+            iv[I_STASH_LEN] = nrx
+            iv[I_STASH_RX_NS] = rx_ns
+            reason = R_STASH
+            break
+        # What VehicleCore.fast_tick and VehicleRunner._fast_wake record.
+        if n:
+            iv[I_STEPS] = steps + n
+        if sender >= 0:
+            fv[F_LAST_SP] = t_arrival
+            iv[I_ACCEPTED] += 1
+            iv[I_SENDER] = sender
+        if status >= 0:
+            iv[I_STATUS] = status
+        if nrx:
+            iv[I_DATAGRAMS] += 1
+            iv[I_RX_NS] = rx_ns
+            if peer >= 0:
+                seen[peer] = now
+        if code == K.WAKE_GENERAL:
+            reason = R_GENERAL
+            break
+        if code > 0:
+            nxt = fv[F_ODOM_NEXT]
+            fv[F_ODOM_NEXT] = t_end + odom_iv if t_end - nxt > odom_iv else nxt + odom_iv
+            iv[I_ODOM_MOVED] = 1
+            if ntargets > 0:
+                iv[I_SEQ] = (iv[I_SEQ] + 1) & 0xFF
+                for k in range(ntargets):
+                    to = targets.ctypes.data + k * SOCKADDR_IN_BYTES
+                    if c_sendto(fd, out.ctypes.data, code, 0, to, SOCKADDR_IN_BYTES) < 0:
+                        iv[I_SEND_ERRORS] += 1
+                iv[I_SENT] += 1
+        wakes += 1
+        iv[I_WAKES] = wakes
+        nw = next_wake + period
+        fv[F_NEXT_WAKE] = nw if nw >= now else now + period
+        fv[F_T_WORK] += _monotonic(ts) - now
+        if sender >= 0:
+            if first_sender < 0:
+                first_sender = sender
+            elif sender != first_sender:
+                break  # R_DONE: the router records each sender
+    iv[I_REASON] = reason
+    return reason
