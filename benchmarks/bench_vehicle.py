@@ -321,6 +321,8 @@ def calls_per_wake(wakes: int = 300) -> tuple[float, float]:
 
     An agent thread streams hover setpoints at 100 Hz and asks for OFFBOARD_FORMATION; the wake-ups
     are counted once it flies offboard. What a wake-up touches is what it costs on a VM's cold caches.
+    A compiled run of wake-ups (:mod:`vehicle_sim.steady`) counts its calls (the run's set-up and
+    write-back) spread over the wake-ups it served.
     """
     import threading
 
@@ -350,17 +352,21 @@ def calls_per_wake(wakes: int = 300) -> tuple[float, float]:
             t += 0.01
             time.sleep(max(0.0, t - time.monotonic()))
 
-    counts: list[int] = []
+    counts: list[float] = []
     n = [0]
 
     def profile(_frame: object, event: str, _arg: object) -> None:
         if event == "call" or event == "c_call":
             n[0] += 1
 
-    def should_stop() -> bool:  # called once per wake-up, between two of them
+    woken = [0]
+
+    def should_stop() -> bool:  # called between two wake-ups, or two compiled runs of wake-ups
         sys.setprofile(None)
-        if runner.core.mode == Mode.OFFBOARD_FORMATION:
-            counts.append(n[0])
+        done_now = runner.wakes - woken[0]
+        woken[0] = runner.wakes
+        if runner.core.mode == Mode.OFFBOARD_FORMATION and done_now:
+            counts.extend([n[0] / done_now] * done_now)  # spread over the wake-ups it served
         n[0] = 0
         if len(counts) >= wakes:
             return True
@@ -376,7 +382,7 @@ def calls_per_wake(wakes: int = 300) -> tuple[float, float]:
         done.set()
         thread.join()
         v.close()  # (run() closed the runner's sockets already; closing again is harmless)
-    counts = counts[1:]  # the first one counted began before the mode change
+    counts = counts[5:]  # the first ones counted began before the mode change
     return float(statistics.median(counts)), statistics.fmean(counts)
 
 
@@ -421,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
         ("physics step, external input", f"{ext_us:.2f} us"),
         ("physics step, built-in SMC", f"{builtin_us:.2f} us"),
         (
-            "loop work per 10 ms of flight, in-process",
+            "loop work per 10 ms of flight, in-process (Python wake-up path)",
             f"{work_warm:.0f} us warm, {work_cold:.0f} us cold caches",
         ),
         ("Python-level calls per wake-up, in-process", f"median {calls_median:.0f}, mean {calls_mean:.1f}"),

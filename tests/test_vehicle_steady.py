@@ -189,6 +189,7 @@ def test_steady_wakeups_match_the_python_fast_path_bit_for_bit(rig: Rig) -> None
 
 def test_several_wakeups_in_one_run_stream_odometry_with_consecutive_sequence_numbers(rig: Rig) -> None:
     rig.runner.core._fast_until_sim_s = rig.runner.core._fast_until_wall_s = math.inf  # nothing else due
+    rig.runner.links[1]._oldest_peer_s -= 3600.0  # as after an hour with the same one peer
     seq = rig.runner.links[1].packer.seq
     steps = rig.runner.core.sim.steps
     reason, _now = rig.steady(max_wakes=8)
@@ -200,6 +201,25 @@ def test_several_wakeups_in_one_run_stream_odometry_with_consecutive_sequence_nu
     assert rig.runner.links[1].packer.seq == (seq + len(frames)) & 0xFF
     assert rig.runner.core.sim.steps > steps
     assert rig.runner.fast_wakes >= 8
+    assert rig.runner.steady_runs == 1
+
+
+def test_a_peer_gone_quiet_is_dropped_from_the_stream_targets_before_a_run(rig: Rig) -> None:
+    runner = rig.runner
+    link = runner.links[1]
+    runner.core._fast_until_sim_s = runner.core._fast_until_wall_s = math.inf
+    old_peer = rig.stranger.getsockname()
+    now = time.monotonic()
+    link._note_peer(old_peer, now - 30.0)  # a second peer, last heard 30 s ago
+    assert old_peer in link._targets
+    link._oldest_peer_s = now - 30.0
+    reason, _ = rig.steady(max_wakes=3)
+    assert reason == S.R_DONE
+    assert old_peer not in link._peers and link._targets == [rig.agent.getsockname()]
+    assert len(rig.agent_frames()) >= 1
+    rig.stranger.setblocking(False)
+    with pytest.raises(BlockingIOError):
+        rig.stranger.recv(65536)  # no ODOMETRY went to the dropped peer
 
 
 @pytest.mark.parametrize("case", ["unknown-sender", "heartbeat", "out-of-range", "gcs-link", "stream-due"])

@@ -29,6 +29,7 @@ from __future__ import annotations
 import heapq
 import json
 import logging
+import math
 import os
 import select
 import socket
@@ -177,6 +178,8 @@ class VehicleRunner:
         self._steady = _SteadyBuffers(self) if steady and self._fast and steady_available() else None
         """The compiled loop's buffers (:mod:`vehicle_sim.steady`); None: every wake-up from Python."""
         self.steady_runs = 0
+        self.wakes = 0
+        """Wake-ups of :meth:`run` so far."""
 
     def close(self) -> None:
         for link in self.links:
@@ -330,6 +333,15 @@ class VehicleRunner:
             iv[S.I_NPEERS] = len(b.peer_list)
             for k, addr in enumerate(b.peer_list):
                 b.seen[k] = peers[addr]
+        # Streams go to the peers heard within PEER_TIMEOUT_S; only UdpLink.stream_targets drops the
+        # others, and only when there are several (its oldest time is a lower bound, refreshed then).
+        if len(link._peers) > 1:
+            now = time.monotonic()
+            if now - link._oldest_peer_s > PEER_TIMEOUT_S:
+                link.stream_targets(now)
+            targets_until = link._oldest_peer_s + PEER_TIMEOUT_S
+        else:
+            targets_until = math.inf
         targets = link._targets
         if targets is not b.target_list:
             b.target_list = targets
@@ -349,7 +361,7 @@ class VehicleRunner:
         fv[:] = (
             period, clock.sim0_s, clock.wall0_s, clock.speed, sim.physics_hz, sim.h_s,
             core.settings["sp_timeout_s"], sched.interval_s[_ODOMETRY_ID], core._fast_until_sim_s,
-            core._fast_until_wall_s, link._oldest_peer_s + PEER_TIMEOUT_S, load_until, max_lag_s,
+            core._fast_until_wall_s, targets_until, load_until, max_lag_s,
             next_wake, core.flight.last_setpoint_s, odom_next, 0.0, 0.0, 0.0,
         )  # fmt: skip
         fl = core.flight
@@ -475,7 +487,7 @@ class VehicleRunner:
             next_wake = now
             load_wall0, load_cpu0 = now, time.process_time()
             # Wall time of the work per wake-up (the benchmark reads the summary from the log).
-            wakes, t_work = 0, 0.0
+            t_work = 0.0
             max_lag_s = MAX_LAG_S * max(1.0, cfg.speed)
             sim, monotonic, sleep = core.sim, time.monotonic, time.sleep
             steady = self._steady is not None
@@ -492,7 +504,7 @@ class VehicleRunner:
                     )
                     t_work += work
                     done = int(self._steady.iv[self._steady.S.I_WAKES])  # type: ignore[union-attr]
-                    wakes += done
+                    self.wakes += done
                     if pending in (R_SIGNAL, R_DONE):
                         continue
                 else:
@@ -520,7 +532,7 @@ class VehicleRunner:
                     # A command changed a stream's rate: wake as often as it needs.
                     stream_changes = core.stream_changes
                     period = min(base_period, core.fastest_stream_s(cfg.speed))
-                wakes += 1
+                self.wakes += 1
                 next_wake += period
                 if next_wake < now:
                     next_wake = now + period
@@ -532,10 +544,10 @@ class VehicleRunner:
             log.info(
                 "loop: %d wake-ups (%d on the fast path, in %d compiled runs), %.1f us of work per"
                 " wake-up (receive, physics, send); %d messages out",
-                wakes,
+                self.wakes,
                 self.fast_wakes,
                 self.steady_runs,
-                t_work / max(1, wakes) * 1e6,
+                t_work / max(1, self.wakes) * 1e6,
                 self.messages_out,
             )
         finally:
