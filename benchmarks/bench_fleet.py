@@ -1,6 +1,9 @@
 """SITL fleet scale on this machine (see :mod:`gcs.fleet_bench`); prints a table.
 
-.venv/bin/python benchmarks/bench_fleet.py [--sizes 4 8 16 32] [--flight-s 15] [--json PATH]
+.venv/bin/python benchmarks/bench_fleet.py [--sizes 4 8 16 32] [--flight-s 15] [--json PATH] [--keep-runs DIR]
+
+Run directories: as ``heliform fleet bench`` keeps them (every size's with ``--keep-runs``, else the failed
+ones).
 """
 
 from __future__ import annotations
@@ -9,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from gcs.fleet_bench import bench, table
+from gcs.fleet_bench import bench, kept_lines, table
 
 
 def main() -> None:
@@ -17,9 +20,13 @@ def main() -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[4, 8, 16])
     p.add_argument("--flight-s", type=float, default=15.0)
     p.add_argument("--json", type=Path)
+    p.add_argument(
+        "--keep-runs", type=Path, metavar="DIR", help="keep every size's run directory as DIR/fleet-<N>"
+    )
     args = p.parse_args()
-    doc = bench(args.sizes, args.flight_s)
+    doc = bench(args.sizes, args.flight_s, args.keep_runs)
     print(table(doc["sizes"]))  # type: ignore[arg-type]
+    print("\n".join(kept_lines(doc)))
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1))
 

@@ -7,22 +7,40 @@ deadline misses, neighbour-state age at use and transport latency (p50/p99), CPU
 during the flight) and RSS per process, and the largest size that ran in real time (factor >= 0.99 and
 deadline misses < 1 %: ``"max_realtime_fleet"``), and the Zenoh links per agent (``zenoh_links_per_agent``:
 ``fleet up`` links each agent to its formation mesh only, see :func:`gcs.agents.zenoh_peers`).
+
+Run directories (``fleet up``'s: ``fleet.json``, per-process logs, ``agent-<N>.json``, ``summary.json``,
+``gcs.tlog``): with ``keep_runs`` every size's lies in ``<keep_runs>/fleet-<N>``; without it each size
+flies in a temporary directory that is deleted if the size passed and kept otherwise (not real time, a
+helicopter's final error over :data:`FINAL_ERROR_TOL_M` / :data:`FINAL_ERROR_TOL_RAD`, or a flight that
+did not finish), under ``runs/fleet-bench-<time>/fleet-<N>``. The document's ``kept_runs`` names the kept
+directories per size and ``failed`` each failed size's reasons.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import logging
+import math
+import shutil
 import statistics
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
 from pymavlink import mavutil
 
-from gcs.agents import zenoh_peers
+from gcs.agents import is_angle, zenoh_peers
 from gcs.fleet_run import fleet_up
 from mission.load import loads
+
+log = logging.getLogger("heliform.fleet.bench")
+
+#: A follower's final length error [m] above which its size failed (as gcs.chaos and the fleet tests judge).
+FINAL_ERROR_TOL_M = 0.1
+#: A follower's final angle error [rad] above which its size failed.
+FINAL_ERROR_TOL_RAD = 0.1
 
 
 def mission_text(n: int, flight_s: float) -> str:
@@ -87,17 +105,16 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q / 100 * len(xs)))] if xs else float("nan")
 
 
-def run_size(n: int, flight_s: float) -> dict[str, float]:
-    """Fly an ``n``-helicopter fleet for ``flight_s`` and measure it (a temporary run directory)."""
+def run_size(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], dict[str, Any]]:
+    """Fly an ``n``-helicopter fleet for ``flight_s`` in ``run_dir`` and measure it: the size's row and
+    the flight's summary (``summary.json``)."""
     mission = loads(mission_text(n, flight_s))
-    with tempfile.TemporaryDirectory(prefix=f"bench-fleet-{n}-") as d:
-        run_dir = Path(d)
-        doc = asyncio.run(fleet_up(mission, run_dir, flight_s, status=False))
-        rtf = realtime_factors(run_dir / "gcs.tlog")
-        agents = [json.loads((run_dir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
+    doc = asyncio.run(fleet_up(mission, run_dir, flight_s, status=False))
+    rtf = realtime_factors(run_dir / "gcs.tlog")
+    agents = [json.loads((run_dir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
     vs = doc["vehicles"].values()
-    errs = [abs(e) for v in vs for k, e in v["final_error"].items() if not k.startswith(("alpha", "psi"))]
-    return {
+    errs = [abs(e) for v in vs for k, e in v["final_error"].items() if not is_angle(k)]
+    row = {
         "helicopters": n,
         "realtime_factor_min": min(rtf),
         "deadline_miss_pct": 100 * max(a["deadline_miss_fraction"] for a in agents),
@@ -117,6 +134,27 @@ def run_size(n: int, flight_s: float) -> dict[str, float]:
             len(p) for p in zenoh_peers({t.sysid: list(t.leaders) for t in mission.topology}).values()
         ),
     }
+    return row, doc
+
+
+def failures(row: dict[str, float], summary: dict[str, Any]) -> list[str]:
+    """Why a size failed (empty: it passed): not real time, or a follower whose final error is missing,
+    not finite or over the tolerance (:data:`FINAL_ERROR_TOL_M`, :data:`FINAL_ERROR_TOL_RAD`)."""
+    out = []
+    if not is_realtime(row):
+        rtf, miss = row["realtime_factor_min"], row["deadline_miss_pct"]
+        out.append(f"not real time (factor {rtf:.3f}, misses {miss:.2f} %)")
+    for s, v in sorted(summary.get("vehicles", {}).items(), key=lambda kv: int(kv[0])):
+        if v.get("scheme") == "leader":
+            continue
+        errors = v.get("final_error") or {}
+        if not errors:
+            out.append(f"helicopter {s}: no final error (status {v.get('status')})")
+        for name, e in errors.items():
+            tol = FINAL_ERROR_TOL_RAD if is_angle(name) else FINAL_ERROR_TOL_M
+            if not (math.isfinite(e) and abs(e) <= tol):
+                out.append(f"helicopter {s}: {name} {e:+.3g} (tolerance {tol:g})")
+    return out
 
 
 def _flight_cpu_pct(vehicle: dict[str, Any], kind: str, flight_s: float) -> float:
@@ -142,11 +180,53 @@ def table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def bench(sizes: list[int], flight_s: float) -> dict[str, object]:
+def kept_lines(doc: dict[str, Any]) -> list[str]:
+    """One line per kept run directory of a :func:`bench` document, with why its size failed if it did."""
+    failed = doc.get("failed") or {}
+    return [
+        f"{n} helicopters: run directory {path}"
+        + (f" (failed: {'; '.join(failed[n])})" if n in failed else "")
+        for n, path in (doc.get("kept_runs") or {}).items()
+    ]
+
+
+def bench(sizes: list[int], flight_s: float, keep_runs: Path | None = None) -> dict[str, object]:
+    """Fly each size in turn (stopping after the first that is not real time); see the module docstring
+    for which run directories are kept and where."""
     rows: list[dict[str, float]] = []
+    kept: dict[str, str] = {}
+    failed: dict[str, list[str]] = {}
+    failed_root = Path("runs") / time.strftime("fleet-bench-%Y%m%d-%H%M%S")
     for n in sizes:
-        rows.append(run_size(n, flight_s))
-        if not is_realtime(rows[-1]):
+        if keep_runs is not None:
+            run_dir = keep_runs / f"fleet-{n}"
+            if run_dir.exists():
+                shutil.rmtree(run_dir)  # another bench's files would mix with this flight's
+            run_dir.mkdir(parents=True)
+        else:
+            run_dir = Path(tempfile.mkdtemp(prefix=f"bench-fleet-{n}-"))
+        why: list[str] = []
+        try:
+            row, summary = run_size(n, flight_s, run_dir)
+            why = failures(row, summary)
+        except BaseException as exc:
+            why = [f"flight did not finish: {exc!r}"]
+            raise
+        finally:
+            if keep_runs is None and not why:
+                shutil.rmtree(run_dir, ignore_errors=True)
+            else:
+                if keep_runs is None:
+                    failed_root.mkdir(parents=True, exist_ok=True)
+                    run_dir = Path(shutil.move(str(run_dir), failed_root / f"fleet-{n}"))
+                kept[str(n)] = str(run_dir)
+                if why:
+                    failed[str(n)] = why
+                    log.warning(
+                        "%d helicopters failed: %s; run directory kept: %s", n, "; ".join(why), run_dir
+                    )
+        rows.append(row)
+        if not is_realtime(row):
             break  # larger fleets will not do better on the same machine
     ok = [int(r["helicopters"]) for r in rows if is_realtime(r)]
-    return {"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0}
+    return {"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0, "failed": failed, "kept_runs": kept}

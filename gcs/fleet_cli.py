@@ -65,18 +65,26 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--max", type=int, default=32, help="largest fleet to try (sizes 4, 8, 16, ... up to it)")
     b.add_argument("--flight-s", type=float, default=15.0, help="seconds of flight per size (default 15)")
     b.add_argument("--json", type=Path, help="write the figures (with max_realtime_fleet) here")
+    b.add_argument(
+        "--keep-runs",
+        type=Path,
+        metavar="DIR",
+        help="keep every size's run directory as DIR/fleet-<N> (default: keep only the sizes that failed, "
+        "under runs/fleet-bench-<time>/)",
+    )
     return p
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from .fleet_bench import bench, table
+    from .fleet_bench import bench, kept_lines, table
 
     if args.max < 1:
         print("heliform fleet bench: --max must be at least 1", file=sys.stderr)
         return 2
     sizes = [n for n in (4, 8, 16, 32, 64, 128, 254) if n <= args.max] or [args.max]
-    doc = bench(sizes, args.flight_s)
+    doc = bench(sizes, args.flight_s, args.keep_runs)
     print(table(doc["sizes"]))  # type: ignore[arg-type]
+    print("\n".join(kept_lines(doc)))
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1))
     return 0
