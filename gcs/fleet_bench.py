@@ -137,23 +137,34 @@ def run_size(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], 
     return row, doc
 
 
-def failures(row: dict[str, float], summary: dict[str, Any]) -> list[str]:
+def failures(row: dict[str, float], summary: dict[str, Any], named: int = 4) -> list[str]:
     """Why a size failed (empty: it passed): not real time, or a follower whose final error is missing,
-    not finite or over the tolerance (:data:`FINAL_ERROR_TOL_M`, :data:`FINAL_ERROR_TOL_RAD`)."""
+    not finite or over the tolerance (:data:`FINAL_ERROR_TOL_M`, :data:`FINAL_ERROR_TOL_RAD`); one
+    reason per helicopter, the first ``named`` helicopters named and the rest counted."""
     out = []
     if not is_realtime(row):
         rtf, miss = row["realtime_factor_min"], row["deadline_miss_pct"]
         out.append(f"not real time (factor {rtf:.3f}, misses {miss:.2f} %)")
+    bad = []
     for s, v in sorted(summary.get("vehicles", {}).items(), key=lambda kv: int(kv[0])):
         if v.get("scheme") == "leader":
             continue
         errors = v.get("final_error") or {}
         if not errors:
-            out.append(f"helicopter {s}: no final error (status {v.get('status')})")
-        for name, e in errors.items():
-            tol = FINAL_ERROR_TOL_RAD if is_angle(name) else FINAL_ERROR_TOL_M
-            if not (math.isfinite(e) and abs(e) <= tol):
-                out.append(f"helicopter {s}: {name} {e:+.3g} (tolerance {tol:g})")
+            bad.append(f"helicopter {s}: no final error (status {v.get('status')})")
+            continue
+        over = [
+            f"{name} {e:+.3g} {'rad' if is_angle(name) else 'm'}"
+            for name, e in errors.items()
+            if not (
+                math.isfinite(e) and abs(e) <= (FINAL_ERROR_TOL_RAD if is_angle(name) else FINAL_ERROR_TOL_M)
+            )
+        ]
+        if over:
+            bad.append(f"helicopter {s}: " + ", ".join(over))
+    out += bad[:named]
+    if len(bad) > named:
+        out.append(f"{len(bad) - named} more helicopters over the tolerance")
     return out
 
 

@@ -1,4 +1,5 @@
-"""`heliform fleet bench` on the smallest fleet: the figures and the JSON other tools read."""
+"""`heliform fleet bench` on the smallest fleet: the figures, the JSON other tools read, and the run
+directory `--keep-runs` keeps."""
 
 from __future__ import annotations
 
@@ -10,8 +11,14 @@ from gcs.fleet_cli import main
 
 def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
-    assert main(["bench", "--max", "2", "--flight-s", "8", "--json", str(out)]) == 0
+    keep = tmp_path / "runs"
+    assert main(["bench", "--max", "2", "--flight-s", "8", "--json", str(out), "--keep-runs", str(keep)]) == 0
     doc = json.loads(out.read_text())
+    run_dir = keep / "fleet-2"
+    assert doc["kept_runs"] == {"2": str(run_dir)}
+    for name in ("fleet.json", "summary.json", "gcs.tlog", "agent-2.json", "agent-1.log", "vehicle-2.log"):
+        assert (run_dir / name).stat().st_size > 0, name
+    assert json.loads((run_dir / "summary.json").read_text())["vehicles"]["2"]["final_error"]
     assert doc["max_realtime_fleet"] in (0, 2)
     (row,) = doc["sizes"]
     assert row["helicopters"] == 2

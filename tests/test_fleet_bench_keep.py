@@ -1,0 +1,125 @@
+"""`heliform fleet bench`'s run directories: which are kept, where, and why a size failed.
+
+The flight itself is replaced by a stand-in that writes a run directory's files and returns a row and a
+summary (`tests/test_fleet_bench.py` flies a real fleet): these are the bookkeeping rules only.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gcs import fleet_bench
+from gcs.fleet_bench import bench, failures, kept_lines
+
+RUN_FILES = ("fleet.json", "summary.json", "gcs.tlog", "agent-2.log", "vehicle-2.log", "agent-2.json")
+
+
+def _row(n: int, misses_pct: float = 0.2, factor: float = 1.0) -> dict[str, float]:
+    return {"helicopters": n, "realtime_factor_min": factor, "deadline_miss_pct": misses_pct}
+
+
+def _summary(errors: dict[str, dict[str, float]]) -> dict[str, Any]:
+    vehicles: dict[str, Any] = {"1": {"scheme": "leader", "final_error": {}}}
+    for s, err in errors.items():
+        vehicles[s] = {"scheme": "l-alpha", "final_error": err, "status": "ok"}
+    return {"vehicles": vehicles}
+
+
+GOOD = {"2": {"l12": 0.001, "alpha12": 0.0001, "z12": 0.0, "psi2": 0.0}}
+OUTLIER = {"2": {"l12": 0.001, "alpha12": 0.0, "z12": 0.0, "psi2": 0.0}, "3": {"l23": 9.7, "alpha23": 0.0}}
+
+
+class FakeFlights:
+    """Stands in for :func:`gcs.fleet_bench.run_size`: per size, a result (row, summary) or an exception."""
+
+    def __init__(self, results: dict[int, tuple[dict[str, float], dict[str, Any]] | BaseException]) -> None:
+        self.results = results
+        self.run_dirs: dict[int, Path] = {}
+
+    def __call__(self, n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], dict[str, Any]]:
+        assert run_dir.is_dir() and not any(run_dir.iterdir()), "each flight gets an empty run directory"
+        self.run_dirs[n] = run_dir
+        for name in RUN_FILES:
+            (run_dir / name).write_text(f"{name} of {n}\n")
+        result = self.results[n]
+        if isinstance(result, BaseException):
+            raise result
+        return result
+
+
+@pytest.fixture
+def in_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.chdir(tmp_path)  # the failed runs' default home, runs/, is relative to the working directory
+    return tmp_path
+
+
+def test_failures_name_the_helicopter_and_output_over_the_tolerance() -> None:
+    assert failures(_row(16), _summary(GOOD)) == []
+    (why,) = failures(_row(16), _summary(OUTLIER))
+    assert "helicopter 3" in why and "l23" in why and "9.7" in why
+    assert failures(_row(16, misses_pct=1.3), _summary(GOOD))[0].startswith("not real time")
+    assert failures(_row(16, factor=0.95), _summary(GOOD))[0].startswith("not real time")
+    # Angles against 0.1 rad, lengths against 10 cm; NaN and a missing error are failures too.
+    assert failures(_row(4), _summary({"2": {"l12": 0.09, "alpha12": 0.11}})) == [
+        "helicopter 2: alpha12 +0.11 rad"
+    ]
+    assert "l12" in failures(_row(4), _summary({"2": {"l12": math.nan}}))[0]
+    assert "no final error" in failures(_row(4), _summary({"2": {}}))[0]
+    # A whole fleet off its slots: one reason per helicopter, the first few named.
+    everyone = {str(s): {"l12": 5.0, "z12": -3.0} for s in range(2, 17)}
+    whys = failures(_row(16), _summary(everyone), named=4)
+    assert whys[0] == "helicopter 2: l12 +5 m, z12 -3 m"
+    assert len(whys) == 5 and whys[-1] == "11 more helicopters over the tolerance"
+
+
+def test_a_passing_size_leaves_nothing_behind(in_tmp: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = FakeFlights({4: (_row(4), _summary(GOOD))})
+    monkeypatch.setattr(fleet_bench, "run_size", fake)
+    doc = bench([4], 1.0)
+    assert doc["kept_runs"] == {} and doc["failed"] == {}
+    assert not fake.run_dirs[4].exists()
+    assert not (in_tmp / "runs").exists()
+
+
+def test_a_failed_size_is_kept_and_named(
+    in_tmp: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    fake = FakeFlights({4: (_row(4), _summary(GOOD)), 8: (_row(8), _summary(OUTLIER))})
+    monkeypatch.setattr(fleet_bench, "run_size", fake)
+    doc = bench([4, 8], 1.0)
+    assert not fake.run_dirs[4].exists()
+    assert set(doc["kept_runs"]) == {"8"}  # type: ignore[arg-type]
+    kept = Path(doc["kept_runs"]["8"])  # type: ignore[index]
+    assert kept.parent.parent == Path("runs") and kept.name == "fleet-8"
+    for name in RUN_FILES:
+        assert (in_tmp / kept / name).read_text() == f"{name} of 8\n"
+    assert "helicopter 3: l23" in doc["failed"]["8"][0]  # type: ignore[index]
+    (line,) = kept_lines(doc)
+    assert line.startswith(f"8 helicopters: run directory {kept}") and "helicopter 3: l23" in line
+
+
+def test_keep_runs_keeps_every_size(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = FakeFlights({4: (_row(4), _summary(GOOD)), 8: (_row(8, misses_pct=3.0), _summary(GOOD))})
+    monkeypatch.setattr(fleet_bench, "run_size", fake)
+    keep = tmp_path / "keep"
+    (keep / "fleet-4").mkdir(parents=True)
+    (keep / "fleet-4" / "stale.log").write_text("an earlier bench's\n")
+    doc = bench([4, 8, 16], 1.0, keep_runs=keep)
+    assert doc["kept_runs"] == {"4": str(keep / "fleet-4"), "8": str(keep / "fleet-8")}  # 16 not flown
+    assert sorted(p.name for p in (keep / "fleet-4").iterdir()) == sorted(RUN_FILES)
+    assert (keep / "fleet-8" / "summary.json").exists()
+    assert set(doc["failed"]) == {"8"}  # type: ignore[arg-type]
+    assert doc["max_realtime_fleet"] == 4
+
+
+def test_a_flight_that_did_not_finish_is_kept(in_tmp: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = FakeFlights({16: TimeoutError("vehicle 9 not ready after 90 s")})
+    monkeypatch.setattr(fleet_bench, "run_size", fake)
+    with pytest.raises(TimeoutError):
+        bench([16], 1.0)
+    (kept,) = (in_tmp / "runs").glob("fleet-bench-*/fleet-16")
+    assert (kept / "fleet.json").read_text() == "fleet.json of 16\n"
