@@ -23,7 +23,7 @@ import struct
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,7 @@ from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
-from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode, stamp_of
+from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, NeighbourTable, encode, stamp_of
 from heliform_core.simtime import check_speed
 
 from .clock import CMSG_SPACE, SO_TIMESTAMPNS, AgentClock, enable_rx_timestamps
@@ -72,6 +72,25 @@ def offboard_wanted(mode: int | None, granted_before: bool) -> bool:
     stream flows again, so the vehicle is asked back, as often as it takes. HOLD or TAKEOFF only before
     the first grant: HOLD after one is an operator's choice and is left alone."""
     return mode == MODE_FAILSAFE or (not granted_before and mode in (MODE_ARMED_IDLE, MODE_TAKEOFF))
+
+
+def record_for_followers(rec: NeighbourState, mode: int | None) -> NeighbourState:
+    """Our record as followers may use it while the vehicle, in ``mode`` (not OFFBOARD_FORMATION), flies
+    on its own controller and ignores our commands.
+
+    The law's record takes its accelerations (linear and angular) from our command and the nominal model:
+    true only while the vehicle applies that command. Before the first OFFBOARD grant (HOLD, TAKEOFF) the
+    vehicle cruises on its built-in controller, so the record says so: no acceleration. Left in, a
+    follower fed those commanded accelerations forward and extrapolated with them, its own record passed
+    its command on, and down a chain they grew into free fall (a 16-helicopter fleet's third follower in a
+    row commanded zero thrust while every helicopter cruised level); at each OFFBOARD grant the vehicle
+    then applied them, and deep followers crashed. In FAILSAFE_HOLD the record is also flagged, so that
+    followers fly around us until the vehicle grants OFFBOARD again.
+    """
+    s = rec.state
+    state = s[0:6] + (0.0, 0.0, 0.0) + s[9:15] + (0.0, 0.0, 0.0)
+    flags = rec.flags | FLAG_FAILSAFE if mode == MODE_FAILSAFE else rec.flags
+    return NeighbourState(rec.sysid, rec.seq, rec.stamp_ns, state, flags)
 
 
 @dataclass(frozen=True)
@@ -575,10 +594,8 @@ class Agent:
         if self.vehicle_mode == MODE_OFFBOARD:
             self._sent.append((sim_now, step.u))
         rec = step.record
-        if self.vehicle_mode == MODE_FAILSAFE:
-            # Our vehicle holds on its own and ignores these commands (until it grants OFFBOARD again): the
-            # record would describe a flight that is not happening, so followers fly around us meanwhile.
-            rec = replace(rec, flags=rec.flags | FLAG_FAILSAFE)
+        if self.vehicle_mode != MODE_OFFBOARD:
+            rec = record_for_followers(rec, self.vehicle_mode)
         self.link.publish(encode(rec))
         self.stats.commands += 1
         if self.cfg.auto_offboard and self.stats.commands > 20:
