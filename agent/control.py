@@ -278,6 +278,29 @@ class FormationController:
         self._measure_start = not same_topology
         self._slot = new
 
+    def warm_up(self) -> Step:
+        """One step of this helicopter's law, and a formation blend, on a scratch controller of the same
+        plan, at its slot of the initial formation with its leaders at theirs (level, at rest): compiles
+        the law's kernels, or loads them from numba's cache, leaving this controller untouched.
+
+        A kernel's first call in a process costs ~0.1-0.5 s even from the cache (numba's start-up, the
+        cache load): made by the agent when the mission loads, not at the first control step after the
+        start (returns the scratch step)."""
+        scratch = FormationController(
+            self.sysid, self.plan, self.params, self.limits, feedforward_tau_s=self.feedforward_tau_s
+        )
+        shape = formation_shape(self.plan.formations[self.plan.initial])
+        d = float(self.params.packed()[6])  # the control point lies d above the centre of mass
+        x = np.zeros(12)
+        x[0:3] = shape[str(self.sysid)] + np.array([0.0, 0.0, d])
+        leaders = {
+            int(h): NeighbourState(int(h), 0, 490_000_000, (*map(float, shape[h]), *(0.0,) * 15))
+            for h in scratch.slot.leaders
+        }
+        scratch.start(0)
+        scratch.switch(self.plan.initial, 0, 1.0)  # a blend under way: its quintic's kernel too
+        return scratch.step(500_000_000, x, leaders)
+
     # --- leader loss ------------------------------------------------------------------------------
     def _fresh(self, lead: int, neighbours: Mapping[int, NeighbourState], t_ns: int) -> bool:
         rec = neighbours.get(lead)

@@ -379,6 +379,7 @@ class Agent:
         if self.controller is not None and self.controller.t0_ns is not None:
             ctl.start(self.controller.t0_ns)  # a new mission mid-flight keeps the fleet's clock
         self.controller = ctl
+        self._load_kernels(ctl)
         self._direct_leaders = direct_leaders_of(plan, self.cfg.sysid)
         self._follow(ctl)
         # In flight, the status of the mesh neighbours is enough: the lead's anchor reaches every
@@ -387,6 +388,20 @@ class Agent:
         self._status_flying = None  # choose the status subscriptions again
         self.status = "mission loaded"
         log.info("mission %s loaded: formations %s", self.mission_id, list(plan.formations))
+
+    def _load_kernels(self, ctl: FormationController) -> None:
+        """Call the law's and the own-state replay's compiled kernels once now, the mission loaded and the
+        fleet not flying: their first call in a process costs 0.1-0.5 s of CPU (numba's start-up and cache
+        load; more on a loaded machine). Left to the flight, they fell on the first step after the start
+        and on the first replay after the OFFBOARD grant, where a loaded 16-helicopter fleet's agents
+        stalled for 0.1-0.47 s while their vehicles held the last command (tests/test_agent_warm.py)."""
+        try:
+            step = ctl.warm_up()
+        except ValueError as exc:  # a geometry the law cannot fly: the flight reports it, not this
+            log.debug("kernel warm-up step failed: %s", exc)
+            return
+        u = step.u if step.u is not None else np.zeros(4)
+        replayed_state(np.zeros(12), ODOMETRY_AGE_S, [(0.0, u)], 0.01, SETPOINT_LATENCY_S, lead_s=0.005)
 
     def _follow(self, ctl: FormationController) -> None:
         """Full-rate records of the direct leaders and of whoever the law flies on now (a leader-loss

@@ -8,9 +8,12 @@ in one process, they are loaded from the cache by every fleet process in well un
 
 The warm-up flies what a fleet runs: the loop model (:mod:`heliform.loopsim`: the real formation
 controllers of every scheme the mission uses, own-state prediction, the vehicles' physics) for half a
-second of a mission, and a real vehicle loop (:class:`vehicle_sim.runner.VehicleRunner`, its ground
-link streaming to a loopback port nobody reads) for a few wake-ups, which compiles the telemetry
-framing. Kernels a fleet needs beyond these still compile in the process that first uses them.
+second of a mission, each agent's kernel warm-up at mission load (the law and a formation blend,
+:meth:`agent.control.FormationController.warm_up`), and a real vehicle loop
+(:class:`vehicle_sim.runner.VehicleRunner`, its ground link streaming to a loopback port nobody reads)
+for a few wake-ups, which compiles the telemetry framing (the vehicle's own warm-up includes the ODOMETRY
+it sends its agent). Kernels a fleet needs beyond these still compile in the process that first uses
+them.
 
 A stamp file beside numba's cache (``heliform_core/__pycache__``, or ``NUMBA_CACHE_DIR``) names a
 digest of the sources, Python and numba; while it matches, :func:`is_warm` is true and ``heliform fleet
@@ -91,6 +94,18 @@ def _vehicle_loop(seconds: float) -> None:
         runner.run(lambda: time.monotonic() > end)
 
 
+def _agent_kernels(mission: Mission) -> None:
+    """What each agent calls when the mission loads (:meth:`agent.control.FormationController.warm_up`:
+    the law of every helicopter, a formation blend), which half a second of the loop model does not
+    reach: the blend of a formation change."""
+    from agent.control import FormationController
+    from agent.plan import plan_from_mission
+
+    plan = plan_from_mission(mission)
+    for member in mission.fleet:
+        FormationController(member.sysid, plan).warm_up()
+
+
 def warm_up(mission_path: Path = DEFAULT_MISSION) -> float:
     """Compile (or load) the kernels a fleet flying ``mission_path`` uses and write the stamp.
 
@@ -101,7 +116,9 @@ def warm_up(mission_path: Path = DEFAULT_MISSION) -> float:
 
     t0 = time.perf_counter()
     digest = sources_digest()
-    loopsim.run(load_file(mission_path), loopsim.LoopConfig(duration_s=0.5))
+    mission = load_file(mission_path)
+    loopsim.run(mission, loopsim.LoopConfig(duration_s=0.5))
+    _agent_kernels(mission)
     _vehicle_loop(0.3)
     stamp = stamp_path(digest)
     try:

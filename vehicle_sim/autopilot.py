@@ -207,6 +207,10 @@ class VehicleCore:
             np.zeros(4), self._full_scale, 0, sim.h_s, sim.steps, sim.physics_hz, 0.0, 0.0, 1.0, math.inf,
             tm.ODOMETRY_TEMPLATE, self.fast_frame.copy(), 0, self.sysid, COMP_ID, CRC_TABLE,
         )  # fmt: skip
+        # ODOMETRY framed outside the fast path (any wake-up before OFFBOARD): the same kernel called from
+        # Python, another compiled signature. Not warmed, a fresh checkout's sixteen vehicles compiled it
+        # all at once when their agents connected, and stood still for 25 s.
+        tm.odometry_frame_of(sim.t_s, sim.x).frame(0, self.sysid, COMP_ID)
 
     def begin_at(self, wall_s: float) -> None:
         """Physics begins at wall-clock ``wall_s`` [s since the Unix epoch]: with ``init_epoch``, an
