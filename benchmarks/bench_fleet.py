@@ -25,7 +25,7 @@ def main() -> None:
     )
     args = p.parse_args()
     doc = bench(args.sizes, args.flight_s, args.keep_runs)
-    print(table(doc["sizes"]))  # type: ignore[arg-type]
+    print(table(doc["sizes"]))
     print("\n".join(kept_lines(doc)))
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1))

@@ -201,7 +201,7 @@ def kept_lines(doc: dict[str, Any]) -> list[str]:
     ]
 
 
-def bench(sizes: list[int], flight_s: float, keep_runs: Path | None = None) -> dict[str, object]:
+def bench(sizes: list[int], flight_s: float, keep_runs: Path | None = None) -> dict[str, Any]:
     """Fly each size in turn (stopping after the first that is not real time); see the module docstring
     for which run directories are kept and where."""
     rows: list[dict[str, float]] = []

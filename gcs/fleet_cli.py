@@ -83,7 +83,7 @@ def _bench(args: argparse.Namespace) -> int:
         return 2
     sizes = [n for n in (4, 8, 16, 32, 64, 128, 254) if n <= args.max] or [args.max]
     doc = bench(sizes, args.flight_s, args.keep_runs)
-    print(table(doc["sizes"]))  # type: ignore[arg-type]
+    print(table(doc["sizes"]))
     print("\n".join(kept_lines(doc)))
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1))

@@ -92,12 +92,12 @@ def test_a_failed_size_is_kept_and_named(
     monkeypatch.setattr(fleet_bench, "run_size", fake)
     doc = bench([4, 8], 1.0)
     assert not fake.run_dirs[4].exists()
-    assert set(doc["kept_runs"]) == {"8"}  # type: ignore[arg-type]
-    kept = Path(doc["kept_runs"]["8"])  # type: ignore[index]
+    assert set(doc["kept_runs"]) == {"8"}
+    kept = Path(doc["kept_runs"]["8"])
     assert kept.parent.parent == Path("runs") and kept.name == "fleet-8"
     for name in RUN_FILES:
         assert (in_tmp / kept / name).read_text() == f"{name} of 8\n"
-    assert "helicopter 3: l23" in doc["failed"]["8"][0]  # type: ignore[index]
+    assert "helicopter 3: l23" in doc["failed"]["8"][0]
     (line,) = kept_lines(doc)
     assert line.startswith(f"8 helicopters: run directory {kept}") and "helicopter 3: l23" in line
 
@@ -112,7 +112,7 @@ def test_keep_runs_keeps_every_size(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     assert doc["kept_runs"] == {"4": str(keep / "fleet-4"), "8": str(keep / "fleet-8")}  # 16 not flown
     assert sorted(p.name for p in (keep / "fleet-4").iterdir()) == sorted(RUN_FILES)
     assert (keep / "fleet-8" / "summary.json").exists()
-    assert set(doc["failed"]) == {"8"}  # type: ignore[arg-type]
+    assert set(doc["failed"]) == {"8"}
     assert doc["max_realtime_fleet"] == 4
 
 
