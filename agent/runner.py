@@ -23,7 +23,7 @@ import struct
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,7 @@ from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
-from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable, encode, stamp_of
+from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, NeighbourTable, encode, stamp_of
 from heliform_core.simtime import check_speed
 
 from .clock import CMSG_SPACE, SO_TIMESTAMPNS, AgentClock, enable_rx_timestamps
@@ -72,6 +72,25 @@ def offboard_wanted(mode: int | None, granted_before: bool) -> bool:
     stream flows again, so the vehicle is asked back, as often as it takes. HOLD or TAKEOFF only before
     the first grant: HOLD after one is an operator's choice and is left alone."""
     return mode == MODE_FAILSAFE or (not granted_before and mode in (MODE_ARMED_IDLE, MODE_TAKEOFF))
+
+
+def record_for_followers(rec: NeighbourState, mode: int | None) -> NeighbourState:
+    """Our record as followers may use it while the vehicle, in ``mode`` (not OFFBOARD_FORMATION), flies
+    on its own controller and ignores our commands.
+
+    The law's record takes its accelerations (linear and angular) from our command and the nominal model:
+    true only while the vehicle applies that command. Before the first OFFBOARD grant (HOLD, TAKEOFF) the
+    vehicle cruises on its built-in controller, so the record says so: no acceleration. Left in, a
+    follower fed those commanded accelerations forward and extrapolated with them, its own record passed
+    its command on, and down a chain they grew into free fall (a 16-helicopter fleet's third follower in a
+    row commanded zero thrust while every helicopter cruised level); at each OFFBOARD grant the vehicle
+    then applied them, and deep followers crashed. In FAILSAFE_HOLD the record is also flagged, so that
+    followers fly around us until the vehicle grants OFFBOARD again.
+    """
+    s = rec.state
+    state = s[0:6] + (0.0, 0.0, 0.0) + s[9:15] + (0.0, 0.0, 0.0)
+    flags = rec.flags | FLAG_FAILSAFE if mode == MODE_FAILSAFE else rec.flags
+    return NeighbourState(rec.sysid, rec.seq, rec.stamp_ns, state, flags)
 
 
 @dataclass(frozen=True)
@@ -360,6 +379,7 @@ class Agent:
         if self.controller is not None and self.controller.t0_ns is not None:
             ctl.start(self.controller.t0_ns)  # a new mission mid-flight keeps the fleet's clock
         self.controller = ctl
+        self._load_kernels(ctl)
         self._direct_leaders = direct_leaders_of(plan, self.cfg.sysid)
         self._follow(ctl)
         # In flight, the status of the mesh neighbours is enough: the lead's anchor reaches every
@@ -368,6 +388,20 @@ class Agent:
         self._status_flying = None  # choose the status subscriptions again
         self.status = "mission loaded"
         log.info("mission %s loaded: formations %s", self.mission_id, list(plan.formations))
+
+    def _load_kernels(self, ctl: FormationController) -> None:
+        """Call the law's and the own-state replay's compiled kernels once now, the mission loaded and the
+        fleet not flying: their first call in a process costs 0.1-0.5 s of CPU (numba's start-up and cache
+        load; more on a loaded machine). Left to the flight, they fell on the first step after the start
+        and on the first replay after the OFFBOARD grant, where a loaded 16-helicopter fleet's agents
+        stalled for 0.1-0.47 s while their vehicles held the last command (tests/test_agent_warm.py)."""
+        try:
+            step = ctl.warm_up()
+        except ValueError as exc:  # a geometry the law cannot fly: the flight reports it, not this
+            log.debug("kernel warm-up step failed: %s", exc)
+            return
+        u = step.u if step.u is not None else np.zeros(4)
+        replayed_state(np.zeros(12), ODOMETRY_AGE_S, [(0.0, u)], 0.01, SETPOINT_LATENCY_S, lead_s=0.005)
 
     def _follow(self, ctl: FormationController) -> None:
         """Full-rate records of the direct leaders and of whoever the law flies on now (a leader-loss
@@ -575,10 +609,8 @@ class Agent:
         if self.vehicle_mode == MODE_OFFBOARD:
             self._sent.append((sim_now, step.u))
         rec = step.record
-        if self.vehicle_mode == MODE_FAILSAFE:
-            # Our vehicle holds on its own and ignores these commands (until it grants OFFBOARD again): the
-            # record would describe a flight that is not happening, so followers fly around us meanwhile.
-            rec = replace(rec, flags=rec.flags | FLAG_FAILSAFE)
+        if self.vehicle_mode != MODE_OFFBOARD:
+            rec = record_for_followers(rec, self.vehicle_mode)
         self.link.publish(encode(rec))
         self.stats.commands += 1
         if self.cfg.auto_offboard and self.stats.commands > 20:
