@@ -277,3 +277,29 @@ def test_a_signal_interrupts_the_sleep_and_returns_to_python(rig: Rig) -> None:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
     assert hits == [1]  # the Python handler ran once the loop returned
+
+
+@pytest.mark.parametrize("steady", [True, False])
+def test_the_runner_loop_flies_with_and_without_the_compiled_loop(steady: bool) -> None:
+    """The whole run loop, steady path on or off (signed links and ``--no-jit`` have none): it streams
+    telemetry to the GCS and returns when told to stop. (Without the steady path the loop once read the
+    steady module's exit codes before importing them, and every signed vehicle died at its first wake-up.)"""
+    gcs = _udp()
+    gcs.settimeout(0.1)
+    cfg = VehicleConfig(sysid=SYS, gcs=f"udpout:127.0.0.1:{gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0")
+    runner = VehicleRunner(cfg, uid=1, steady=steady)
+    assert (runner._steady is not None) is steady
+    heard: list[bytes] = []
+
+    def stop() -> bool:
+        try:
+            heard.append(gcs.recv(65536))
+        except TimeoutError:
+            pass
+        return len(heard) >= 20
+
+    try:
+        runner.run(stop)  # (it closes the runner)
+    finally:
+        gcs.close()
+    assert runner.wakes > 0 and len(heard) >= 20

@@ -59,6 +59,7 @@ from .links import (
     UdpLink,
     unpack_timespec,
 )
+from .steady import R_DONE, R_GENERAL, R_SIGNAL, R_STASH
 from .sysjit import address_of, sockaddr_in
 
 log = logging.getLogger(__name__)
@@ -491,8 +492,6 @@ class VehicleRunner:
             max_lag_s = MAX_LAG_S * max(1.0, cfg.speed)
             sim, monotonic, sleep = core.sim, time.monotonic, time.sleep
             steady = self._steady is not None
-            if steady:
-                from .steady import R_DONE, R_GENERAL, R_SIGNAL, R_STASH
             while not should_stop():
                 t = monotonic()
                 t_work += t - now  # the previous wake-up's (0 on the first pass)
