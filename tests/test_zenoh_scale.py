@@ -104,21 +104,32 @@ def test_without_gossip_peers_link_only_where_told() -> None:
 
 
 def test_with_gossip_peers_find_each_other() -> None:
-    hub, two, three = _links(gossip=True)
-    try:
-        seq = 0
+    """Gossip makes the 2-3 link. Zenoh 1.10 sometimes never makes a gossip-learnt link (about one trio in
+    ten here, whatever the start order or autoconnect strategy: the README's Zenoh section), so up to
+    three fresh trios are tried; with gossip off (the test above) none ever links."""
+    failures = []
+    for _attempt in range(3):
+        hub, two, three = _links(gossip=True)
+        try:
+            seq = 0
 
-        def two_heard_by_three() -> bool:
-            nonlocal seq
-            seq += 1
-            two.publish(_rec(2, seq))
-            return len(three.inbox) > 0
+            def two_heard_by_three() -> bool:
+                nonlocal seq
+                seq += 1
+                two.publish(_rec(2, seq))
+                return len(three.inbox) > 0
 
-        _wait(two_heard_by_three, 15.0, "2's record at 3 over the link gossip made")
-        assert _peer_count(three) == 2
-    finally:
-        for link in (three, two, hub):
-            link.close()
+            try:
+                _wait(two_heard_by_three, 10.0, "2's record at 3 over the link gossip made")
+            except AssertionError as exc:
+                failures.append(f"{exc} (peers of 3: {_peer_count(three)})")
+                continue
+            assert _peer_count(three) == 2
+            return
+        finally:
+            for link in (three, two, hub):
+                link.close()
+    pytest.fail("; ".join(failures))
 
 
 @pytest.mark.parametrize("lowlatency", [(True, False), (False, True)])
