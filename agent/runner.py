@@ -12,6 +12,7 @@ wall clock.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -61,6 +62,9 @@ ODOMETRY_AGE_S = 0.005
 #: Low-pass time constant of the leaders' acceleration feed-forward (FormationController.feedforward_tau_s;
 #: keeps lossy, jittery links from shaking the tail of a chain, benchmarks/bench_robustness.py) [s].
 FEEDFORWARD_TAU_S = 0.1
+#: Ticks after the mission start at which the process's objects are frozen out of the garbage collector
+#: (``gc.freeze``): by then the flight's compiled kernels are loaded.
+FREEZE_AFTER_TICKS = 100
 #: Interval between OFFBOARD_FORMATION requests until the vehicle's HEARTBEAT shows the mode [s].
 OFFBOARD_RETRY_S = 1.0
 
@@ -248,6 +252,7 @@ class Agent:
         self._next_param = 0.0
         self._next_status = 0.0
         self.running = True
+        self._freeze_at_tick = -1
 
     # --- I/O edges -----------------------------------------------------------------------------
     def send(self, msg: mavlink2.MAVLink_message) -> None:
@@ -456,6 +461,7 @@ class Agent:
                 self.clock.note("start", c.at_ns)
                 self._offboard_requested = False
                 self.phases.reset(skip_ticks=100)  # steady flight: the first ticks load compiled kernels
+                self._freeze_at_tick = self.stats.ticks + FREEZE_AFTER_TICKS
                 log.info("mission started at fleet time %d", c.at_ns)
             elif c.action == fc.ACTION_FORMATION:
                 name = list(ctl.plan.formations)[c.formation_index]
@@ -720,6 +726,11 @@ class Agent:
                         period = 1.0 / rate
                         wall_period = period / speed
                     next_tick += wall_period
+                    if self.stats.ticks == self._freeze_at_tick:
+                        # What the process holds once flying (numba's and LLVM's objects of the loaded
+                        # kernels, their garbage too) leaves the collector's generations: a collection
+                        # then walks only what the ticks allocate, and never frees LLVM modules in flight.
+                        gc.freeze()
                     if self.controller is not None and self.stats.ticks % 100 == 0:
                         next_tick = self._aligned(next_tick - wall_period / 2, period)
                 # One wake-up per tick: the socket is drained at the tick (waking on every datagram
