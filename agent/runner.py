@@ -133,6 +133,9 @@ class LoopStats:
     ticks: int = 0
     commands: int = 0
     misses: int = 0
+    flight_ticks: int = 0
+    """Ticks since the mission start command (the fleet flying), and the deadline misses among them."""
+    flight_misses: int = 0
     # Bounded: the figures describe the most recent ~15 minutes at 100 Hz.
     lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
@@ -165,6 +168,9 @@ class LoopStats:
             "jitter_p99_ms": pct(self.lateness_s, 99) * 1e3,
             "deadline_misses": self.misses,
             "deadline_miss_fraction": self.misses / max(1, self.ticks),
+            "flight_ticks": self.flight_ticks,
+            "flight_deadline_misses": self.flight_misses,
+            "flight_deadline_miss_fraction": self.flight_misses / max(1, self.flight_ticks),
             "compute_p99_ms": pct(self.compute_s, 99) * 1e3,
             "neighbour_age_p50_ms": pct(self.neighbour_age_s, 50) * 1e3,
             "neighbour_age_p99_ms": pct(self.neighbour_age_s, 99) * 1e3,
@@ -705,10 +711,14 @@ class Agent:
                     break
                 if now >= next_tick:
                     late = now - next_tick
-                    self.stats.ticks += 1
-                    self.stats.lateness_s.append(late)
+                    stats = self.stats
+                    stats.ticks += 1
+                    stats.lateness_s.append(late)
+                    flying = self._status_flying is True  # (as of the previous tick)
+                    stats.flight_ticks += flying
                     if late > wall_period:
-                        self.stats.misses += 1
+                        stats.misses += 1
+                        stats.flight_misses += flying
                         next_tick = now  # do not try to catch up missed ticks
                     # Marks only on the timed ticks (one in ten): a call less each otherwise.
                     timed = self._timed = self.phases.begin()

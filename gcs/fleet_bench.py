@@ -118,6 +118,8 @@ def run_size(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], 
         "helicopters": n,
         "realtime_factor_min": min(rtf),
         "deadline_miss_pct": 100 * max(a["deadline_miss_fraction"] for a in agents),
+        # The same from the mission start on (the start-up's mission download and kernel loading left out).
+        "flight_miss_pct": 100 * max(a.get("flight_deadline_miss_fraction", math.nan) for a in agents),
         "age_p50_ms": statistics.median(a["neighbour_age_p50_ms"] for a in agents[1:]),
         "age_p99_ms": max(a["neighbour_age_p99_ms"] for a in agents[1:]),
         "latency_p50_ms": statistics.median(a["neighbour_latency_p50_ms"] for a in agents[1:]),

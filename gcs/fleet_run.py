@@ -519,6 +519,7 @@ class FleetRun:
                 "speed_achieved": achieved.get(s),
                 "deadline_misses": stats.get("deadline_misses"),
                 "deadline_miss_fraction": stats.get("deadline_miss_fraction"),
+                "flight_deadline_miss_fraction": stats.get("flight_deadline_miss_fraction"),
                 "neighbour_age_p50_ms": stats.get("neighbour_age_p50_ms"),
                 "neighbour_age_p99_ms": stats.get("neighbour_age_p99_ms"),
                 "clock": _clock_figures(stats.get("clock")),

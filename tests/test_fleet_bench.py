@@ -25,6 +25,7 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     for key in (
         "realtime_factor_min",
         "deadline_miss_pct",
+        "flight_miss_pct",
         "age_p50_ms",
         "age_p99_ms",
         "latency_p50_ms",
@@ -36,5 +37,8 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     ):
         assert row[key] == row[key] and row[key] >= 0, key  # measured, finite
     assert 0.5 < row["realtime_factor_min"] < 1.5
+    assert row["flight_miss_pct"] <= row["deadline_miss_pct"] or row["deadline_miss_pct"] == 0.0
+    flight = json.loads((run_dir / "agent-2.json").read_text())
+    assert 0 < flight["flight_ticks"] < flight["ticks"]  # from the start command on, not from the launch
     assert row["max_final_error_m"] < 0.1
     assert row["zenoh_links_per_agent"] == 1.0  # the pair links to each other only

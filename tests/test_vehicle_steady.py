@@ -11,6 +11,7 @@ general path.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import select
@@ -286,16 +287,15 @@ def test_the_runner_loop_flies_with_and_without_the_compiled_loop(steady: bool) 
     steady module's exit codes before importing them, and every signed vehicle died at its first wake-up.)"""
     gcs = _udp()
     gcs.settimeout(0.1)
-    cfg = VehicleConfig(sysid=SYS, gcs=f"udpout:127.0.0.1:{gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0")
+    gcs_url = f"udpout:127.0.0.1:{gcs.getsockname()[1]}"
+    cfg = VehicleConfig(sysid=SYS, gcs=gcs_url, onboard="udpin:127.0.0.1:0")
     runner = VehicleRunner(cfg, uid=1, steady=steady)
     assert (runner._steady is not None) is steady
     heard: list[bytes] = []
 
     def stop() -> bool:
-        try:
+        with contextlib.suppress(TimeoutError):
             heard.append(gcs.recv(65536))
-        except TimeoutError:
-            pass
         return len(heard) >= 20
 
     try:

@@ -103,33 +103,37 @@ def test_without_gossip_peers_link_only_where_told() -> None:
             link.close()
 
 
+def _gossip_linked(hub: NeighbourLink, two: NeighbourLink, three: NeighbourLink, timeout_s: float) -> bool:
+    """Whether 2's records reach 3 (linked only through gossip) within ``timeout_s``."""
+    seq = 0
+
+    def two_heard_by_three() -> bool:
+        nonlocal seq
+        seq += 1
+        two.publish(_rec(2, seq))
+        return len(three.inbox) > 0
+
+    try:
+        _wait(two_heard_by_three, timeout_s, "2's record at 3 over the link gossip made")
+    except AssertionError:
+        return False
+    return True
+
+
 def test_with_gossip_peers_find_each_other() -> None:
     """Gossip makes the 2-3 link. Zenoh 1.10 sometimes never makes a gossip-learnt link (about one trio in
     ten here, whatever the start order or autoconnect strategy: the README's Zenoh section), so up to
     three fresh trios are tried; with gossip off (the test above) none ever links."""
-    failures = []
     for _attempt in range(3):
         hub, two, three = _links(gossip=True)
         try:
-            seq = 0
-
-            def two_heard_by_three() -> bool:
-                nonlocal seq
-                seq += 1
-                two.publish(_rec(2, seq))
-                return len(three.inbox) > 0
-
-            try:
-                _wait(two_heard_by_three, 10.0, "2's record at 3 over the link gossip made")
-            except AssertionError as exc:
-                failures.append(f"{exc} (peers of 3: {_peer_count(three)})")
-                continue
-            assert _peer_count(three) == 2
-            return
+            if _gossip_linked(hub, two, three, 10.0):
+                assert _peer_count(three) == 2
+                return
         finally:
             for link in (three, two, hub):
                 link.close()
-    pytest.fail("; ".join(failures))
+    pytest.fail("three trios of peers: 2's records never reached 3 over a link made by gossip")
 
 
 @pytest.mark.parametrize("lowlatency", [(True, False), (False, True)])
