@@ -80,19 +80,27 @@ def _peer_count(link: NeighbourLink) -> int:
     return len(list(link.session.info.peers_zid()))
 
 
+def _publish_until_heard(
+    sender: NeighbourLink, sysid: int, receiver: NeighbourLink, timeout_s: float, what: str
+) -> None:
+    """Publish ``sender``'s records (as helicopter ``sysid``) until ``receiver`` has one; fail naming
+    ``what`` after ``timeout_s``."""
+    seq = 0
+
+    def heard() -> bool:
+        nonlocal seq
+        seq += 1
+        sender.publish(_rec(sysid, seq))
+        return len(receiver.inbox) > 0
+
+    _wait(heard, timeout_s, what)
+
+
 def test_without_gossip_peers_link_only_where_told() -> None:
     hub, two, three = _links(gossip=False)
     try:
         _wait(lambda: _peer_count(hub) == 2, 10.0, "both peers linked to the hub")
-        seq = 0
-
-        def hub_heard_by_two() -> bool:
-            nonlocal seq
-            seq += 1
-            hub.publish(_rec(1, seq))
-            return len(two.inbox) > 0
-
-        _wait(hub_heard_by_two, 10.0, "the hub's record at 2")
+        _publish_until_heard(hub, 1, two, 10.0, "the hub's record at 2")
         for seq in range(50):  # 2 and 3 share no link, and peers do not relay for each other
             two.publish(_rec(2, seq))
             time.sleep(0.01)
@@ -103,18 +111,10 @@ def test_without_gossip_peers_link_only_where_told() -> None:
             link.close()
 
 
-def _gossip_linked(hub: NeighbourLink, two: NeighbourLink, three: NeighbourLink, timeout_s: float) -> bool:
+def _gossip_linked(two: NeighbourLink, three: NeighbourLink, timeout_s: float) -> bool:
     """Whether 2's records reach 3 (linked only through gossip) within ``timeout_s``."""
-    seq = 0
-
-    def two_heard_by_three() -> bool:
-        nonlocal seq
-        seq += 1
-        two.publish(_rec(2, seq))
-        return len(three.inbox) > 0
-
     try:
-        _wait(two_heard_by_three, timeout_s, "2's record at 3 over the link gossip made")
+        _publish_until_heard(two, 2, three, timeout_s, "2's record at 3 over the link gossip made")
     except AssertionError:
         return False
     return True
@@ -127,7 +127,7 @@ def test_with_gossip_peers_find_each_other() -> None:
     for _attempt in range(3):
         hub, two, three = _links(gossip=True)
         try:
-            if _gossip_linked(hub, two, three, 10.0):
+            if _gossip_linked(two, three, 10.0):
                 assert _peer_count(three) == 2
                 return
         finally:
