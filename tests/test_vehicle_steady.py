@@ -214,7 +214,7 @@ def test_a_peer_gone_quiet_is_dropped_from_the_stream_targets_before_a_run(rig: 
     link._note_peer(old_peer, now - 30.0)  # a second peer, last heard 30 s ago
     assert old_peer in link._targets
     link._oldest_peer_s = now - 30.0
-    reason, _ = rig.steady(max_wakes=3)
+    reason, _ = rig.steady(max_wakes=8)  # 2 ms apart: 14 ms or more, an ODOMETRY (100 Hz) falls due
     assert reason == S.R_DONE
     assert old_peer not in link._peers and link._targets == [rig.agent.getsockname()]
     assert len(rig.agent_frames()) >= 1
