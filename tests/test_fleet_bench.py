@@ -37,8 +37,14 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     ):
         assert row[key] == row[key] and row[key] >= 0, key  # measured, finite
     assert 0.5 < row["realtime_factor_min"] < 1.5
-    assert row["flight_miss_pct"] <= row["deadline_miss_pct"] or row["deadline_miss_pct"] == 0.0
-    flight = json.loads((run_dir / "agent-2.json").read_text())
-    assert 0 < flight["flight_ticks"] < flight["ticks"]  # from the start command on, not from the launch
+    for sysid in (1, 2):  # the in-flight figures count from the start command on, not from the launch
+        agent = json.loads((run_dir / f"agent-{sysid}.json").read_text())
+        assert 0 < agent["flight_ticks"] < agent["ticks"]
+        assert agent["flight_deadline_misses"] <= agent["deadline_misses"]
+        misses, ticks = agent["flight_deadline_misses"], agent["flight_ticks"]
+        assert agent["flight_deadline_miss_fraction"] == misses / ticks
+    assert row["flight_miss_pct"] == 100 * max(
+        json.loads((run_dir / f"agent-{s}.json").read_text())["flight_deadline_miss_fraction"] for s in (1, 2)
+    )
     assert row["max_final_error_m"] < 0.1
     assert row["zenoh_links_per_agent"] == 1.0  # the pair links to each other only
