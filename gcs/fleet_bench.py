@@ -44,22 +44,29 @@ FINAL_ERROR_TOL_RAD = 0.1
 
 
 def mission_text(n: int, flight_s: float) -> str:
-    """n helicopters in columns of four: row 0 a lead and l-alpha wingmen, each later row trailing."""
+    """n helicopters in at most four rows: row 0 a lead and l-alpha wingmen flying on it, each later row
+    trailing the one ahead, column by column (max(4, ceil(n / 4)) columns).
+
+    The rows stay at four so that no chain of followers is deeper than four: the formation change's
+    transient grows down a chain of l-alpha followers, and with columns of four under a chained first row
+    (ten deep at 32 helicopters) the tails of the 16- and 32-helicopter fleets crashed in the loop model
+    (``heliform.loopsim``) at the change; this layout flies 64 within 2 cm there."""
+    cols = max(4, math.ceil(n / 4))
     fleet, topo, f1, f2 = [], [], [], []
     for i in range(n):
         sysid = i + 1
-        row, col = divmod(i, 4)
+        row, col = divmod(i, cols)
         fleet.append(f"  - {{sysid: {sysid}, start_m: [{-6 * row}, {6 * col}, -10]}}")
         if i == 0:
             topo.append("  - {sysid: 1, scheme: leader}")
             f1.append("      - {sysid: 1}")
             f2.append("      - {sysid: 1}")
         elif row == 0:
-            topo.append(f"  - {{sysid: {sysid}, scheme: l-alpha, leaders: [{sysid - 1}]}}")
-            f1.append(f"      - {{sysid: {sysid}, l_m: 6, alpha_deg: 90}}")
-            f2.append(f"      - {{sysid: {sysid}, l_m: 7, alpha_deg: 90}}")
+            topo.append(f"  - {{sysid: {sysid}, scheme: l-alpha, leaders: [1]}}")
+            f1.append(f"      - {{sysid: {sysid}, l_m: {6 * col}, alpha_deg: 90}}")
+            f2.append(f"      - {{sysid: {sysid}, l_m: {7 * col}, alpha_deg: 90}}")
         else:
-            topo.append(f"  - {{sysid: {sysid}, scheme: l-alpha, leaders: [{sysid - 4}]}}")
+            topo.append(f"  - {{sysid: {sysid}, scheme: l-alpha, leaders: [{sysid - cols}]}}")
             f1.append(f"      - {{sysid: {sysid}, l_m: 6, alpha_deg: 180}}")
             f2.append(f"      - {{sysid: {sysid}, l_m: 7, alpha_deg: 180}}")
     return "\n".join(

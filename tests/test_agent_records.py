@@ -23,20 +23,44 @@ from agent.runner import (
     MODE_TAKEOFF,
     record_for_followers,
 )
-from gcs.fleet_bench import mission_text
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, decode, encode
 from heliform_core.params import NOMINAL
 from heliform_core.trim import trim
 from mission.load import loads
 
 ROW = (1, 2, 3, 4)
-"""The bench mission's first row: a lead and three l-alpha followers in a line, 6 m apart."""
+"""A lead and three l-alpha followers in a chain, 6 m apart (the fleet bench's first row, until it flew
+its wingmen on the lead)."""
+CHAIN = """
+format_version: 1
+name: chain-4
+fleet:
+  - {sysid: 1, start_m: [0, 0, -10]}
+  - {sysid: 2, start_m: [0, 6, -10]}
+  - {sysid: 3, start_m: [0, 12, -10]}
+  - {sysid: 4, start_m: [0, 18, -10]}
+topology:
+  - {sysid: 1, scheme: leader}
+  - {sysid: 2, scheme: l-alpha, leaders: [1]}
+  - {sysid: 3, scheme: l-alpha, leaders: [2]}
+  - {sysid: 4, scheme: l-alpha, leaders: [3]}
+formations:
+  tight:
+    slots:
+      - {sysid: 1}
+      - {sysid: 2, l_m: 6, alpha_deg: 90}
+      - {sysid: 3, l_m: 6, alpha_deg: 90}
+      - {sysid: 4, l_m: 6, alpha_deg: 90}
+initial_formation: tight
+path: {velocity_mps: [1, 0, 0]}
+control: {rate_hz: 100, gains: rate}
+"""
 
 
 def _row_thrusts(publish_as_is: bool) -> list[float]:
     """Thrust [N] each helicopter of the row commands after 0.3 s of ticks while all cruise level in HOLD
     (their commands not applied), its records published as the agent does (or as the law made them)."""
-    plan = plan_from_mission(loads(mission_text(4, 15.0)))
+    plan = plan_from_mission(loads(CHAIN))
     x_trim, _u = trim(NOMINAL, (1.0, 0.0, 0.0))
     ctl = {i: FormationController(i, plan, feedforward_tau_s=FEEDFORWARD_TAU_S) for i in ROW}
     for c in ctl.values():

@@ -40,7 +40,7 @@ def test_peers_of_the_bench_fleet_grow_with_the_mesh_not_the_fleet() -> None:
     links = sum(len(p) for p in peers.values()) // 2
     assert links < 32 * 31 // 2 // 2  # under half the full mesh's 496
     assert peers[1] == list(range(2, 33))  # the lead is everyone's ancestor and the clock reference
-    assert peers[32] == [1, 2, 3, 4, 8, 12, 16, 20, 24, 28]  # its column and the row it hangs from
+    assert peers[32] == [1, 8, 16, 24]  # its column and the lead its column's wingman flies on
 
 
 def test_a_leader_outside_the_fleet_is_named() -> None:
