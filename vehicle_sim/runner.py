@@ -46,6 +46,7 @@ from heliform_core.jit import JIT_ENABLED
 from heliform_core.mavjit import CRC_TABLE
 
 from . import kernels as K
+from . import steady
 from . import telemetry as tm
 from .autopilot import _ODOMETRY_ID, COMP_ID, FAST_REFUSED, Outgoing, VehicleCore
 from .config import VehicleConfig
@@ -104,9 +105,7 @@ class _SteadyBuffers:
     """What :func:`vehicle_sim.steady.steady_wakes` reads and writes, allocated once per runner."""
 
     def __init__(self, runner: VehicleRunner) -> None:
-        from . import steady as S
-
-        self.S = S
+        self.S = S = steady
         onboard = runner.links[1]
         self.iv = np.zeros(S.IV_SIZE, np.int64)
         self.fv = np.zeros(S.FV_SIZE, np.float64)
@@ -224,18 +223,20 @@ class VehicleRunner:
                 return False
         if fast == FAST_REFUSED:
             return self._general_wake(now_s, clock, target_s)
-        outs = core.tick(now_s, target_s)
-        if outs:
-            self._send(outs, now_s)
+        self._tick(now_s, target_s)
         return False
 
     def _general_wake(self, now_s: float, clock: SimClock, target_s: float) -> bool:
         """The general path: every waiting datagram handled, then :meth:`VehicleCore.tick`."""
         got = self._receive_all(now_s, clock)
+        self._tick(now_s, target_s)
+        return got
+
+    def _tick(self, now_s: float, target_s: float) -> None:
+        """:meth:`VehicleCore.tick` (physics to ``target_s``, what is due) and send what it made."""
         outs = self.core.tick(now_s, target_s)
         if outs:
             self._send(outs, now_s)
-        return got
 
     def _fast_wake(self, now_s: float, clock: SimClock, target_s: float) -> int:
         """The ordinary wake-up: at most one datagram, on the onboard link, from a known peer, handed
@@ -519,9 +520,7 @@ class VehicleRunner:
                     target = sim.t_s + period * cfg.speed
                     clock.slip_to(now, target)
                 if pending == R_GENERAL:  # physics done, setpoint applied: tick() finishes the wake-up
-                    outs = core.tick(now, target)
-                    if outs:
-                        self._send(outs, now)
+                    self._tick(now, target)
                     woke = False
                 elif pending == R_STASH:  # the datagram it read goes the general way
                     woke = self._general_wake(now, clock, target)
