@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
@@ -130,18 +131,27 @@ def test_status_is_heard_from_the_watched_members_only() -> None:
         b.watch_status([3, 2])  # c, not a (and b itself, which is never watched)
         assert b.status_watched == {3}
         b.status_inbox.clear()
-        # a and c publish alike; once c has been heard ten times, a would have been too.
+        # a and c publish alike; once c has been heard ten times, a would have been too. Only what they
+        # publish after the switch counts: a status of a's published before it may still be on its way
+        # into the inbox (Zenoh's receiving thread) when the inbox is cleared.
         n = 0
+
+        def after_switch(sysid: str) -> list[str]:
+            return [
+                key
+                for key, raw in list(b.status_inbox)
+                if key.split("/")[2] == sysid and json.loads(raw).get("after_switch")
+            ]
 
         def c_heard_ten_times() -> bool:
             nonlocal n
-            a.publish_status({"sysid": 1})
-            c.publish_status({"sysid": 3})
-            n = sum(key.split("/")[2] == "3" for key, _raw in b.status_inbox)
+            a.publish_status({"sysid": 1, "after_switch": True})
+            c.publish_status({"sysid": 3, "after_switch": True})
+            n = len(after_switch("3"))
             return n >= 10
 
         _wait(c_heard_ten_times, 10.0, "c's status ten times")
-        assert not [key for key, _raw in b.status_inbox if key.split("/")[2] == "1"]
+        assert not after_switch("1")
         b.watch_status([1])
         _wait(heard(1, a), 10.0, "a's status once watched by name")
     finally:
