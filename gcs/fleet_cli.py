@@ -95,11 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     if args.command == "bench":
         return _bench(args)
-    from mission.load import load_file
+    from mission.load import load_file_advised
     from mission.model import MissionError
 
     try:
-        mission = load_file(args.mission)
+        mission, advice = load_file_advised(args.mission)
     except MissionError as exc:
         for prob in exc.problems:
             print(str(prob), file=sys.stderr)
@@ -114,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     except SpeedError as exc:
         print(f"heliform fleet: {exc}", file=sys.stderr)
         return 2
+    for a in advice:
+        print(f"warning: {a}", file=sys.stderr)
     sim = mission.simulation
     duration = args.duration or (sim.duration_s if sim and sim.duration_s else 30.0)
     run_dir = args.run_dir or Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")

@@ -48,6 +48,11 @@ from .forward import Forwarder, parse_target
 
 log = logging.getLogger("heliform.fleet")
 
+AGENT_WAVE = 8
+"""Agents started together by :meth:`FleetRun.start_agents_in_waves`."""
+AGENT_WAVE_TIMEOUT_S = 30.0
+"""The longest wait for a wave's agents before the next wave starts anyway [s]."""
+
 
 def free_tcp_port() -> int:
     with socket.socket() as s:
@@ -117,6 +122,8 @@ class FleetRun:
         self.cpu_t0: float | None = None
         self.forwarder: Forwarder | None = None
         self.forward_urls: list[str] = []
+        self.uploaded = False
+        """Whether :meth:`upload` has put the mission on every vehicle (then :meth:`fly` does not again)."""
         self.sim_clock: dict[int, list[tuple[float, float]]] = {}
         """Per vehicle, [(simulated time since boot [s], wall time [s]) at the first and newest ATTITUDE
         after the start]: how fast each vehicle's simulation really ran."""
@@ -228,6 +235,39 @@ class FleetRun:
         for m in self.members.values():
             m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{m.sysid}.log")
 
+    async def start_agents_in_waves(
+        self, wave: int = AGENT_WAVE, timeout_s: float = AGENT_WAVE_TIMEOUT_S
+    ) -> None:
+        """:meth:`start_agents`, ``wave`` agents at a time: each wave once the one before is running (its
+        agents' first HEARTBEAT, which their vehicles route to this GCS, or ``timeout_s``). An agent's start
+        costs ~1 s of CPU (imports, Zenoh, the law's kernels); 32 at once hold a 2-core machine for ~20 s,
+        and the agents already running miss their deadlines meanwhile."""
+        assert self.client is not None
+        for m in self.members.values():
+            m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+        members = list(self.members.values())
+        heard: set[int] = set()
+
+        def on_msg(msg: Any, _addr: tuple[str, int]) -> None:
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == fc.AGENT_COMPONENT:
+                heard.add(msg.get_srcSystem())
+
+        self.client.link.listeners.append(on_msg)
+        try:
+            for k in range(0, len(members), wave):
+                batch = members[k : k + wave]
+                for m in batch:
+                    m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{m.sysid}.log")
+                if k + wave >= len(members):
+                    break  # the last wave: the fleet start waits for every agent anyway
+                deadline = time.monotonic() + timeout_s
+                while time.monotonic() < deadline and not all(m.sysid in heard for m in batch):
+                    if any(m.agent is not None and m.agent.poll() is not None for m in batch):
+                        break  # a dead agent: the start reports it
+                    await asyncio.sleep(0.05)
+        finally:
+            self.client.link.listeners.remove(on_msg)
+
     def restart_agent(self, sysid: int) -> subprocess.Popen[bytes]:
         """Start helicopter ``sysid``'s agent again (after it died or was killed); same links."""
         m = self.members[sysid]
@@ -311,15 +351,27 @@ class FleetRun:
             self.forward_urls = list(forward)
         return self.client.link.port
 
-    async def bring_up(self, gcs_port: int = 0, forward: Sequence[str] = ()) -> int:
-        """GCS port, vehicles, agents and fleet.json: everything but the flight. Returns the GCS port."""
+    async def bring_up(
+        self, gcs_port: int = 0, forward: Sequence[str] = (), upload_first: bool = False
+    ) -> int:
+        """GCS port, vehicles, agents and fleet.json: everything but the flight. Returns the GCS port.
+
+        ``upload_first``: the mission goes onto the vehicles before any agent starts (each agent then
+        downloads it from its vehicle as it comes up), and the agents start in waves
+        (:meth:`start_agents_in_waves`). On a machine that a large fleet saturates, the mission protocol
+        to 32 vehicles timed out once 32 agents ran; with only the vehicles up it completes.
+        """
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # Before any process starts: a fresh checkout's processes would all compile the same kernels at once.
         await asyncio.to_thread(ensure_warm, self.run_dir, self.mission)
         port = await self.open_gcs(gcs_port, forward)
         self.start_vehicles(port)
         await self.wait_ready()
-        self.start_agents()
+        if upload_first:
+            await self.upload()
+            await self.start_agents_in_waves()
+        else:
+            self.start_agents()
         self.write_fleet_json(port)
         return port
 
@@ -359,6 +411,7 @@ class FleetRun:
             log.warning("mission upload attempt %d failed for %s; retrying", attempt + 1, todo)
         if failed:
             raise RuntimeError("mission upload failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
+        self.uploaded = True
         log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))
 
     async def start(self, lead_s: float = 5.0, timeout_s: float = 60.0) -> int:
@@ -428,7 +481,8 @@ class FleetRun:
         client = self.client
         assert client is not None
         ids = sorted(self.members)
-        await self.upload()
+        if not self.uploaded:
+            await self.upload()
         start = fc.FleetCommand(fc.ACTION_START, await self.start())
         sim = self.mission.simulation
         commands = (
@@ -590,7 +644,7 @@ async def fleet_up(
     run = FleetRun(mission, run_dir, speed=speed, signing_key_file=signing_key_file, clocks=clocks)
     figures: dict[int, dict[str, dict[str, float]]] = {}
     try:
-        await run.bring_up(gcs_port, forward)
+        await run.bring_up(gcs_port, forward, upload_first=True)
         await run.fly(duration_s, status)
     finally:
         figures = run.close()

@@ -3,12 +3,14 @@
 ``heliform mission check FILE [--simulate]`` is the command line (:mod:`mission.cli`); the library:
 
 * :func:`load_file` / :func:`loads` -> :class:`Mission` (raise :class:`MissionError`, nothing else);
+* :func:`advise` -> advice on a valid mission (:class:`Problem` findings that do not make it invalid);
 * :func:`dump` -> mission-file text; :func:`encode` / :func:`decode` <-> MISSION_ITEM_INT items;
 * :func:`to_scenario` -> :class:`heliform_core.scenario.Scenario` for the in-process simulator.
 """
 
 from __future__ import annotations
 
+from .advice import advise
 from .dump import dump
 from .items import MissionItem, decode, encode
 from .load import load_file, loads, parse
@@ -35,6 +37,7 @@ __all__ = [
     "Problem",
     "SimulationSpec",
     "TimelineEntry",
+    "advise",
     "check",
     "decode",
     "dump",

@@ -1,7 +1,9 @@
 """``heliform mission``: check formation mission files, show their MAVLink items, simulate them.
 
 Exit status: 0 valid, 2 invalid (every problem printed on stderr as ``FILE:LINE: KEY.PATH: ... [rule: R]``),
-1 an internal error (reported in one line, never a traceback; ``-v`` logs the traceback).
+1 an internal error (reported in one line, never a traceback; ``-v`` logs the traceback). ``check`` also
+prints the advice on a valid mission (:mod:`mission.advice`) on stderr as ``warning: FILE:LINE: ...``; it
+does not change the exit status.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import time
 from collections.abc import Sequence
 
 from .items import encode
-from .load import load_file
+from .load import load_file, load_file_advised
 from .model import Mission, MissionError
 from .scenario import phase_reports, to_scenario, unsimulated_entries
 
@@ -130,8 +132,12 @@ def items_table(m: Mission) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    advice = []
     try:
-        m = load_file(args.file)
+        if args.command == "check":
+            m, advice = load_file_advised(args.file)
+        else:
+            m = load_file(args.file)
     except MissionError as exc:
         for p in exc.problems:
             print(str(p), file=sys.stderr)
@@ -142,6 +148,8 @@ def _run(args: argparse.Namespace) -> int:
         print(items_table(m))
         return 0
     print(summary(m, args.file))
+    for a in advice:
+        print(f"warning: {a}", file=sys.stderr)
     if args.simulate:
         print()
         print(simulate(m))

@@ -755,11 +755,23 @@ def loads(text: str, file: str | None = None) -> Mission:
     return mission
 
 
-def load_file(path: str | Path) -> Mission:
-    """Read, parse and validate a mission file (errors name ``path``)."""
-    p = Path(path)
+def _read(path: str | Path) -> str:
     try:
-        text = p.read_text(encoding="utf-8")
+        return Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError([Problem("", "read", f"cannot read the file: {exc}", None, str(path))]) from None
-    return loads(text, str(path))
+
+
+def load_file(path: str | Path) -> Mission:
+    """Read, parse and validate a mission file (errors name ``path``)."""
+    return loads(_read(path), str(path))
+
+
+def load_file_advised(path: str | Path) -> tuple[Mission, list[Problem]]:
+    """:func:`load_file`, and the advice on the valid mission (:func:`mission.advice.advise`, with lines)."""
+    from .advice import advise
+    from .validate import check
+
+    mission, source = parse(_read(path), str(path))
+    check(mission, source)
+    return mission, advise(mission, source)

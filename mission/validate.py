@@ -92,7 +92,9 @@ def _min_pair(shape: dict[str, np.ndarray]) -> tuple[float, str, str]:
     return best
 
 
-def _blend(a: Formation, b: Formation, p: float) -> Formation:
+def blend_formations(a: Formation, b: Formation, p: float) -> Formation:
+    """The formation a fraction ``p`` of the way from ``a`` to ``b``: every slot parameter blended linearly
+    (the agents blend the same parameters, with the quintic's progress as ``p``)."""
     slots = []
     for s in b.slots:
         s0 = a.slot(s.helicopter)
@@ -146,7 +148,7 @@ def _check_timeline(m: Mission, r: _Report, good: dict[str, Formation]) -> None:
                 p_ = k / (TRANSITION_SAMPLES - 1)
                 try:
                     with np.errstate(all="ignore"):
-                        shape = formation_shape(_blend(a, b, p_))
+                        shape = formation_shape(blend_formations(a, b, p_))
                 except (FormationError, ValueError, ArithmeticError) as exc:
                     r.add(
                         p,

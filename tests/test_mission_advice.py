@@ -1,0 +1,97 @@
+"""Advice on valid missions: the transition-pace rule, against the quintic and the loop model."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from heliform import loopsim
+from heliform_core.transition import QUINTIC_PEAK_ACCEL, QUINTIC_PEAK_RATE
+from mission.advice import PACE_MAX_MPS, advise, slot_pace
+from mission.load import load_file_advised, loads, parse
+from mission.scenario import to_formation
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def chain(n: int, transition_s: float, alpha_to_deg: float = 135.0, l_to_m: float = 5.0) -> str:
+    """``n`` helicopters in an l-α column (each 5 m behind the one ahead), changing at 3 s."""
+    lines = ["format_version: 1", "name: chain", "fleet:"]
+    lines += [f"  - {{sysid: {i}, start_m: [{-5 * (i - 1)}, 0, -10]}}" for i in range(1, n + 1)]
+    lines += ["topology:", "  - {sysid: 1, scheme: leader}"]
+    lines += [f"  - {{sysid: {i}, scheme: l-alpha, leaders: [{i - 1}]}}" for i in range(2, n + 1)]
+    lines += ["formations:", "  trail:", "    slots:", "      - {sysid: 1}"]
+    lines += [f"      - {{sysid: {i}, l_m: 5, alpha_deg: 180}}" for i in range(2, n + 1)]
+    lines += ["  swung:", "    slots:", "      - {sysid: 1}"]
+    lines += [f"      - {{sysid: {i}, l_m: {l_to_m}, alpha_deg: {alpha_to_deg}}}" for i in range(2, n + 1)]
+    lines += ["initial_formation: trail", "timeline:"]
+    lines += [f"  - {{at_s: 3, formation: swung, transition_s: {transition_s}}}"]
+    lines += ["path:", "  velocity_mps: [1, 0, 0]", "control:", "  rate_hz: 100", "  gains: rate"]
+    lines += ["simulation:", f"  duration_s: {3 + transition_s + 8:g}"]
+    return "\n".join(lines) + "\n"
+
+
+def test_a_single_link_paces_as_the_quintic() -> None:
+    m = loads(chain(2, 4.0, alpha_to_deg=180.0, l_to_m=10.0))  # l 5 -> 10 m straight behind
+    a, b = (to_formation(f, m.min_separation_m) for f in m.formations)
+    speed, accel = slot_pace(a, b, 4.0)["2"]
+    assert speed == pytest.approx(QUINTIC_PEAK_RATE * 5.0 / 4.0, rel=1e-2)
+    assert accel == pytest.approx(QUINTIC_PEAK_ACCEL * 5.0 / 16.0, rel=2e-2)
+    assert slot_pace(a, b, 4.0)["1"] == (0.0, 0.0)  # the lead's slot is the virtual leader's
+
+
+def test_the_examples_get_no_advice() -> None:
+    for path in sorted((ROOT / "examples").glob("*.yaml")):
+        assert load_file_advised(path)[1] == [], path.name
+
+
+def test_the_tail_of_a_long_column_is_named_where_its_change_is_too_fast() -> None:
+    text = chain(9, 6.0)
+    mission, source = parse(text, "chain.yaml")
+    found = advise(mission, source)
+    assert len(found) == 1
+    p = found[0]
+    assert (p.rule, p.path, p.helicopter, p.file) == (
+        "transition pace",
+        "timeline[0].transition_s",
+        9,
+        "chain.yaml",
+    )
+    assert p.line == text.splitlines().index("  - {at_s: 3, formation: swung, transition_s: 6.0}") + 1
+    assert "helicopter 9's slot moves at up to 9.8 m/s" in p.message and "'trail' -> 'swung'" in p.message
+    # The paces add up down the column: the shorter one is fine at the same transition.
+    assert advise(loads(chain(7, 6.0))) == []
+
+
+def test_the_loop_model_loses_what_the_advice_flags_and_flies_its_suggestion() -> None:
+    fast = loads(chain(9, 6.0))
+    (p,) = advise(fast)
+    suggested = float(p.message.split("a transition_s of ")[1].split(" s")[0])
+    assert 6.0 < suggested < 9.0
+    lost = loopsim.run(fast)
+    assert lost.helicopters[9].crashed and not lost.converged
+    assert all(not h.crashed for s, h in lost.helicopters.items() if s < 9)  # only the tail
+    slower = loads(chain(9, suggested))
+    assert advise(slower) == []
+    assert max(
+        v for v, _ in slot_pace(*(to_formation(f, 3.0) for f in slower.formations), suggested).values()
+    ) <= (PACE_MAX_MPS)
+    flown = loopsim.run(slower)
+    assert flown.converged and not any(h.crashed for h in flown.helicopters.values())
+
+
+def test_mission_check_prints_the_advice_and_still_passes(tmp_path: Path) -> None:
+    f = tmp_path / "chain.yaml"
+    f.write_text(chain(9, 6.0))
+    r = subprocess.run(
+        [sys.executable, "-m", "heliform", "mission", "check", str(f)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"warning: {f}:" in r.stderr and "[rule: transition pace]" in r.stderr
