@@ -229,9 +229,12 @@ class FleetRun:
             args += ["--zenoh-connect", self.members[other].zenoh_listen]
         return args
 
-    def start_agents(self) -> None:
+    def _choose_zenoh_endpoints(self) -> None:
         for m in self.members.values():
             m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+
+    def start_agents(self) -> None:
+        self._choose_zenoh_endpoints()
         for m in self.members.values():
             m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{m.sysid}.log")
 
@@ -243,8 +246,7 @@ class FleetRun:
         costs ~1 s of CPU (imports, Zenoh, the law's kernels); 32 at once hold a 2-core machine for ~20 s,
         and the agents already running miss their deadlines meanwhile."""
         assert self.client is not None
-        for m in self.members.values():
-            m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+        self._choose_zenoh_endpoints()
         members = list(self.members.values())
         heard: set[int] = set()
 
