@@ -45,6 +45,7 @@ from .agents import zenoh_peers
 from .clock_faults import ClockFaults
 from .fleet import FleetClient
 from .forward import Forwarder, parse_target
+from .overload import OverloadWatch, Sample, cpu_s_of, machine_busy_s, process_cpu_s
 
 log = logging.getLogger("heliform.fleet")
 
@@ -74,10 +75,10 @@ class Member:
 
 def _proc_figures(pid: int) -> dict[str, float]:
     """CPU seconds and RSS of a live process from /proc (Linux)."""
+    cpu = cpu_s_of(pid)
+    if cpu is None:
+        return {}
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        tck = os.sysconf("SC_CLK_TCK")
-        cpu = (int(stat[11]) + int(stat[12])) / tck
         rss_kb = next(
             int(line.split()[1])
             for line in Path(f"/proc/{pid}/status").read_text().splitlines()
@@ -122,6 +123,8 @@ class FleetRun:
         self.cpu_t0: float | None = None
         self.forwarder: Forwarder | None = None
         self.forward_urls: list[str] = []
+        self.overload = OverloadWatch(os.cpu_count() or 1, self.speed)
+        """Warns once in flight when the machine's cores are saturated (:mod:`gcs.overload`)."""
         self.uploaded = False
         """Whether :meth:`upload` has put the mission on every vehicle (then :meth:`fly` does not again)."""
         self.sim_clock: dict[int, list[tuple[float, float]]] = {}
@@ -494,6 +497,8 @@ class FleetRun:
         )
         names = [f.name for f in self.mission.formations]
         next_status = 0.0
+        next_load = 0.0
+        pids = [p.pid for m in self.members.values() for p in (m.vehicle, m.agent) if p is not None]
         while (now_mission := self.mission_time_s()) < duration_s:
             # Sent a wall second early, effective exactly at the scheduled mission time (as the simulation
             # has it).
@@ -515,10 +520,22 @@ class FleetRun:
                         f"; not acknowledged by {sorted(failed)}" if failed else "",
                     )
             self._track_separation()
+            if time.monotonic() >= next_load:
+                next_load = time.monotonic() + self.overload.cfg.window_s
+                self._watch_load(pids)
             if status and time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
                 print(self.status_line(now_mission), flush=True)
             await asyncio.sleep(0.05)
+
+    def _watch_load(self, pids: list[int]) -> None:
+        try:
+            sample = Sample(time.monotonic(), machine_busy_s(), process_cpu_s(pids))
+        except (OSError, ValueError, IndexError):  # no /proc/stat (not Linux): no watch
+            return
+        warning = self.overload.sample(sample)
+        if warning is not None:
+            log.warning("%s", warning)
 
     async def _sync_wind(self, start_ns: int) -> None:
         """Put every vehicle's wind knots on mission time: HF_WIND_T0 = its simulated time at the start."""
@@ -595,6 +612,9 @@ class FleetRun:
             "start_ns": self.started_at_ns,
             "speed": self.speed,
             "speed_achieved_min": min(achieved.values()) if achieved else None,
+            "machine_busy_share_peak": round(self.overload.peak_busy_share, 3),
+            "fleet_cpu_share_peak": round(self.overload.peak_fleet_share, 3),
+            "machine_saturated": self.overload.warned,
             "min_separation_m": self.min_separation_m,
             "clocks": self.clocks.doc(),
             "vehicles": vehicles,

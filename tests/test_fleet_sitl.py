@@ -77,6 +77,9 @@ def test_every_follower_reaches_its_formation(fleet_run: Path) -> None:
             tol = 0.05 if name.startswith(("alpha", "psi")) else 0.10
             assert abs(err) < tol, (hid, name, err)
     assert doc["min_separation_m"] > 2.5
+    # The load watch sampled the flight: the fleet's own share of the cores is part of the machine's.
+    assert 0.0 < doc["fleet_cpu_share_peak"] <= doc["machine_busy_share_peak"] + 0.05 <= 1.1
+    assert isinstance(doc["machine_saturated"], bool)
 
 
 def test_every_process_is_gone_and_recorded(fleet_run: Path) -> None:

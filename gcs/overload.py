@@ -1,0 +1,92 @@
+"""A live warning when a SITL fleet saturates its machine (the agents then miss their deadlines).
+
+A fleet that does not fit the machine's cores in real time still flies — the vehicles' compiled loops keep
+their real-time factor near 1 — but the agents fall behind, and a formation can break up without any
+other sign until the summary (a 32-helicopter fleet on 2 cores: 77 % of the agents' ticks late, errors up
+to 14 m). :class:`OverloadWatch` is the pure rule over CPU-time samples (fed by ``fleet up`` every
+:attr:`OverloadConfig.window_s`); :func:`machine_busy_s` and :func:`process_cpu_s` read Linux's /proc.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class OverloadConfig:
+    window_s: float = 5.0
+    """Wall seconds between two samples."""
+    busy_share: float = 0.95
+    """Share of all cores busy over a window that counts as saturated."""
+    windows: int = 2
+    """Consecutive saturated windows before the warning (one can be a start-up transient)."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    wall_s: float
+    """Monotonic wall time of the sample [s]."""
+    machine_busy_s: float
+    """CPU seconds the machine's cores have been busy since boot (all processes)."""
+    fleet_cpu_s: float
+    """CPU seconds the fleet's processes have used since they started."""
+
+
+class OverloadWatch:
+    """Feed it a :class:`Sample` per window; it answers a warning once, after ``windows`` saturated ones."""
+
+    def __init__(self, cores: int, speed: float = 1.0, cfg: OverloadConfig = OverloadConfig()) -> None:
+        self.cores = max(1, cores)
+        self.speed = speed
+        self.cfg = cfg
+        self._last: Sample | None = None
+        self._run = 0
+        self.warned = False
+        self.peak_busy_share = 0.0
+        """Highest share of all cores busy over one window so far."""
+        self.peak_fleet_share = 0.0
+        """Highest share of all cores the fleet's processes used over one window so far."""
+
+    def sample(self, s: Sample) -> str | None:
+        last, self._last = self._last, s
+        if last is None or s.wall_s <= last.wall_s:
+            return None
+        span = (s.wall_s - last.wall_s) * self.cores
+        busy = (s.machine_busy_s - last.machine_busy_s) / span
+        fleet = max(0.0, (s.fleet_cpu_s - last.fleet_cpu_s) / span)  # a process gone takes its CPU time
+        self.peak_busy_share = max(self.peak_busy_share, busy)
+        self.peak_fleet_share = max(self.peak_fleet_share, fleet)
+        self._run = self._run + 1 if busy >= self.cfg.busy_share else 0
+        if self.warned or self._run < self.cfg.windows:
+            return None
+        self.warned = True
+        return (
+            f"this machine is saturated: {busy:.0%} of its {self.cores} cores busy over the last "
+            f"{self.cfg.window_s * self.cfg.windows:g} s, {fleet:.0%} by this fleet's processes; the agents "
+            f"miss control deadlines and the formation may break up — fly it slower "
+            f"(--speed {self.speed / 2:g}) or on more cores"
+        )
+
+
+def machine_busy_s(stat: Path = Path("/proc/stat")) -> float:
+    """CPU seconds all cores have been busy since boot (everything but idle and iowait)."""
+    fields = [int(x) for x in stat.read_text().splitlines()[0].split()[1:]]
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")  # guest time is inside user already
+
+
+def cpu_s_of(pid: int) -> float | None:
+    """CPU seconds (user + system, all threads) process ``pid`` has used; None when it is gone."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(stat[11]) + int(stat[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def process_cpu_s(pids: Iterable[int]) -> float:
+    """CPU seconds the live processes ``pids`` have used (gone ones count 0)."""
+    return sum(c for c in map(cpu_s_of, pids) if c is not None)

@@ -1,0 +1,71 @@
+"""The fleet's load watch: the rule over CPU-time samples, and its /proc readers."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gcs.overload import OverloadConfig, OverloadWatch, Sample, cpu_s_of, machine_busy_s, process_cpu_s
+
+
+def _feed(watch: OverloadWatch, shares: list[float], fleet_of_busy: float = 0.8) -> list[str | None]:
+    """Windows of 5 s on ``watch.cores`` cores, each ``share`` busy (the fleet ``fleet_of_busy`` of it)."""
+    out = [watch.sample(Sample(0.0, 0.0, 0.0))]
+    busy = fleet = 0.0
+    for k, share in enumerate(shares, start=1):
+        busy += share * 5.0 * watch.cores
+        fleet += share * fleet_of_busy * 5.0 * watch.cores
+        out.append(watch.sample(Sample(5.0 * k, busy, fleet)))
+    return out
+
+
+def test_it_warns_once_after_two_saturated_windows_in_a_row() -> None:
+    watch = OverloadWatch(2, speed=1.0)
+    out = _feed(watch, [0.99, 0.5, 0.97, 0.98, 0.99, 1.0])
+    assert out[:4] == [None, None, None, None]  # one saturated window, then a quiet one: a transient
+    assert out[4] is not None and out[5:] == [None, None]
+    assert "98% of its 2 cores busy" in out[4] and "78% by this fleet" in out[4] and "--speed 0.5" in out[4]
+    assert watch.warned and watch.peak_busy_share == pytest.approx(1.0)
+    assert watch.peak_fleet_share == pytest.approx(0.8)
+
+
+def test_a_fleet_that_fits_is_left_alone() -> None:
+    watch = OverloadWatch(2, speed=0.5, cfg=OverloadConfig(busy_share=0.9))
+    assert _feed(watch, [0.85, 0.89, 0.7, 0.89]) == [None] * 5
+    assert not watch.warned and watch.peak_busy_share == pytest.approx(0.89)
+
+
+def test_a_process_that_exits_does_not_make_the_fleet_share_negative() -> None:
+    watch = OverloadWatch(2)
+    watch.sample(Sample(0.0, 0.0, 100.0))
+    watch.sample(Sample(5.0, 5.0, 40.0))
+    assert watch.peak_fleet_share == 0.0 and watch.peak_busy_share == pytest.approx(0.5)
+
+
+def test_machine_busy_counts_everything_but_idle_and_iowait(tmp_path: Path) -> None:
+    tck = os.sysconf("SC_CLK_TCK")
+    stat = tmp_path / "stat"
+    # user nice system idle iowait irq softirq steal guest guest_nice
+    stat.write_text(f"cpu  {tck} {tck} {tck} {100 * tck} {tck} {tck} {tck} {tck} {tck} 0\ncpu0 1 2 3 4\n")
+    assert machine_busy_s(stat) == pytest.approx(6.0)  # guest is already inside user
+    assert machine_busy_s() > 0.0  # this machine's
+
+
+def test_process_cpu_counts_live_processes_and_skips_gone_ones() -> None:
+    burn = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass",
+        ]
+    )
+    burn.wait(timeout=30)
+    gone = burn.pid  # reaped: no /proc entry any more
+    assert cpu_s_of(gone) is None
+    own = cpu_s_of(os.getpid())
+    assert own is not None and own > 0.0
+    assert process_cpu_s([os.getpid(), gone]) >= own
