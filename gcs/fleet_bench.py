@@ -138,6 +138,8 @@ def run_size(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], 
         "vehicle_rss_mb": statistics.mean(v["processes"]["vehicle"].get("rss_mb", 0) for v in vs),
         "agent_rss_mb": statistics.mean(a["rss_mb"] for a in agents),
         "max_final_error_m": max(errs) if errs else 0.0,
+        # The load watch's peak over 5 s windows of the flight: all the machine's cores busy, in %.
+        "machine_busy_pct": 100 * float(doc.get("machine_busy_share_peak") or math.nan),
         # Zenoh links per agent as fleet up lays them out (its mesh only; N - 1 for a full mesh).
         "zenoh_links_per_agent": statistics.mean(
             len(p) for p in zenoh_peers({t.sysid: list(t.leaders) for t in mission.topology}).values()
