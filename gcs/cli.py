@@ -173,12 +173,16 @@ async def _wait_for_uids(client: FleetClient, ids: Sequence[int], timeout_s: flo
         log.warning("no AUTOPILOT_VERSION yet from %s", [s for s in ids if client.vehicles[s].uid is None])
 
 
-def _load_mission(path: Path) -> Any:
-    from mission.load import load_file
+def _load_mission(path: Path, advise: bool = False) -> Any:
+    """The mission file, validated; with ``advise``, its advice (:mod:`mission.advice`) printed on stderr."""
+    from mission.load import load_file_advised
     from mission.model import MissionError
 
     try:
-        return load_file(path)
+        mission, advice = load_file_advised(path)
+        for a in advice if advise else ():
+            print(f"warning: {a}", file=sys.stderr)
+        return mission
     except MissionError as exc:
         raise UsageError("\n".join(str(p) for p in exc.problems)) from None
     except OSError as exc:
@@ -251,7 +255,7 @@ async def cmd_status(args: argparse.Namespace) -> int:
 
 
 async def cmd_upload(args: argparse.Namespace) -> int:
-    mission = _load_mission(args.mission)
+    mission = _load_mission(args.mission, advise=True)
     items = mission_items(mission)
     async with await FleetClient.open(args.host, args.port) as client:
         ids = await _targets_of(client, args)

@@ -95,3 +95,19 @@ def test_mission_check_prints_the_advice_and_still_passes(tmp_path: Path) -> Non
     )
     assert r.returncode == 0, r.stderr
     assert f"warning: {f}:" in r.stderr and "[rule: transition pace]" in r.stderr
+
+
+def test_gcs_upload_prints_the_advice_before_it_opens_anything(tmp_path: Path) -> None:
+    f = tmp_path / "chain.yaml"
+    f.write_text(chain(9, 6.0))
+    r = subprocess.run(
+        [sys.executable, "-m", "heliform", "gcs", "upload", str(f), "--port", "0", "--listen-s", "0.2"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert r.returncode == 2  # nobody listening: no vehicle heard
+    first, second = r.stderr.splitlines()[:2]
+    assert first.startswith(f"warning: {f}:") and "[rule: transition pace]" in first
+    assert "no vehicle heard" in second
