@@ -14,6 +14,10 @@ flies in a temporary directory that is deleted if the size passed and kept other
 helicopter's final error over :data:`FINAL_ERROR_TOL_M` / :data:`FINAL_ERROR_TOL_RAD`, or a flight that
 did not finish), under ``runs/fleet-bench-<time>/fleet-<N>``. The document's ``kept_runs`` names the kept
 directories per size and ``failed`` each failed size's reasons.
+
+``repeat`` > 1 flies each size that many times (directories ``fleet-<N>-<k>``, keys ``"<N>-<k>"`` in
+``kept_runs`` and ``failed``): the size's row is its median run (:func:`median_run`) and ``repeats`` holds
+every run's row. On a shared machine one size's deadline misses vary by several times from run to run.
 """
 
 from __future__ import annotations
@@ -205,28 +209,47 @@ def table(rows: list[dict[str, float]]) -> str:
 def kept_lines(doc: dict[str, Any]) -> list[str]:
     """One line per kept run directory of a :func:`bench` document, with why its size failed if it did."""
     failed = doc.get("failed") or {}
+
+    def what(label: str) -> str:
+        n, _, k = label.partition("-")  # "<N>", or "<N>-<k>" for run k of a repeated size
+        return f"{n} helicopters" + (f" (run {k})" if k else "")
+
     return [
-        f"{n} helicopters: run directory {path}"
-        + (f" (failed: {'; '.join(failed[n])})" if n in failed else "")
-        for n, path in (doc.get("kept_runs") or {}).items()
+        f"{what(label)}: run directory {path}"
+        + (f" (failed: {'; '.join(failed[label])})" if label in failed else "")
+        for label, path in (doc.get("kept_runs") or {}).items()
     ]
 
 
-def bench(sizes: list[int], flight_s: float, keep_runs: Path | None = None) -> dict[str, Any]:
-    """Fly each size in turn (stopping after the first that is not real time); see the module docstring
-    for which run directories are kept and where."""
+def median_run(rows: list[dict[str, float]]) -> dict[str, float]:
+    """The median of a size's repeated runs, ordered real-time ones first, then by deadline misses (of an
+    even number, the worse of the middle two): one lucky or unlucky run on a shared machine decides
+    nothing."""
+    ranked = sorted(rows, key=lambda r: (not is_realtime(r), r["deadline_miss_pct"]))
+    return ranked[len(ranked) // 2]
+
+
+def bench(
+    sizes: list[int], flight_s: float, keep_runs: Path | None = None, repeat: int = 1
+) -> dict[str, Any]:
+    """Fly each size ``repeat`` times in turn (stopping after the first size whose median run is not real
+    time); see the module docstring for which run directories are kept and where."""
+    if repeat < 1:
+        raise ValueError(f"repeat must be at least 1, got {repeat}")
     rows: list[dict[str, float]] = []
+    repeats: dict[str, list[dict[str, float]]] = {}
     kept: dict[str, str] = {}
     failed: dict[str, list[str]] = {}
     failed_root = Path("runs") / time.strftime("fleet-bench-%Y%m%d-%H%M%S")
-    for n in sizes:
+
+    def fly(n: int, label: str) -> dict[str, float]:
         if keep_runs is not None:
-            run_dir = keep_runs / f"fleet-{n}"
+            run_dir = keep_runs / f"fleet-{label}"
             if run_dir.exists():
                 shutil.rmtree(run_dir)  # another bench's files would mix with this flight's
             run_dir.mkdir(parents=True)
         else:
-            run_dir = Path(tempfile.mkdtemp(prefix=f"bench-fleet-{n}-"))
+            run_dir = Path(tempfile.mkdtemp(prefix=f"bench-fleet-{label}-"))
         why: list[str] = []
         try:
             row, summary = run_size(n, flight_s, run_dir)
@@ -240,15 +263,26 @@ def bench(sizes: list[int], flight_s: float, keep_runs: Path | None = None) -> d
             else:
                 if keep_runs is None:
                     failed_root.mkdir(parents=True, exist_ok=True)
-                    run_dir = Path(shutil.move(str(run_dir), failed_root / f"fleet-{n}"))
-                kept[str(n)] = str(run_dir)
+                    run_dir = Path(shutil.move(str(run_dir), failed_root / f"fleet-{label}"))
+                kept[label] = str(run_dir)
                 if why:
-                    failed[str(n)] = why
+                    failed[label] = why
                     log.warning(
                         "%d helicopters failed: %s; run directory kept: %s", n, "; ".join(why), run_dir
                     )
+        return row
+
+    for n in sizes:
+        runs = [fly(n, str(n) if repeat == 1 else f"{n}-{k}") for k in range(1, repeat + 1)]
+        row = median_run(runs)
+        if repeat > 1:
+            repeats[str(n)] = runs
         rows.append(row)
         if not is_realtime(row):
             break  # larger fleets will not do better on the same machine
     ok = [int(r["helicopters"]) for r in rows if is_realtime(r)]
-    return {"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0, "failed": failed, "kept_runs": kept}
+    doc: dict[str, Any] = {"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0}
+    if repeat > 1:
+        doc["repeats"] = repeats
+    doc.update(failed=failed, kept_runs=kept)
+    return doc

@@ -66,6 +66,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--flight-s", type=float, default=15.0, help="seconds of flight per size (default 15)")
     b.add_argument("--json", type=Path, help="write the figures (with max_realtime_fleet) here")
     b.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        metavar="K",
+        help="fly each size K times; its row is the median run (default 1)",
+    )
+    b.add_argument(
         "--keep-runs",
         type=Path,
         metavar="DIR",
@@ -81,8 +88,11 @@ def _bench(args: argparse.Namespace) -> int:
     if args.max < 1:
         print("heliform fleet bench: --max must be at least 1", file=sys.stderr)
         return 2
+    if args.repeat < 1:
+        print("heliform fleet bench: --repeat must be at least 1", file=sys.stderr)
+        return 2
     sizes = [n for n in (4, 8, 16, 32, 64, 128, 254) if n <= args.max] or [args.max]
-    doc = bench(sizes, args.flight_s, args.keep_runs)
+    doc = bench(sizes, args.flight_s, args.keep_runs, args.repeat)
     print(table(doc["sizes"]))
     print("\n".join(kept_lines(doc)))
     if args.json:

@@ -123,3 +123,40 @@ def test_a_flight_that_did_not_finish_is_kept(in_tmp: Path, monkeypatch: pytest.
         bench([16], 1.0)
     (kept,) = (in_tmp / "runs").glob("fleet-bench-*/fleet-16")
     assert (kept / "fleet.json").read_text() == "fleet.json of 16\n"
+
+
+def test_a_repeated_size_is_judged_by_its_median_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    results = {
+        4: [_row(4, misses_pct=0.1), _row(4, misses_pct=0.3), _row(4, misses_pct=2.0)],
+        8: [_row(8, misses_pct=0.5), _row(8, misses_pct=4.0), _row(8, misses_pct=1.5)],
+    }
+    flown: list[tuple[int, str]] = []
+
+    def fake(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], dict[str, Any]]:
+        flown.append((n, run_dir.name))
+        (run_dir / "summary.json").write_text("{}")
+        return results[n].pop(0), _summary(GOOD)
+
+    monkeypatch.setattr(fleet_bench, "run_size", fake)
+    keep = tmp_path / "keep"
+    doc = bench([4, 8, 16], 1.0, keep_runs=keep, repeat=3)
+    assert flown == [(4, "fleet-4-1"), (4, "fleet-4-2"), (4, "fleet-4-3")] + [
+        (8, f"fleet-8-{k}") for k in (1, 2, 3)
+    ]  # 8's median run is not real time: 16 is not flown
+    assert [r["deadline_miss_pct"] for r in doc["sizes"]] == [
+        0.3,
+        1.5,
+    ]  # one lucky or unlucky run decides nothing
+    assert doc["max_realtime_fleet"] == 4
+    assert [r["deadline_miss_pct"] for r in doc["repeats"]["8"]] == [0.5, 4.0, 1.5]
+    assert set(doc["failed"]) == {"4-3", "8-2", "8-3"}
+    assert doc["kept_runs"]["8-2"] == str(keep / "fleet-8-2")
+    assert f"8 helicopters (run 2): run directory {keep / 'fleet-8-2'} (failed: not real time" in "\n".join(
+        kept_lines(doc)
+    )
+    # Two runs: the worse of the two decides.
+    assert (
+        fleet_bench.median_run([_row(4, misses_pct=0.2), _row(4, misses_pct=1.2)])["deadline_miss_pct"] == 1.2
+    )
+    with pytest.raises(ValueError, match="repeat"):
+        bench([4], 1.0, repeat=0)
