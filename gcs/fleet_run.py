@@ -217,17 +217,19 @@ class FleetRun:
             self.fleet_name,
             "--vehicle",
             url,
-            "--zenoh-listen",
-            m.zenoh_listen,
             "--stats-file",
             str(self.run_dir / f"agent-{m.sysid}.json"),
             f"--speed={self.speed}",
             *(["--signing-key", str(self.signing_key_file)] if self.signing_key_file else []),
             *self.clocks.agent_args(m.sysid),
         ]
-        # Links only within the formation mesh (gcs.agents.zenoh_peers), gossip off so that no agent
-        # links to the rest: the full mesh cost every agent a link per member.
-        args += ["--zenoh-gossip", "off"]
+        return args + self.mesh_zenoh_args(m)
+
+    def mesh_zenoh_args(self, m: Member) -> list[str]:
+        """Agent ``m``'s Zenoh peer options: its endpoint, and links only within the formation mesh
+        (:func:`gcs.agents.zenoh_peers`) with gossip off so that no agent links to the rest (a full mesh
+        costs every agent a link per member)."""
+        args = ["--zenoh-listen", m.zenoh_listen, "--zenoh-gossip", "off"]
         for other in zenoh_peers({s: x.leaders for s, x in self.members.items()})[m.sysid]:
             args += ["--zenoh-connect", self.members[other].zenoh_listen]
         return args

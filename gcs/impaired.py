@@ -214,10 +214,7 @@ class ImpairedFleetRun(FleetRun):
         if self.zenoh_via:
             args += ["--zenoh-mode", "client", "--zenoh-connect", self.zenoh_via[m.sysid]]
         else:
-            args += ["--zenoh-listen", m.zenoh_listen]
-            for other in self.members.values():
-                if other.sysid != m.sysid:
-                    args += ["--zenoh-connect", other.zenoh_listen]
+            args += self.mesh_zenoh_args(m)
         return args
 
     async def upload(self, attempts: int = UPLOAD_ATTEMPTS) -> None:
