@@ -5,13 +5,18 @@
 the ``rate`` gain preset, the vehicle's delays) loses helicopters on. Rule ``transition pace``: during a
 timeline change each slot moves relative to the virtual leader, and down a chain of followers the motions
 add up — the tail of an l-α column swings through the sum of every link's change. Measured in the loop
-model on trail → echelon changes of l-α chains (depth 2–16, transition 2.6–16 s), a slot's peak speed
-relative to the virtual leader of 8.6 m/s and acceleration of 4.4 m/s² flew; 9.8 m/s (at any
-acceleration, down to 2.5 m/s²) and 6.7 m/s² (at 5.7 m/s) crashed the helicopter (attitude past 80°)
-while every helicopter ahead of it held its slot within 2 cm. The in-process simulator (``heliform
-mission check --simulate``) has no loop delays and survives all of them.
+model on trail → echelon changes of l-α columns (depth 2–16, transition 2.6–16 s; ``benchmarks/
+bench_chain.py``), a slot's peak speed relative to the virtual leader of 8.6 m/s and acceleration of
+4.4 m/s² flew; 9.8 m/s (at any acceleration, down to 2.5 m/s²) and 6.7 m/s² (at 5.7 m/s) crashed the
+helicopter (attitude past 80°) while every helicopter ahead of it held its slot within 2 cm. The limits
+are a fit to those flights, not a derived bound: the onset is abrupt (no gradual growth down the chain)
+and its mechanism is not established. The in-process simulator (``heliform mission check --simulate``)
+has no loop delays and survives all of them.
 
-Instant changes (``transition_s`` 0) step the references by design and are not assessed.
+Not assessed: instant changes (``transition_s`` 0, steps by design), and path corners, which also lose
+the tails of columns in the loop model (a 90° corner blended over 2 s at 1 m/s sent the 3rd follower of
+a column 0.84 m off and crashed the 4th, where every slot moves rigidly with the virtual leader and the
+slot pace is zero; over 4 s a 6-deep column held 1.4 cm).
 """
 
 from __future__ import annotations

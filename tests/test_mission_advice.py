@@ -11,27 +11,11 @@ import pytest
 from heliform import loopsim
 from heliform_core.transition import QUINTIC_PEAK_ACCEL, QUINTIC_PEAK_RATE
 from mission.advice import PACE_MAX_MPS, advise, slot_pace
+from mission.columns import column as chain
 from mission.load import load_file_advised, loads, parse
 from mission.scenario import to_formation
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def chain(n: int, transition_s: float, alpha_to_deg: float = 135.0, l_to_m: float = 5.0) -> str:
-    """``n`` helicopters in an l-α column (each 5 m behind the one ahead), changing at 3 s."""
-    lines = ["format_version: 1", "name: chain", "fleet:"]
-    lines += [f"  - {{sysid: {i}, start_m: [{-5 * (i - 1)}, 0, -10]}}" for i in range(1, n + 1)]
-    lines += ["topology:", "  - {sysid: 1, scheme: leader}"]
-    lines += [f"  - {{sysid: {i}, scheme: l-alpha, leaders: [{i - 1}]}}" for i in range(2, n + 1)]
-    lines += ["formations:", "  trail:", "    slots:", "      - {sysid: 1}"]
-    lines += [f"      - {{sysid: {i}, l_m: 5, alpha_deg: 180}}" for i in range(2, n + 1)]
-    lines += ["  swung:", "    slots:", "      - {sysid: 1}"]
-    lines += [f"      - {{sysid: {i}, l_m: {l_to_m}, alpha_deg: {alpha_to_deg}}}" for i in range(2, n + 1)]
-    lines += ["initial_formation: trail", "timeline:"]
-    lines += [f"  - {{at_s: 3, formation: swung, transition_s: {transition_s}}}"]
-    lines += ["path:", "  velocity_mps: [1, 0, 0]", "control:", "  rate_hz: 100", "  gains: rate"]
-    lines += ["simulation:", f"  duration_s: {3 + transition_s + 8:g}"]
-    return "\n".join(lines) + "\n"
 
 
 def test_a_single_link_paces_as_the_quintic() -> None:
@@ -111,3 +95,13 @@ def test_gcs_upload_prints_the_advice_before_it_opens_anything(tmp_path: Path) -
     first, second = r.stderr.splitlines()[:2]
     assert first.startswith(f"warning: {f}:") and "[rule: transition pace]" in first
     assert "no vehicle heard" in second
+
+
+def test_a_cornering_column_loads_with_its_corner_and_a_late_swing() -> None:
+    m = loads(chain(5, 30.0, corner_blend_s=2.0))
+    assert [t.sysid for t in m.topology] == [1, 2, 3, 4, 5]
+    assert m.path.blend_s == 2.0 and len(m.path.waypoints) == 2
+    assert m.timeline[0].at_s == 40.0 and m.simulation is not None and m.simulation.duration_s == 30.0
+    assert advise(m) == []  # the swing is slow; the corner is not assessed
+    with pytest.raises(ValueError, match="at least 2"):
+        chain(1, 6.0)
