@@ -144,6 +144,8 @@ def run_size(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], 
         "max_final_error_m": max(errs) if errs else 0.0,
         # The load watch's peak over 5 s windows of the flight: all the machine's cores busy, in %.
         "machine_busy_pct": 100 * float(doc.get("machine_busy_share_peak") or math.nan),
+        # Of all cores, the most the hypervisor took from this VM in one window (a shared host's noise).
+        "machine_steal_pct": 100 * float(doc.get("machine_steal_share_peak") or 0.0),
         # Zenoh links per agent as fleet up lays them out (its mesh only; N - 1 for a full mesh).
         "zenoh_links_per_agent": statistics.mean(
             len(p) for p in zenoh_peers({t.sysid: list(t.leaders) for t in mission.topology}).values()

@@ -45,7 +45,7 @@ from .agents import zenoh_peers
 from .clock_faults import ClockFaults
 from .fleet import FleetClient
 from .forward import Forwarder, parse_target
-from .overload import OverloadWatch, Sample, cpu_s_of, machine_busy_s, process_cpu_s
+from .overload import OverloadWatch, Sample, cpu_s_of, machine_times_s, process_cpu_s
 
 log = logging.getLogger("heliform.fleet")
 
@@ -532,7 +532,8 @@ class FleetRun:
 
     def _watch_load(self, pids: list[int]) -> None:
         try:
-            sample = Sample(time.monotonic(), machine_busy_s(), process_cpu_s(pids))
+            busy, steal = machine_times_s()
+            sample = Sample(time.monotonic(), busy, process_cpu_s(pids), steal)
         except (OSError, ValueError, IndexError):  # no /proc/stat (not Linux): no watch
             return
         warning = self.overload.sample(sample)
@@ -616,6 +617,7 @@ class FleetRun:
             "speed_achieved_min": min(achieved.values()) if achieved else None,
             "machine_busy_share_peak": round(self.overload.peak_busy_share, 3),
             "fleet_cpu_share_peak": round(self.overload.peak_fleet_share, 3),
+            "machine_steal_share_peak": round(self.overload.peak_steal_share, 3),
             "machine_saturated": self.overload.warned,
             "min_separation_m": self.min_separation_m,
             "clocks": self.clocks.doc(),

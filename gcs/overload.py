@@ -33,6 +33,9 @@ class Sample:
     """CPU seconds the machine's cores have been busy since boot (all processes)."""
     fleet_cpu_s: float
     """CPU seconds the fleet's processes have used since they started."""
+    machine_steal_s: float = 0.0
+    """CPU seconds since boot that the hypervisor gave to other guests while this one wanted to run
+    (``steal`` in /proc/stat; part of ``machine_busy_s``): a shared host's share of the variance."""
 
 
 class OverloadWatch:
@@ -49,6 +52,8 @@ class OverloadWatch:
         """Highest share of all cores busy over one window so far."""
         self.peak_fleet_share = 0.0
         """Highest share of all cores the fleet's processes used over one window so far."""
+        self.peak_steal_share = 0.0
+        """Highest share of all cores stolen by the hypervisor over one window so far."""
 
     def sample(self, s: Sample) -> str | None:
         last, self._last = self._last, s
@@ -58,24 +63,35 @@ class OverloadWatch:
         busy = (s.machine_busy_s - last.machine_busy_s) / span
         fleet = max(0.0, (s.fleet_cpu_s - last.fleet_cpu_s) / span)  # a process gone takes its CPU time
         self.peak_busy_share = max(self.peak_busy_share, busy)
+        steal = max(0.0, (s.machine_steal_s - last.machine_steal_s) / span)
         self.peak_fleet_share = max(self.peak_fleet_share, fleet)
+        self.peak_steal_share = max(self.peak_steal_share, steal)
         self._run = self._run + 1 if busy >= self.cfg.busy_share else 0
         if self.warned or self._run < self.cfg.windows:
             return None
         self.warned = True
+        stolen = f", {steal:.0%} taken by the hypervisor (steal)" if steal >= 0.05 else ""
         return (
             f"this machine is saturated: {busy:.0%} of its {self.cores} cores busy over the last "
-            f"{self.cfg.window_s * self.cfg.windows:g} s, {fleet:.0%} by this fleet's processes; the agents "
-            f"miss control deadlines and the formation may break up — fly it slower "
+            f"{self.cfg.window_s * self.cfg.windows:g} s, {fleet:.0%} by this fleet's processes{stolen}; "
+            f"the agents miss control deadlines and the formation may break up — fly it slower "
             f"(--speed {self.speed / 2:g}) or on more cores"
         )
 
 
-def machine_busy_s(stat: Path = Path("/proc/stat")) -> float:
-    """CPU seconds all cores have been busy since boot (everything but idle and iowait)."""
+def machine_times_s(stat: Path = Path("/proc/stat")) -> tuple[float, float]:
+    """(busy, steal): CPU seconds since boot that all cores have been busy (everything but idle and iowait;
+    steal included) and that the hypervisor stole."""
     fields = [int(x) for x in stat.read_text().splitlines()[0].split()[1:]]
     idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
-    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")  # guest time is inside user already
+    steal = fields[7] if len(fields) > 7 else 0
+    tck = os.sysconf("SC_CLK_TCK")
+    return (sum(fields[:8]) - idle) / tck, steal / tck  # guest time is inside user already
+
+
+def machine_busy_s(stat: Path = Path("/proc/stat")) -> float:
+    """CPU seconds all cores have been busy since boot (:func:`machine_times_s`)."""
+    return machine_times_s(stat)[0]
 
 
 def cpu_s_of(pid: int) -> float | None:

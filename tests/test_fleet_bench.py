@@ -50,3 +50,4 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     assert row["zenoh_links_per_agent"] == 1.0  # the pair links to each other only
     summary = json.loads((run_dir / "summary.json").read_text())
     assert 0 < row["machine_busy_pct"] == 100 * summary["machine_busy_share_peak"] <= 100.5
+    assert 0 <= row["machine_steal_pct"] == 100 * summary["machine_steal_share_peak"] <= 100.5

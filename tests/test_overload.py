@@ -9,7 +9,15 @@ from pathlib import Path
 
 import pytest
 
-from gcs.overload import OverloadConfig, OverloadWatch, Sample, cpu_s_of, machine_busy_s, process_cpu_s
+from gcs.overload import (
+    OverloadConfig,
+    OverloadWatch,
+    Sample,
+    cpu_s_of,
+    machine_busy_s,
+    machine_times_s,
+    process_cpu_s,
+)
 
 
 def _feed(watch: OverloadWatch, shares: list[float], fleet_of_busy: float = 0.8) -> list[str | None]:
@@ -52,6 +60,7 @@ def test_machine_busy_counts_everything_but_idle_and_iowait(tmp_path: Path) -> N
     # user nice system idle iowait irq softirq steal guest guest_nice
     stat.write_text(f"cpu  {tck} {tck} {tck} {100 * tck} {tck} {tck} {tck} {tck} {tck} 0\ncpu0 1 2 3 4\n")
     assert machine_busy_s(stat) == pytest.approx(6.0)  # guest is already inside user
+    assert machine_times_s(stat) == pytest.approx((6.0, 1.0))  # steal: the 8th field
     assert machine_busy_s() > 0.0  # this machine's
 
 
@@ -69,3 +78,17 @@ def test_process_cpu_counts_live_processes_and_skips_gone_ones() -> None:
     own = cpu_s_of(os.getpid())
     assert own is not None and own > 0.0
     assert process_cpu_s([os.getpid(), gone]) >= own
+
+
+def test_the_hypervisor_s_share_is_named_when_it_is_large() -> None:
+    watch = OverloadWatch(2)
+    watch.sample(Sample(0.0, 0.0, 0.0, 0.0))
+    assert watch.sample(Sample(5.0, 9.9, 4.0, 4.0)) is None
+    warning = watch.sample(Sample(10.0, 19.8, 8.0, 8.0))
+    assert warning is not None and "40% taken by the hypervisor (steal)" in warning
+    assert watch.peak_steal_share == pytest.approx(0.4)
+    quiet = OverloadWatch(2)
+    quiet.sample(Sample(0.0, 0.0, 0.0, 0.0))
+    quiet.sample(Sample(5.0, 9.9, 9.0, 0.1))
+    text = quiet.sample(Sample(10.0, 19.8, 18.0, 0.2))
+    assert text is not None and "steal" not in text  # 1 % stolen: not worth a mention
