@@ -5,8 +5,7 @@
 Each row flies one :func:`mission.columns.column` in :func:`heliform.loopsim.run` (the agents' control code,
 100 Hz ticks, the vehicles' delays; in-process, simulated time) and gives each follower's peak formation
 error over the flight, which helicopters crashed, and whether ``mission.advice`` warns. The rows are the
-cases behind the advice's ``transition pace`` limits and the corner cases it does not cover (README,
-"Advice").
+cases behind the advice's ``transition pace`` and ``corner pace`` limits (README, "Advice").
 """
 
 from __future__ import annotations
@@ -23,7 +22,7 @@ from mission.columns import column  # noqa: E402
 from mission.load import loads  # noqa: E402
 
 #: (helicopters, transition_s, corner blend_s or None). The corner columns' swing (at 40 s, after the flown
-#: 30 s) is slow enough for the advice to pass it: a warning there would be about the corner.
+#: 30 s) is slow enough for the advice to pass it: a warning there is the corner's (rule corner pace).
 CASES = [
     (9, 6.0, None),
     (9, 7.4, None),
@@ -36,6 +35,9 @@ CASES = [
     (5, 30.0, 2.0),
     (4, 30.0, 4.0),
     (7, 30.0, 4.0),
+    (7, 30.0, 3.0),
+    (9, 30.0, 4.0),
+    (13, 30.0, 4.0),
     (9, 30.0, 8.0),
 ]
 

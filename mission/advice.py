@@ -9,14 +9,22 @@ model on trail → echelon changes of l-α columns (depth 2–16, transition 2.6
 bench_chain.py``), a slot's peak speed relative to the virtual leader of 8.6 m/s and acceleration of
 4.4 m/s² flew; 9.8 m/s (at any acceleration, down to 2.5 m/s²) and 6.7 m/s² (at 5.7 m/s) crashed the
 helicopter (attitude past 80°) while every helicopter ahead of it held its slot within 2 cm. The limits
-are a fit to those flights, not a derived bound: the onset is abrupt (no gradual growth down the chain)
-and its mechanism is not established. The in-process simulator (``heliform mission check --simulate``)
-has no loop delays and survives all of them.
+are a fit to those flights, not a derived bound. What the flights show: the law tracks the control point
+(``d`` above the centre of mass) while the body's attitude — the pendulum the outputs do not see, the
+zero dynamics — swings under it; in the lost tail of an 8-deep column the pitch reached −77° (its
+leader's −45°) with formation errors under 2 cm and thrust down to 1.7 N, then it flipped. The
+in-process simulator (``heliform mission check --simulate``) has no loop delays and survives all of them.
 
-Not assessed: instant changes (``transition_s`` 0, steps by design), and path corners, which also lose
-the tails of columns in the loop model (a 90° corner blended over 2 s at 1 m/s sent the 3rd follower of
-a column 0.84 m off and crashed the 4th, where every slot moves rigidly with the virtual leader and the
-slot pace is zero; over 4 s a 6-deep column held 1.4 cm).
+Rule ``corner pace``: path corners (and the stop at the last waypoint) lose the tails of columns too,
+although every slot moves rigidly with the virtual leader there and the slot pace is zero: in a 90°
+corner blended over 2 s at 1 m/s (1.3 m/s²) the followers' thrust swing grew down the column (peaks
+18.3, 22.6, 28.4 N on a 13.3 N hover) until the 3rd hit 0 N for ~0.8 s and fell 0.84 m off, and a 4th
+crashed. Over 13 such flights (corner accelerations 0.66–1.77 m/s², depths 2–12) the deepest follower's
+peak error stayed within 2 cm wherever depth × a² ≤ 3.6 m²/s⁴ (:data:`CORNER_DEPTH_ACCEL2`), reached 4–6
+cm at 3.9–4.4 and 13 cm to a crash from 4.6 on; the rule warns above 3.6 and gives the ``blend_s`` that
+keeps within it. It judges every formation the mission uses, whichever is in force at the corner.
+
+Instant changes (``transition_s`` 0, steps by design) are not assessed.
 """
 
 from __future__ import annotations
@@ -26,10 +34,11 @@ import math
 import numpy as np
 
 from heliform_core.fleetsim import smooth_blend
-from heliform_core.mesh import Formation, FormationError, formation_shape
+from heliform_core.mesh import Formation, FormationError, formation_shape, topological_order
+from heliform_core.transition import QUINTIC_PEAK_RATE
 
 from .load import SourceMap
-from .model import Mission, Problem
+from .model import Mission, PathSpec, Problem
 from .scenario import to_formation
 from .validate import blend_formations
 
@@ -37,6 +46,9 @@ PACE_MAX_MPS = 8.0
 """Peak slot speed relative to the virtual leader during a change [m/s] (9.8 lost helicopters)."""
 PACE_MAX_MPS2 = 5.0
 """Peak slot acceleration relative to the virtual leader during a change [m/s^2] (6.7 lost them)."""
+CORNER_DEPTH_ACCEL2 = 3.6
+"""Mesh depth × (peak corner acceleration of the virtual leader)² [m^2/s^4] up to which columns held their
+slots within 2 cm at path corners in the loop model (a fit; see the module doc)."""
 PACE_SAMPLES = 81
 """Instants sampled over a transition (finite differences of the blended shapes)."""
 
@@ -66,6 +78,75 @@ def shortest_transition_s(transition_s: float, speed_mps: float, accel_mps2: flo
     return math.ceil(transition_s * factor * 10.0) / 10.0
 
 
+def corner_accels_mps2(path: PathSpec) -> list[float]:
+    """Per waypoint of a waypoint path, the virtual leader's peak acceleration in the quintic velocity
+    blend at its end [m/s^2]: ``1.875 |dv| / blend_s`` (the next leg's velocity, or rest after the last)."""
+    if not path.waypoints or path.start_m is None:
+        return []
+    pts = [np.array(path.start_m, dtype=float), *(np.array(w.to_m, dtype=float) for w in path.waypoints)]
+    vel = []
+    for k, w in enumerate(path.waypoints):
+        d = pts[k + 1] - pts[k]
+        n = float(np.linalg.norm(d))
+        vel.append(d / n * w.speed_mps if n > 0.0 else np.zeros(3))
+    vel.append(np.zeros(3))
+    return [
+        QUINTIC_PEAK_RATE * float(np.linalg.norm(vel[k + 1] - vel[k])) / path.blend_s
+        for k in range(len(path.waypoints))
+    ]
+
+
+def mesh_depths(form: Formation) -> dict[str, int]:
+    """Mesh level of every helicopter of ``form`` (0 for a lead; as the agents count it)."""
+    level: dict[str, int] = {}
+    for hid in topological_order(form):
+        level[hid] = 1 + max((level[x] for x in form.slot(hid).leaders), default=-1)
+    return level
+
+
+def _corner_advice(mission: Mission, source: SourceMap) -> list[Problem]:
+    accels = corner_accels_mps2(mission.path)
+    if not accels:
+        return []
+    used = [mission.initial_formation, *(e.formation for e in mission.timeline)]
+    deepest: tuple[int, str, str] | None = None  # (depth, helicopter, formation)
+    for f in mission.formations:
+        if f.name in used:
+            depths = mesh_depths(to_formation(f, mission.min_separation_m))
+            h = max(depths, key=lambda x: depths[x])
+            if deepest is None or depths[h] > deepest[0]:
+                deepest = (depths[h], h, f.name)
+    if deepest is None or deepest[0] == 0:
+        return []
+    depth, heli, form = deepest
+    a_max = math.sqrt(CORNER_DEPTH_ACCEL2 / depth)
+    found = []
+    for k, a in enumerate(accels):
+        if a <= a_max:
+            continue
+        path = f"path.waypoints[{k}]"
+        what = "stop" if k == len(accels) - 1 else "corner"
+        blend = math.ceil(mission.path.blend_s * a / a_max * 10.0) / 10.0
+        msg = (
+            f"the virtual leader's {what} here accelerates at up to {a:.2f} m/s^2 (blend_s "
+            f"{mission.path.blend_s:g} s) with helicopter {heli} {depth} followers deep "
+            f"(formation {form!r}); flights in the SITL loop model lost column tails above depth x accel^2 "
+            f"= {CORNER_DEPTH_ACCEL2:g} m^2/s^4 ({a_max:.2f} m/s^2 at depth {depth}; mission.advice): "
+            f"a blend_s of {blend:g} s (or slower legs) keeps within it"
+        )
+        found.append(
+            Problem(
+                path,
+                "corner pace",
+                msg,
+                source.line(path),
+                source.file,
+                int(heli) if heli.isdigit() else None,
+            )
+        )
+    return found
+
+
 def advise(mission: Mission, source: SourceMap | None = None) -> list[Problem]:
     """Advice on a valid mission (empty: nothing to say); ``source`` adds file and line numbers."""
     source = source or SourceMap()
@@ -92,7 +173,8 @@ def advise(mission: Mission, source: SourceMap | None = None) -> list[Problem]:
                 msg = (
                     f"changing {prev!r} -> {e.formation!r} over {e.transition_s:g} s, helicopter {h}'s slot "
                     f"moves at up to {v:.1f} m/s and {a:.1f} m/s^2 relative to the virtual leader{others}; "
-                    f"SITL flights lost helicopters above {PACE_MAX_MPS:g} m/s or {PACE_MAX_MPS2:g} m/s^2 "
+                    f"flights in the SITL loop model lost helicopters above {PACE_MAX_MPS:g} m/s or "
+                    f"{PACE_MAX_MPS2:g} m/s^2 "
                     f"(mission.advice): a transition_s of {shortest_transition_s(e.transition_s, v, a):g} s "
                     "keeps every slot within both"
                 )
@@ -107,4 +189,4 @@ def advise(mission: Mission, source: SourceMap | None = None) -> list[Problem]:
                     )
                 )
         prev = e.formation
-    return found
+    return found + _corner_advice(mission, source)

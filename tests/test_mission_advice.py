@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 
 from heliform import loopsim
 from heliform_core.transition import QUINTIC_PEAK_ACCEL, QUINTIC_PEAK_RATE
-from mission.advice import PACE_MAX_MPS, advise, slot_pace
+from mission.advice import PACE_MAX_MPS, advise, corner_accels_mps2, slot_pace
 from mission.columns import column as chain
 from mission.load import load_file_advised, loads, parse
 from mission.scenario import to_formation
@@ -102,6 +103,26 @@ def test_a_cornering_column_loads_with_its_corner_and_a_late_swing() -> None:
     assert [t.sysid for t in m.topology] == [1, 2, 3, 4, 5]
     assert m.path.blend_s == 2.0 and len(m.path.waypoints) == 2
     assert m.timeline[0].at_s == 40.0 and m.simulation is not None and m.simulation.duration_s == 30.0
-    assert advise(m) == []  # the swing is slow; the corner is not assessed
+    assert [a.rule for a in advise(m)] == ["corner pace"]  # the swing is slow; the corner is not
     with pytest.raises(ValueError, match="at least 2"):
         chain(1, 6.0)
+
+
+def test_a_corner_too_sharp_for_the_column_s_depth_is_named_and_its_suggestion_flies() -> None:
+    sharp = loads(chain(5, 30.0, corner_blend_s=2.0))  # 4 followers deep, 1.33 m/s^2 in the corner
+    (p,) = advise(sharp)
+    assert (p.rule, p.path, p.helicopter) == ("corner pace", "path.waypoints[0]", 5)
+    assert "accelerates at up to 1.33 m/s^2" in p.message and "4 followers deep" in p.message
+    blend = float(p.message.split("a blend_s of ")[1].split(" s")[0])
+    assert 2.0 < blend < 4.0
+    assert corner_accels_mps2(sharp.path)[0] == pytest.approx(QUINTIC_PEAK_RATE * math.sqrt(2.0) / 2.0)
+    lost = loopsim.run(sharp)
+    assert lost.helicopters[5].crashed and not any(h.crashed for s, h in lost.helicopters.items() if s < 5)
+    gentler = loads(chain(5, 30.0, corner_blend_s=blend))
+    assert advise(gentler) == []
+    flown = loopsim.run(gentler)
+    assert not any(h.crashed for h in flown.helicopters.values())
+    peak = max(abs(x) for s in range(2, 6) for row in flown.series[s] for x in row[1:])
+    assert peak < 0.03  # every follower within 3 cm through the corner
+    # A shallower column takes the sharp corner: 2 deep x 1.33^2 is within the limit.
+    assert advise(loads(chain(3, 30.0, corner_blend_s=2.0))) == []
