@@ -26,7 +26,7 @@ from heliform_core import law, lawstep
 from heliform_core.fleetsim import smooth_blend
 from heliform_core.io import lalpha_io, ll_io, tracker_io
 from heliform_core.lawstep import extrapolated
-from heliform_core.mesh import Formation, Slot, formation_shape, params_from_positions, topological_order
+from heliform_core.mesh import Formation, Slot, formation_shape, mesh_levels, params_from_positions
 from heliform_core.neighbour import FLAG_FAILSAFE, MAX_EXTRAPOLATION_S, NeighbourState
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
 from heliform_core.smc import ANGLE_MASK, Gains
@@ -221,12 +221,7 @@ class FormationController:
     @property
     def depth(self) -> int:
         """Mesh level of this helicopter in its current formation (0 for a lead)."""
-        f = self.plan.formations[self.formation]
-        level: dict[str, int] = {}
-        for hid in topological_order(f):
-            sl = f.slot(hid)
-            level[hid] = 1 + max((level[x] for x in sl.leaders), default=-1)
-        return level[str(self.sysid)]
+        return mesh_levels(self.plan.formations[self.formation])[str(self.sysid)]
 
     def mission_time_s(self, t_ns: int) -> float:
         return math.nan if self.t0_ns is None else (t_ns - self.t0_ns) * 1e-9

@@ -94,6 +94,14 @@ def topological_order(formation: Formation) -> list[str]:
     return out
 
 
+def mesh_levels(formation: Formation) -> dict[str, int]:
+    """Mesh level of every helicopter: 0 for a lead, one more than its deepest leader otherwise."""
+    level: dict[str, int] = {}
+    for hid in topological_order(formation):
+        level[hid] = 1 + max((level[x] for x in formation.slot(hid).leaders), default=-1)
+    return level
+
+
 def _rz(psi: float) -> np.ndarray:
     c, s = math.cos(psi), math.sin(psi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from heliform_core.fleetsim import smooth_blend
-from heliform_core.mesh import Formation, FormationError, formation_shape, topological_order
+from heliform_core.mesh import Formation, FormationError, formation_shape, mesh_levels
 from heliform_core.transition import QUINTIC_PEAK_RATE
 
 from .load import SourceMap
@@ -96,14 +96,6 @@ def corner_accels_mps2(path: PathSpec) -> list[float]:
     ]
 
 
-def mesh_depths(form: Formation) -> dict[str, int]:
-    """Mesh level of every helicopter of ``form`` (0 for a lead; as the agents count it)."""
-    level: dict[str, int] = {}
-    for hid in topological_order(form):
-        level[hid] = 1 + max((level[x] for x in form.slot(hid).leaders), default=-1)
-    return level
-
-
 def _corner_advice(mission: Mission, source: SourceMap) -> list[Problem]:
     accels = corner_accels_mps2(mission.path)
     if not accels:
@@ -112,7 +104,7 @@ def _corner_advice(mission: Mission, source: SourceMap) -> list[Problem]:
     deepest: tuple[int, str, str] | None = None  # (depth, helicopter, formation)
     for f in mission.formations:
         if f.name in used:
-            depths = mesh_depths(to_formation(f, mission.min_separation_m))
+            depths = mesh_levels(to_formation(f, mission.min_separation_m))
             h = max(depths, key=lambda x: depths[x])
             if deepest is None or depths[h] > deepest[0]:
                 deepest = (depths[h], h, f.name)
