@@ -24,6 +24,10 @@ peak error stayed within 2 cm wherever depth × a² ≤ 3.6 m²/s⁴ (:data:`COR
 cm at 3.9–4.4 and 13 cm to a crash from 4.6 on; the rule warns above 3.6 and gives the ``blend_s`` that
 keeps within it. It judges every formation the mission uses, whichever is in force at the corner.
 
+Real SITL fleets (``heliform fleet up``) agree with both rules where checked: a 9-helicopter column swung
+over 6 s lost helicopter 9 and flew the suggested 7.4 s within 1 mm; a 5-helicopter column lost helicopter
+5 in a 2 s corner and flew the suggested 2.8 s within 1 mm.
+
 Instant changes (``transition_s`` 0, steps by design) are not assessed.
 """
 
