@@ -29,6 +29,9 @@ import sys
 import time
 from pathlib import Path
 
+# The project's packages, lazily imported below (a child process imports only what its role needs).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 PERIOD_S = 0.01
 ODOMETRY_BYTES = 242  # MAVLink 2 ODOMETRY frame, as the vehicle sends it
 SETPOINT_BYTES = 73  # SET_ACTUATOR_CONTROL_TARGET frame
@@ -40,16 +43,9 @@ def _cpu_s() -> float:
     return t.user + t.system  # every thread of the process (Zenoh's too)
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _zenoh_session(listen: str | None, connect: str | None):  # type: ignore[no-untyped-def]
     import zenoh
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from agent.zenoh_link import ZenohConfig
 
     cfg = ZenohConfig(listen=(listen,) if listen else (), connect=(connect,) if connect else (), gossip=False)
@@ -143,7 +139,9 @@ def child(role: str, sysid: int, start_wall: float, seconds: float, ports: dict[
 
 def fleet(n: int, seconds: float) -> dict[str, float]:
     """Run a skeleton fleet of ``n`` helicopters (2·n processes) for ``seconds``; its figures."""
-    ports = {f"{k}{i}": _free_tcp_port() for i in range(1, n + 1) for k in "vaz"}
+    from gcs.fleet_run import free_tcp_port
+
+    ports = {f"{k}{i}": free_tcp_port() for i in range(1, n + 1) for k in "vaz"}
     start_wall = time.time() + 3.0 + 0.1 * n  # every process imported and linked by then
     procs = [
         subprocess.Popen(

@@ -4,7 +4,7 @@ A fleet that does not fit the machine's cores in real time still flies — the v
 their real-time factor near 1 — but the agents fall behind, and a formation can break up without any
 other sign until the summary (a 32-helicopter fleet on 2 cores: 77 % of the agents' ticks late, errors up
 to 14 m). :class:`OverloadWatch` is the pure rule over CPU-time samples (fed by ``fleet up`` every
-:attr:`OverloadConfig.window_s`); :func:`machine_busy_s` and :func:`process_cpu_s` read Linux's /proc.
+:attr:`OverloadConfig.window_s`); :func:`machine_times_s` and :func:`process_cpu_s` read Linux's /proc.
 """
 
 from __future__ import annotations
@@ -87,11 +87,6 @@ def machine_times_s(stat: Path = Path("/proc/stat")) -> tuple[float, float]:
     steal = fields[7] if len(fields) > 7 else 0
     tck = os.sysconf("SC_CLK_TCK")
     return (sum(fields[:8]) - idle) / tck, steal / tck  # guest time is inside user already
-
-
-def machine_busy_s(stat: Path = Path("/proc/stat")) -> float:
-    """CPU seconds all cores have been busy since boot (:func:`machine_times_s`)."""
-    return machine_times_s(stat)[0]
 
 
 def cpu_s_of(pid: int) -> float | None:

@@ -14,7 +14,6 @@ from gcs.overload import (
     OverloadWatch,
     Sample,
     cpu_s_of,
-    machine_busy_s,
     machine_times_s,
     process_cpu_s,
 )
@@ -59,9 +58,9 @@ def test_machine_busy_counts_everything_but_idle_and_iowait(tmp_path: Path) -> N
     stat = tmp_path / "stat"
     # user nice system idle iowait irq softirq steal guest guest_nice
     stat.write_text(f"cpu  {tck} {tck} {tck} {100 * tck} {tck} {tck} {tck} {tck} {tck} 0\ncpu0 1 2 3 4\n")
-    assert machine_busy_s(stat) == pytest.approx(6.0)  # guest is already inside user
-    assert machine_times_s(stat) == pytest.approx((6.0, 1.0))  # steal: the 8th field
-    assert machine_busy_s() > 0.0  # this machine's
+    # busy: guest is already inside user; steal: the 8th field
+    assert machine_times_s(stat) == pytest.approx((6.0, 1.0))
+    assert machine_times_s()[0] > 0.0  # this machine's
 
 
 def test_process_cpu_counts_live_processes_and_skips_gone_ones() -> None:
