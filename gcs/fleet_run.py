@@ -500,7 +500,6 @@ class FleetRun:
         names = [f.name for f in self.mission.formations]
         next_status = 0.0
         next_load = 0.0
-        pids = [p.pid for m in self.members.values() for p in (m.vehicle, m.agent) if p is not None]
         while (now_mission := self.mission_time_s()) < duration_s:
             # Sent a wall second early, effective exactly at the scheduled mission time (as the simulation
             # has it).
@@ -524,13 +523,15 @@ class FleetRun:
             self._track_separation()
             if time.monotonic() >= next_load:
                 next_load = time.monotonic() + self.overload.cfg.window_s
-                self._watch_load(pids)
+                self._watch_load()
             if status and time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
                 print(self.status_line(now_mission), flush=True)
             await asyncio.sleep(0.05)
 
-    def _watch_load(self, pids: list[int]) -> None:
+    def _watch_load(self) -> None:
+        # The pids are taken anew each window: an agent restarted in flight is a new process.
+        pids = [p.pid for m in self.members.values() for p in (m.vehicle, m.agent) if p is not None]
         try:
             busy, steal = machine_times_s()
             sample = Sample(time.monotonic(), busy, process_cpu_s(pids), steal)

@@ -10,8 +10,8 @@ to 14 m). :class:`OverloadWatch` is the pure rule over CPU-time samples (fed by 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 
@@ -31,8 +31,10 @@ class Sample:
     """Monotonic wall time of the sample [s]."""
     machine_busy_s: float
     """CPU seconds the machine's cores have been busy since boot (all processes)."""
-    fleet_cpu_s: float
-    """CPU seconds the fleet's processes have used since they started."""
+    fleet_cpu_s: Mapping[int, float] = field(default_factory=dict)
+    """CPU seconds each live process of the fleet has used since it started, by pid. Per process, so that
+    the fleet's share stays right when its processes change: one started since the last sample (an agent
+    restarted in flight) counts all its CPU time, one gone counts nothing."""
     machine_steal_s: float = 0.0
     """CPU seconds since boot that the hypervisor gave to other guests while this one wanted to run
     (``steal`` in /proc/stat; part of ``machine_busy_s``): a shared host's share of the variance."""
@@ -61,7 +63,7 @@ class OverloadWatch:
             return None
         span = (s.wall_s - last.wall_s) * self.cores
         busy = (s.machine_busy_s - last.machine_busy_s) / span
-        fleet = max(0.0, (s.fleet_cpu_s - last.fleet_cpu_s) / span)  # a process gone takes its CPU time
+        fleet = sum(max(0.0, c - last.fleet_cpu_s.get(pid, 0.0)) for pid, c in s.fleet_cpu_s.items()) / span
         self.peak_busy_share = max(self.peak_busy_share, busy)
         steal = max(0.0, (s.machine_steal_s - last.machine_steal_s) / span)
         self.peak_fleet_share = max(self.peak_fleet_share, fleet)
@@ -98,6 +100,6 @@ def cpu_s_of(pid: int) -> float | None:
         return None
 
 
-def process_cpu_s(pids: Iterable[int]) -> float:
-    """CPU seconds the live processes ``pids`` have used (gone ones count 0)."""
-    return sum(c for c in map(cpu_s_of, pids) if c is not None)
+def process_cpu_s(pids: Iterable[int]) -> dict[int, float]:
+    """CPU seconds each live process of ``pids`` has used, by pid (gone ones are left out)."""
+    return {pid: c for pid in pids if (c := cpu_s_of(pid)) is not None}

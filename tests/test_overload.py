@@ -21,12 +21,12 @@ from gcs.overload import (
 
 def _feed(watch: OverloadWatch, shares: list[float], fleet_of_busy: float = 0.8) -> list[str | None]:
     """Windows of 5 s on ``watch.cores`` cores, each ``share`` busy (the fleet ``fleet_of_busy`` of it)."""
-    out = [watch.sample(Sample(0.0, 0.0, 0.0))]
+    out = [watch.sample(Sample(0.0, 0.0, {7: 0.0}))]
     busy = fleet = 0.0
     for k, share in enumerate(shares, start=1):
         busy += share * 5.0 * watch.cores
         fleet += share * fleet_of_busy * 5.0 * watch.cores
-        out.append(watch.sample(Sample(5.0 * k, busy, fleet)))
+        out.append(watch.sample(Sample(5.0 * k, busy, {7: fleet})))
     return out
 
 
@@ -48,9 +48,18 @@ def test_a_fleet_that_fits_is_left_alone() -> None:
 
 def test_a_process_that_exits_does_not_make_the_fleet_share_negative() -> None:
     watch = OverloadWatch(2)
-    watch.sample(Sample(0.0, 0.0, 100.0))
-    watch.sample(Sample(5.0, 5.0, 40.0))
+    watch.sample(Sample(0.0, 0.0, {1: 60.0, 2: 40.0}))
+    watch.sample(Sample(5.0, 5.0, {2: 40.0}))
     assert watch.peak_fleet_share == 0.0 and watch.peak_busy_share == pytest.approx(0.5)
+
+
+def test_a_process_started_between_samples_counts_all_its_cpu() -> None:
+    """An agent restarted in flight is a new pid: its CPU time since its start is this window's, and the
+    exited one's last partial window is lost (counted as nothing, never negative)."""
+    watch = OverloadWatch(2)
+    watch.sample(Sample(0.0, 0.0, {1: 10.0, 2: 50.0}))
+    watch.sample(Sample(5.0, 8.0, {1: 12.0, 3: 2.0}))  # 2 exited, 3 (its restart) started
+    assert watch.peak_fleet_share == pytest.approx(4.0 / 10.0)
 
 
 def test_machine_busy_counts_everything_but_idle_and_iowait(tmp_path: Path) -> None:
@@ -76,18 +85,19 @@ def test_process_cpu_counts_live_processes_and_skips_gone_ones() -> None:
     assert cpu_s_of(gone) is None
     own = cpu_s_of(os.getpid())
     assert own is not None and own > 0.0
-    assert process_cpu_s([os.getpid(), gone]) >= own
+    assert process_cpu_s([os.getpid(), gone]).keys() == {os.getpid()}
+    assert process_cpu_s([os.getpid(), gone])[os.getpid()] >= own
 
 
 def test_the_hypervisor_s_share_is_named_when_it_is_large() -> None:
     watch = OverloadWatch(2)
-    watch.sample(Sample(0.0, 0.0, 0.0, 0.0))
-    assert watch.sample(Sample(5.0, 9.9, 4.0, 4.0)) is None
-    warning = watch.sample(Sample(10.0, 19.8, 8.0, 8.0))
+    watch.sample(Sample(0.0, 0.0, {1: 0.0}, 0.0))
+    assert watch.sample(Sample(5.0, 9.9, {1: 4.0}, 4.0)) is None
+    warning = watch.sample(Sample(10.0, 19.8, {1: 8.0}, 8.0))
     assert warning is not None and "40% taken by the hypervisor (steal)" in warning
     assert watch.peak_steal_share == pytest.approx(0.4)
     quiet = OverloadWatch(2)
-    quiet.sample(Sample(0.0, 0.0, 0.0, 0.0))
-    quiet.sample(Sample(5.0, 9.9, 9.0, 0.1))
-    text = quiet.sample(Sample(10.0, 19.8, 18.0, 0.2))
+    quiet.sample(Sample(0.0, 0.0, {1: 0.0}, 0.0))
+    quiet.sample(Sample(5.0, 9.9, {1: 9.0}, 0.1))
+    text = quiet.sample(Sample(10.0, 19.8, {1: 18.0}, 0.2))
     assert text is not None and "steal" not in text  # 1 % stolen: not worth a mention
