@@ -1,4 +1,10 @@
-"""Quaternion <-> ZYX Euler conversions ([w, x, y, z], body -> inertial), shared by the MAVLink codecs."""
+"""Quaternion <-> ZYX Euler conversions ([w, x, y, z], body -> inertial), shared by the MAVLink codecs.
+
+Plain float arithmetic, so that the vehicle's compiled ODOMETRY kernel (``vehicle_sim.kernels``) compiles
+these same functions with numba instead of keeping a copy: one formula, the same float64 operations, the
+same bytes on the wire from either path. (numba's on-disk cache is keyed by the caller's source file
+only: after editing a function here, delete ``vehicle_sim/__pycache__`` or the vehicle keeps the old one.)
+"""
 
 from __future__ import annotations
 
@@ -14,6 +20,21 @@ def euler_to_quaternion(phi: float, theta: float, psi: float) -> tuple[float, fl
         sf * ct * cp - cf * st * sp,
         cf * st * cp + sf * ct * sp,
         cf * ct * sp - sf * st * cp,
+    )
+
+
+def ned_to_body(
+    phi: float, theta: float, psi: float, vx: float, vy: float, vz: float
+) -> tuple[float, float, float]:
+    """A vector (vx, vy, vz) in NED expressed in the body frame of ZYX Euler angles: R_0B^T v (the rows
+    are the columns of ``heliform_core.model.rotation``)."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return (
+        cp * ct * vx + sp * ct * vy - st * vz,
+        (-sp * cf + cp * st * sf) * vx + (cp * cf + sp * st * sf) * vy + ct * sf * vz,
+        (sp * sf + cp * st * cf) * vx + (-cp * sf + sp * st * cf) * vy + ct * cf * vz,
     )
 
 

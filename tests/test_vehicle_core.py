@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m
 
+from agent.mavio import odometry_to_state
 from vehicle_sim import telemetry as tm
 from vehicle_sim.autopilot import VehicleCore
 from vehicle_sim.config import ConfigError, VehicleConfig, WindProfile, config_from_mapping, parse_wind
@@ -306,7 +307,7 @@ def test_odometry_round_trip(phi, theta, psi, posvel, rates):
     msg = wire(tm.odometry(1.5, x), 3, 1)
     assert msg.frame_id == m.MAV_FRAME_LOCAL_NED and msg.child_frame_id == m.MAV_FRAME_BODY_FRD
     assert abs(np.linalg.norm(msg.q) - 1.0) < 1e-6
-    np.testing.assert_allclose(tm.odometry_to_state(msg), x, atol=2e-5)
+    np.testing.assert_allclose(odometry_to_state(msg), x, atol=2e-5)  # the agent's decoder
 
 
 def test_global_position_and_actuator_output():

@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from heliform_core import attitude
 from heliform_core.fastio import rk4_inplace
 from heliform_core.io import tracker_io
 from heliform_core.jit import njit
@@ -26,6 +27,10 @@ from heliform_core.mavfast import CRC_LEN, HEADER_LEN
 from heliform_core.mavjit import crc_x25, finish_frame
 from heliform_core.model import saturate
 from heliform_core.smc import smc_law
+
+# The telemetry's own formulas, compiled (not copied): the frame matches odometry_values bit for bit.
+_ned_to_body = njit(attitude.ned_to_body)
+_euler_to_quaternion = njit(attitude.euler_to_quaternion)
 
 #: Input sources of :func:`advance`.
 SOURCE_OFF, SOURCE_EXTERNAL, SOURCE_BUILTIN = 0, 1, 2
@@ -185,22 +190,8 @@ def odometry_frame(
     same size. Framing as :func:`heliform_core.mavjit.finish_frame`.
     """
     phi, theta, psi = x[6], x[7], x[8]
-    vx, vy, vz = x[3], x[4], x[5]
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    # v_body = R_0B^T v_ned, written exactly as odometry_values (the same float64 operations)
-    vbx = cp * ct * vx + sp * ct * vy - st * vz
-    vby = (-sp * cf + cp * st * sf) * vx + (cp * cf + sp * st * sf) * vy + ct * sf * vz
-    vbz = (sp * sf + cp * st * cf) * vx + (-cp * sf + sp * st * cf) * vy + ct * cf * vz
-    # q = heliform_core.attitude.euler_to_quaternion(phi, theta, psi)
-    cf2, sf2 = math.cos(phi / 2), math.sin(phi / 2)
-    ct2, st2 = math.cos(theta / 2), math.sin(theta / 2)
-    cp2, sp2 = math.cos(psi / 2), math.sin(psi / 2)
-    qw = cf2 * ct2 * cp2 + sf2 * st2 * sp2
-    qx = sf2 * ct2 * cp2 - cf2 * st2 * sp2
-    qy = cf2 * st2 * cp2 + sf2 * ct2 * sp2
-    qz = cf2 * ct2 * sp2 - sf2 * st2 * cp2
+    vbx, vby, vbz = _ned_to_body(phi, theta, psi, x[3], x[4], x[5])
+    qw, qx, qy, qz = _euler_to_quaternion(phi, theta, psi)
     head = np.empty(ODOMETRY_HEAD_LEN // 4, np.uint32)
     usec = np.int64(t_s * 1e6)  # int() truncation, as telemetry._us
     head[0] = np.uint32(usec & 0xFFFFFFFF)

@@ -7,8 +7,9 @@ Units on the wire follow the MAVLink definitions; inside, everything is SI. Time
   (home_lat, home_lon, home_alt) at ground level; GLOBAL_POSITION_INT uses a flat-earth projection.
 * ODOMETRY (the agent's full state): frame_id MAV_FRAME_LOCAL_NED, child_frame_id MAV_FRAME_BODY_FRD,
   position [m; NED], q = [w, x, y, z] (body FRD -> NED), **velocity in the body FRD frame** as the
-  MAVLink definition of ODOMETRY requires (v_ned = R(q) v_body; :func:`odometry_to_state` undoes it),
-  body rates [rad/s]. Covariances are unknown (first element NaN).
+  MAVLink definition of ODOMETRY requires (v_ned = R(q) v_body; the agent's
+  ``agent.mavio.odometry_to_state`` undoes it), body rates [rad/s].
+  Covariances are unknown (first element NaN).
 * ACTUATOR_OUTPUT_STATUS: ``actuator[0:4]`` = the input actually applied after saturation, SI units
   [T N, M_phi N m, M_theta N m, T_T N]; ``active`` = 0b1111.
 """
@@ -24,7 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from heliform_core.attitude import euler_to_quaternion, quaternion_to_euler
+from heliform_core.attitude import euler_to_quaternion, ned_to_body
 from heliform_core.mavfast import CRC_LEN, HEADER_LEN, IFLAG_SIGNED, MessageCodec, Payload, sign
 from heliform_core.mavjit import CRC_TABLE
 
@@ -73,20 +74,6 @@ class GeoOrigin:
 
 
 # --- small conversions ----------------------------------------------------------------------------
-def rotation_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
-    """R_0B (body -> NED) for ZYX Euler angles (same as :func:`heliform_core.model.rotation`)."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return np.array(
-        [
-            [cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * st * cf],
-            [sp * ct, cp * cf + sp * st * sf, -cp * sf + sp * st * cf],
-            [-st, ct * sf, ct * cf],
-        ]
-    )
-
-
 def wrap_pi(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
@@ -171,14 +158,7 @@ def global_position_int(t_s: float, x: np.ndarray, origin: GeoOrigin) -> mavlink
 def odometry_values(t_s: float, s: list[float]) -> tuple[float, ...]:
     """The varying ODOMETRY fields in wire order: time_usec, x, y, z, q[4], v_body[3], rates[3]."""
     phi, theta, psi = s[6], s[7], s[8]
-    vx, vy, vz = s[3], s[4], s[5]
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    # v_body = R_0B^T v_ned (columns of R_0B, see rotation_matrix)
-    vbx = cp * ct * vx + sp * ct * vy - st * vz
-    vby = (-sp * cf + cp * st * sf) * vx + (cp * cf + sp * st * sf) * vy + ct * sf * vz
-    vbz = (sp * sf + cp * st * cf) * vx + (-cp * sf + sp * st * cf) * vy + ct * cf * vz
+    vbx, vby, vbz = ned_to_body(phi, theta, psi, s[3], s[4], s[5])
     w, qx, qy, qz = euler_to_quaternion(phi, theta, psi)
     return (_us(t_s), s[0], s[1], s[2], w, qx, qy, qz, vbx, vby, vbz, s[9], s[10], s[11])
 
@@ -274,16 +254,6 @@ class OdometryFrame(NamedTuple):
 def odometry_frame_of(t_s: float, x: np.ndarray) -> OdometryFrame:
     """:class:`OdometryFrame` of the state ``x`` (12,) at ``t_s`` [s] (copies ``x``)."""
     return OdometryFrame(t_s, x.copy())
-
-
-def odometry_to_state(msg: mavlink2.MAVLink_message) -> np.ndarray:
-    """The 12-state ``[x, y, z, vx, vy, vz, phi, theta, psi, wx, wy, wz]`` of an ODOMETRY (NED velocity)."""
-    phi, theta, psi = quaternion_to_euler(tuple(msg.q))  # type: ignore[arg-type]
-    R = rotation_matrix(phi, theta, psi)
-    v = R @ np.array([msg.vx, msg.vy, msg.vz])
-    return np.array(
-        [msg.x, msg.y, msg.z, v[0], v[1], v[2], phi, theta, psi, msg.rollspeed, msg.pitchspeed, msg.yawspeed]
-    )
 
 
 def actuator_output_status(t_s: float, u: np.ndarray) -> mavlink2.MAVLink_message:
