@@ -6,8 +6,10 @@ law. Here a datagram holding exactly one MAVLink 2 frame is checked (length, CRC
 CRC extra) and split into header fields and payload without any objects, the few fields a controller
 reads are unpacked with one ``struct`` call, and outgoing frames are packed from a payload exactly as
 pymavlink's ``MAVLink_message._pack`` does (trailing-zero truncation, header, CRC, and the MAVLink 2
-signature when the packer signs) — ``tests/test_mavlite.py`` checks both directions against pymavlink
-for arbitrary values, sequence numbers and signing states.
+signature when the packer signs: the framing of :class:`heliform_core.mavfast.MessageCodec`) —
+``tests/test_core_mavlite.py`` checks both directions against pymavlink for arbitrary values, sequence
+numbers and signing states. This module is the receiving side's fast path (and the per-link ``mav``
+packer's); :mod:`heliform_core.mavfast` frames messages and decodes the vehicle's setpoints.
 
 Signing on receive (:func:`accept`) is pymavlink's own check (``MAVLink.check_signature``, the same
 per-stream replay timestamps and counters), so a parser may mix this fast path and ``decode``.
@@ -17,24 +19,21 @@ to the robust parser (:mod:`heliform_core.mavframes`): :func:`single_frame` retu
 
 from __future__ import annotations
 
-import hashlib
 import struct
 from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink2
-from pymavlink.dialects.v20.common import x25crc
 
-HEADER_LEN = 10
-SIGNATURE_LEN = 13
-_HEADER = struct.Struct("<BBBBBBBHB")
+from .mavfast import HEADER_LEN, SIGNATURE_LEN, MessageCodec, crc_x25
+
 _CRC = struct.Struct("<H")
-_SIGN_STAMP = struct.Struct("<BQ")
 
 MSG_ODOMETRY = mavlink2.MAVLINK_MSG_ID_ODOMETRY
 MSG_SET_ACTUATOR_CONTROL_TARGET = mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
 
 #: CRC extra per message id of the common dialect.
 CRC_EXTRA: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink2.mavlink_map.items()}
+_CODECS: dict[int, MessageCodec] = {}
 
 _ODOM_LEN = mavlink2.MAVLink_odometry_message.unpacker.size  # 233: the untruncated payload
 # x, y, z [m], q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed at offset 8; frame ids at 228, 229.
@@ -68,9 +67,7 @@ def single_frame(data: bytes) -> Frame | None:
     extra = CRC_EXTRA.get(msgid)
     if extra is None:
         return None
-    crc = x25crc(data[1:end])
-    crc.accumulate(bytes((extra,)))
-    if crc.crc != _CRC.unpack_from(data, end)[0]:
+    if crc_x25(bytes((extra,)), crc_x25(data[1:end])) != _CRC.unpack_from(data, end)[0]:
         return None
     return Frame(msgid, data[5], data[6], data[4], signed, data[HEADER_LEN:end])
 
@@ -128,24 +125,10 @@ def odometry(payload: bytes) -> Odometry:
 def pack(mav: mavlink2.MAVLink, msgid: int, payload: bytes) -> bytes:
     """A frame from ``mav`` (its seq, source ids and signing) — what pymavlink's ``msg.pack(mav)``
     returns for a message with this packed payload, signature and signing timestamp step included."""
-    plen = len(payload)
-    while plen > 1 and payload[plen - 1] == 0:
-        plen -= 1  # MAVLink 2 drops trailing zero bytes of the payload
-    sg = mav.signing
-    signed = bool(sg.sign_outgoing)
-    head = _HEADER.pack(
-        0xFD, plen, mavlink2.MAVLINK_IFLAG_SIGNED if signed else 0, 0, mav.seq, mav.srcSystem,
-        mav.srcComponent, msgid & 0xFFFF, msgid >> 16,
-    )  # fmt: skip
-    buf = head + payload[:plen]
-    crc = x25crc(buf[1:])
-    crc.accumulate(bytes((CRC_EXTRA[msgid],)))
-    buf += _CRC.pack(crc.crc)
-    if signed:
-        buf += _SIGN_STAMP.pack(sg.link_id, sg.timestamp)[:7]
-        buf += hashlib.sha256(sg.secret_key + buf).digest()[:6]
-        sg.timestamp += 1
-    return buf
+    codec = _CODECS.get(msgid)
+    if codec is None:
+        codec = _CODECS[msgid] = MessageCodec(mavlink2.mavlink_map[msgid])
+    return codec.frame(payload, mav.seq, mav.srcSystem, mav.srcComponent, mav.signing)
 
 
 def set_actuator_control_target(
