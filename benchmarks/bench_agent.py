@@ -22,13 +22,11 @@ import asyncio
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +39,8 @@ import zenoh  # noqa: E402
 from agent.zenoh_link import ZenohConfig, state_key, status_key  # noqa: E402
 from gcs.fleet import FleetClient  # noqa: E402
 from gcs.fleet_bench import mission_text  # noqa: E402
+from gcs.fleet_run import free_tcp_port  # noqa: E402
+from gcs.overload import thread_cpu_s  # noqa: E402
 from heliform_core import fleet_commands as fc  # noqa: E402
 from heliform_core.model import kinematics  # noqa: E402
 from heliform_core.neighbour import NeighbourState, encode  # noqa: E402
@@ -51,31 +51,7 @@ from mission.load import loads  # noqa: E402
 
 FLEET = "bench"
 LEADER, FOLLOWER = 1, 2
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 SPEED_MPS = 1.0
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU seconds (user + system) per thread group of a live process: "main" (the loop), "python"
-    (other Python/native threads) and Zenoh's runtime pools by name (``rx-0`` and ``rx-1`` -> ``rx``)."""
-    out: dict[str, float] = defaultdict(float)
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            text = (task / "stat").read_text()
-        except OSError:
-            continue  # the thread ended meanwhile
-        name = text[text.index("(") + 1 : text.rindex(")")]
-        fields = text.rsplit(")", 1)[1].split()
-        cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK
-        group = "main" if int(task.name) == pid else name.rstrip("0123456789").rstrip("-") or name
-        out[group] += cpu
-    return dict(out)
 
 
 def memory_mib(pid: int) -> dict[str, float]:

@@ -42,7 +42,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 FLEET = "mesh"
 
 
@@ -70,28 +69,6 @@ def neighbours(sysid: int, n: int) -> list[int]:
     out = set(ancestors(sysid)) | set(followers(sysid, n)) | {1}
     out.discard(sysid)
     return sorted(out)
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU seconds per thread group: "main" (the loop), Zenoh's pools by name, other threads."""
-    out: dict[str, float] = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            text = (task / "stat").read_text()
-        except OSError:
-            continue
-        name = text[text.index("(") + 1 : text.rindex(")")]
-        fields = text.rsplit(")", 1)[1].split()
-        cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK
-        group = "main" if int(task.name) == pid else name.rstrip("0123456789").rstrip("-") or name
-        out[group] = out.get(group, 0.0) + cpu
-    return out
 
 
 # --- the worker: one agent's Zenoh side --------------------------------------------------------------
@@ -158,6 +135,9 @@ def worker(args: argparse.Namespace) -> int:
 
 # --- the conductor ---------------------------------------------------------------------------------
 def run_variant(variant: str, n: int, seconds: float, tmp: Path) -> dict[str, float]:
+    from gcs.fleet_run import free_tcp_port  # here, not at the top: a worker loads only the agent's link
+    from gcs.overload import thread_cpu_s
+
     eps = {s: f"tcp/127.0.0.1:{free_tcp_port()}" for s in range(1, n + 1)}
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("ZENOH_RUNTIME", None)

@@ -100,6 +100,23 @@ def cpu_s_of(pid: int) -> float | None:
         return None
 
 
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds (user + system) per thread group of a live process: "main" (its first thread: a
+    heliform process's loop) and the others by name, pools summed (Zenoh's ``rx-0``, ``rx-1`` -> ``rx``)."""
+    tck = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            text = (task / "stat").read_text()
+        except OSError:
+            continue  # the thread ended meanwhile
+        name = text[text.index("(") + 1 : text.rindex(")")]
+        fields = text.rsplit(")", 1)[1].split()
+        group = "main" if int(task.name) == pid else name.rstrip("0123456789").rstrip("-") or name
+        out[group] = out.get(group, 0.0) + (int(fields[11]) + int(fields[12])) / tck
+    return out
+
+
 def process_cpu_s(pids: Iterable[int]) -> dict[int, float]:
     """CPU seconds each live process of ``pids`` has used, by pid (gone ones are left out)."""
     return {pid: c for pid in pids if (c := cpu_s_of(pid)) is not None}
