@@ -12,9 +12,10 @@ The agent also keeps its vehicle's clock (simulated time since boot in SITL, the
 ``time_usec``) by MAVLink TIMESYNC through the same filter, its replies stamped with the kernel's
 receive time (SO_TIMESTAMPNS), so each ODOMETRY's age when read — transport, link jitter and the wait
 for the tick included — is measured (:meth:`AgentClock.odometry_age`, status ``clock.vehicle``). The
-own-state prediction does not use it yet: on a real autopilot the ODOMETRY clock is a real clock, but a
-SITL vehicle that slips behind the wall clock under CPU load makes the age swing by up to seconds, and
-the fixed horizon was the more robust there.
+own-state prediction does not use it: on a real autopilot the ODOMETRY clock is a real clock, but a
+SITL vehicle that slips behind the wall clock under CPU load makes this age swing by up to seconds. It
+takes the age from the ODOMETRY stamps alone instead (:class:`agent.predict.OdometryAge`: a sample's
+delay beyond the quickest trip of the last second), which needs no clock agreement and follows a slip.
 
 ``sync=False`` (``heliform agent --clock-sync off``) reads every time on the local clock, as before
 clock agreement: a host clock error then enters extrapolation and mission time unfiltered; no TIMESYNC.

@@ -56,8 +56,9 @@ MODE_FAILSAFE = 3
 MODE_TAKEOFF = 5
 #: ODOMETRY older than this is not controlled on [s].
 STATE_MAX_AGE_S = 0.1
-#: Assumed age of an ODOMETRY when it is read (sampled at the vehicle's 100 Hz, read at our tick: half a
-#: period on average) until a clock estimate gives its real age [s].
+#: A typical age of an ODOMETRY when it is read (sampled at the vehicle's 100 Hz, read at our tick: half a
+#: period on average) [s]: the loop model's assumption and the warm-up's horizon; the runner measures it
+#: (:meth:`Agent._odometry_age_s`).
 ODOMETRY_AGE_S = 0.005
 #: Low-pass time constant of the leaders' acceleration feed-forward (FormationController.feedforward_tau_s;
 #: keeps lossy, jittery links from shaking the tail of a chain, benchmarks/bench_robustness.py) [s].
@@ -236,10 +237,6 @@ class Agent:
         """The held ODOMETRY's sampling and arrival (on the loop's simulated scale, :meth:`AgentClock.sim_s`):
         its age from its own time stamps."""
         self._rx_kernel_ns: int | None = None
-        self.state_age_s = 0.0
-        """The ODOMETRY's age when read [s], by TIMESYNC (0 until known). Measured, not used by the
-        prediction yet (:meth:`_odometry_age_s` assumes :data:`ODOMETRY_AGE_S`): a SITL vehicle slipping
-        behind the wall clock makes it swing by seconds (see agent.clock)."""
         self.last_error: np.ndarray | None = None
         self.status = "waiting for the vehicle"
         self._offboard_requested = False
@@ -324,7 +321,8 @@ class Agent:
             return  # counted by OdometryAge (stats "stale_odometry")
         self.state = state
         self.state_at = arrival
-        self.state_age_s = clock.odometry_age(time_usec) if clock.sync else 0.0
+        if clock.sync:  # by TIMESYNC: reported (status clock.vehicle), not predicted with (agent.clock)
+            clock.odometry_age(time_usec)
 
     # --- protocol -------------------------------------------------------------------------------
     def _handle(self, m: mavlink2.MAVLink_message, now: float) -> None:
@@ -658,9 +656,8 @@ class Agent:
         )
 
     def _odometry_age_s(self, now: float) -> float:
-        """Age of the held ODOMETRY at ``now`` [s]: since it was read, plus :data:`ODOMETRY_AGE_S` for its
-        trip and its wait for our tick. (An estimate of the vehicle's clock, with the ODOMETRY's time_usec,
-        gives it exactly; benchmarks/bench_robustness.py shows what that buys on a jittery link.)"""
+        """Age of the held ODOMETRY at ``now`` [s] from its own time stamps (``agent.predict.OdometryAge``:
+        since it arrived, plus the quickest trip and the delay it met beyond that); no clock agreement."""
         return self.odometry.age_s(now)
 
     def _request_offboard(self) -> None:
