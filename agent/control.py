@@ -24,7 +24,7 @@ import numpy as np
 
 from heliform_core import law, lawstep
 from heliform_core.fleetsim import smooth_blend
-from heliform_core.io import lalpha_io, ll_io, tracker_io
+from heliform_core.io import LALPHA_FRAMES, lalpha_io, lalpha_leader, ll_io, tracker_io
 from heliform_core.lawstep import extrapolated
 from heliform_core.mesh import Formation, Slot, formation_shape, mesh_levels, params_from_positions
 from heliform_core.neighbour import FLAG_FAILSAFE, MAX_EXTRAPOLATION_S, NeighbourState
@@ -63,8 +63,13 @@ class Plan:
     timeline: tuple[TimelineEntry, ...] = ()
     stale_after_s: float = 0.5
     """A leader record older than this is stale (the follower reports it and holds its last command)."""
+    lalpha_frame: str = "body"
+    """Frame of the l-alpha outputs: ``body`` (the paper's: the leader's body frame) or ``heading`` (its
+    yaw alone), see :mod:`heliform_core.io`."""
 
     def __post_init__(self) -> None:
+        if self.lalpha_frame not in LALPHA_FRAMES:
+            raise ValueError(f"lalpha_frame {self.lalpha_frame!r} is not one of {', '.join(LALPHA_FRAMES)}")
         if self.initial not in self.formations:
             raise ValueError(f"initial formation {self.initial!r} is not among {sorted(self.formations)}")
         for e in self.timeline:
@@ -181,6 +186,7 @@ class FormationController:
 
     def __post_init__(self) -> None:
         self._P = self.params.packed()
+        self._lalpha_frame = LALPHA_FRAMES.index(self.plan.lalpha_frame)
         self._lo, self._hi = self.limits.lower(), self.limits.upper()
         self._gains_packed = {k: g.packed() for k, g in self.plan.gains.items()}
         self.formation = self.plan.initial
@@ -458,7 +464,8 @@ class FormationController:
                 if scheme == "leader":
                     y, yd, _f, _b = tracker_io(x, self._P, _ZERO3)
                 elif scheme == "l-alpha":
-                    y, yd, _f, _b = lalpha_io(x, recs[0], self._P, _ZERO3)
+                    lead = lalpha_leader(recs[0], self._lalpha_frame)
+                    y, yd, _f, _b = lalpha_io(x, lead, self._P, _ZERO3)
                 else:
                     y, yd, _f, _b = ll_io(x, recs[0], recs[1], self._P, _ZERO3)
             except ValueError as exc:
@@ -497,8 +504,9 @@ class FormationController:
                 code = lawstep.tracker_step(x, ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out)
             elif scheme == "l-alpha":
                 code = lawstep.lalpha_record_step(
-                    x, states[0], taus[0], ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out
-                )
+                    x, states[0], taus[0], ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out,
+                    self._lalpha_frame,
+                )  # fmt: skip
             else:
                 code = lawstep.ll_record_step(
                     x, states[0], taus[0], states[1], taus[1], ref, gains, mask, self._lo, self._hi, self._P,

@@ -31,6 +31,7 @@ def plan_from_mission(mission: Mission) -> Plan:
         gains=gains,
         rate_hz=mission.control.rate_hz,
         timeline=timeline,
+        lalpha_frame=mission.control.lalpha_frame,
     )
 
 

@@ -5,7 +5,8 @@
 Each row flies one :func:`mission.columns.column` in :func:`heliform.loopsim.run` (the agents' control code,
 100 Hz ticks, the vehicles' delays; in-process, simulated time) and gives each follower's peak formation
 error over the flight, which helicopters crashed, and whether ``mission.advice`` warns. The rows are the
-cases behind the advice's ``transition pace`` and ``corner pace`` limits (README, "Advice").
+cases behind the advice's ``transition pace`` and ``corner pace`` limits (README, "Advice"), in the body
+frame and in the heading frame (``control.lalpha_frame``).
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ from mission.advice import advise  # noqa: E402
 from mission.columns import column  # noqa: E402
 from mission.load import loads  # noqa: E402
 
-#: (helicopters, transition_s, corner blend_s or None). The corner columns' swing (at 40 s, after the flown
-#: 30 s) is slow enough for the advice to pass it: a warning there is the corner's (rule corner pace).
+#: (helicopters, transition_s, corner blend_s or None), in the body frame (the default). The corner
+#: columns' swing (at 40 s, after the flown 30 s) is slow enough for the advice to pass it: a warning there
+#: is the corner's (rule corner pace).
 CASES = [
     (9, 6.0, None),
     (9, 7.4, None),
@@ -40,12 +42,31 @@ CASES = [
     (13, 30.0, 4.0),
     (9, 30.0, 8.0),
 ]
+#: The same kind of flights with ``control.lalpha_frame: heading`` (behind HEADING_PACE_MAX_MPS2).
+HEADING_CASES = [
+    (9, 6.0, None),
+    (9, 4.0, None),
+    (9, 3.0, None),
+    (7, 3.5, None),
+    (5, 2.5, None),
+    (5, 2.0, None),
+    (13, 5.0, None),
+    (16, 6.0, None),
+    (5, 30.0, 2.0),
+    (9, 30.0, 0.5),
+    (13, 30.0, 1.0),
+]
 
 
 def main() -> None:
-    print(f"{'depth':>5} {'manoeuvre':<24} {'advice':<7} {'peak error per follower [m or rad]':<58} crashed")
-    for n, transition_s, blend in CASES:
-        mission = loads(column(n, transition_s, corner_blend_s=blend))
+    print(
+        f"{'frame':<8} {'depth':>5} {'manoeuvre':<24} {'advice':<7} "
+        f"{'peak error per follower [m or rad]':<58} "
+        "crashed"
+    )
+    cases = [("body", *c) for c in CASES] + [("heading", *c) for c in HEADING_CASES]
+    for frame, n, transition_s, blend in cases:
+        mission = loads(column(n, transition_s, corner_blend_s=blend, lalpha_frame=frame))
         result = loopsim.run(mission)
         peaks = []
         for s in range(2, n + 1):
@@ -57,7 +78,7 @@ def main() -> None:
         what = f"swing over {transition_s:g} s" if blend is None else f"90° corner, blend {blend:g} s"
         warned = "warns" if advise(mission) else "-"
         crashed = [s for s, h in result.helicopters.items() if h.crashed]
-        print(f"{n - 1:>5} {what:<24} {warned:<7} {' '.join(peaks):<58} {crashed or '-'}")
+        print(f"{frame:<8} {n - 1:>5} {what:<24} {warned:<7} {' '.join(peaks):<58} {crashed or '-'}")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from heliform_core.io import lalpha_io
+from heliform_core.io import LALPHA_FRAMES, lalpha_io, lalpha_leader
 from heliform_core.model import kinematics
 from heliform_core.params import NOMINAL
 from mission.model import Mission
@@ -63,10 +63,12 @@ def lalpha_errors(
     run_dir: Path, mission: Mission, formation: str, t_from_s: float, t_to_s: float, start_ns: int
 ) -> dict[str, dict[str, float]]:
     """Mean l-α output errors (``l<j><i>`` [m], ``alpha<j><i>`` [rad], ``z<j><i>`` [m]) of every l-α
-    follower of ``formation`` over mission time [t_from_s, t_to_s] (GCS clock from ``start_ns``)."""
+    follower of ``formation`` over mission time [t_from_s, t_to_s] (GCS clock from ``start_ns``), in the
+    mission's ``control.lalpha_frame``."""
     tracks = _tracks(run_dir / "gcs.tlog")
     t0 = start_ns * 1e-9
     hover = np.array([NOMINAL.mass_kg * 9.81, 0.0, 0.0, 0.0])
+    frame = LALPHA_FRAMES.index(mission.control.lalpha_frame)
     out: dict[str, dict[str, float]] = {}
     for slot in mission.formation(formation).slots:
         if slot.scheme != "l-alpha":
@@ -81,7 +83,7 @@ def lalpha_errors(
             if not t_from_s <= row[0] - t0 <= t_to_s or not ld[0, 0] <= row[0] <= ld[-1, 0]:
                 continue
             lrow = np.array([row[0], *(np.interp(row[0], ld[:, 0], ld[:, k]) for k in range(1, 7))])
-            rec = kinematics(_state(lrow), hover, NOMINAL.packed(), np.zeros(3))
+            rec = lalpha_leader(kinematics(_state(lrow), hover, NOMINAL.packed(), np.zeros(3)), frame)
             y = lalpha_io(_state(row), rec, NOMINAL.packed(), np.zeros(3))[0]
             e_alpha = (y[1] - alpha_d + math.pi) % (2 * math.pi) - math.pi
             errs.append((y[0] - l_d, e_alpha, y[2] - z_d))

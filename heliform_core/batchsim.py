@@ -30,6 +30,7 @@ from .fastio import (
     tracker_into,
 )
 from .fleetsim import SCHEME_LALPHA, SCHEME_LEADER, smooth_blend
+from .io import LALPHA_FRAMES, LALPHA_HEADING, heading_record_into
 from .jit import njit_ieee, njit_parallel, prange
 from .mesh import topological_order, validate
 from .scenario import Scenario, _pairs
@@ -90,12 +91,13 @@ def batch_kernel(
     pairs: np.ndarray,
     window_tick: int,
     max_tilt_rad: float,
+    lalpha_frame: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run G copies of an n-helicopter mesh for ``vl_ref.shape[0]`` ticks.
 
     Per copy g: ``X0[g]`` (n, 12), ``U0[g]`` (n, 4), ``Ptrue[g]`` (n, n_params), ``wind_gain[g]`` (n,),
     ``delay_ticks[g]``. Shared, indexed by local vehicle: scheme, leaders (local indices), order, gains,
-    amask, lead_offset and the transition tables (as in :func:`fleetsim.simulate_kernel`).
+    amask, lead_offset, the transition tables and ``lalpha_frame`` (as in :func:`fleetsim.simulate_kernel`).
 
     Returns ``(err_window, err_final, max_thrust, sat_ticks, min_sep, status, fail_tick)``:
     max |e| over ticks >= ``window_tick`` (G, n, 4) and |e| at the last tick (inf where the copy failed),
@@ -132,6 +134,7 @@ def batch_kernel(
         b = np.empty((4, 4))
         M = np.empty((4, 4))
         ref = np.empty((3, 4))
+        heading_rec = np.empty(18)
         for i in range(n):
             kinematics_into(X[i], U0[g, i], Pnom, zero3, hist[0, i], xd)
             for kd in range(1, depth):
@@ -156,7 +159,11 @@ def batch_kernel(
                 else:
                     _follower_ref_into(t, i, tr_t0, tr_dur, tr_from, tr_to, ref)
                     if sc == SCHEME_LALPHA:
-                        st = lalpha_into(X[i], hist[src, leaders[i, 0]], Pnom, y, yd, f, b)
+                        lead = hist[src, leaders[i, 0]]
+                        if lalpha_frame == LALPHA_HEADING:
+                            heading_record_into(lead, heading_rec)
+                            lead = heading_rec
+                        st = lalpha_into(X[i], lead, Pnom, y, yd, f, b)
                     else:
                         rec_a = hist[src, leaders[i, 0]]
                         st = ll_into(X[i], rec_a, hist[src, leaders[i, 1]], Pnom, y, yd, f, b)
@@ -360,6 +367,7 @@ def simulate_copies(
         _pairs(n),
         window_tick,
         max_tilt_rad,
+        LALPHA_FRAMES.index(base.lalpha_frame),
     )
     return BatchResult(
         ids=tuple(v.helicopter for v in base.vehicles),

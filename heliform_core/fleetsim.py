@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .io import lalpha_io, ll_io, tracker_io
+from .io import lalpha_io, lalpha_leader, ll_io, tracker_io
 from .jit import njit
 from .model import kinematics, rk4_step, saturate
 from .smc import smc_law
@@ -88,8 +88,11 @@ def simulate_kernel(
     log_every: int,
     delay_ticks: int,
     pairs: np.ndarray,
+    lalpha_frame: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Run ``vl_ref.shape[0]`` control ticks. See :func:`run` for the meaning of the arrays.
+    """Run ``vl_ref.shape[0]`` control ticks. See :func:`run` for the meaning of the arrays;
+    ``lalpha_frame`` is the frame of every l-alpha follower's outputs (:data:`heliform_core.io.LALPHA_BODY`
+    or ``LALPHA_HEADING``).
 
     Returns ``(X_log, U_log, Y_log, E_log, sat_ticks, max_thrust_after_1s, min_sep)``.
     """
@@ -131,7 +134,8 @@ def simulate_kernel(
                 ref = follower_ref(t, i, tr_t0, tr_dur, tr_from, tr_to)
                 src = cur if delay_ticks == 0 else old
                 if sc == SCHEME_LALPHA:
-                    y, yd, f, b = lalpha_io(X[i], hist[src, leaders[i, 0]], Pnom, zero3)
+                    lead = lalpha_leader(hist[src, leaders[i, 0]], lalpha_frame)
+                    y, yd, f, b = lalpha_io(X[i], lead, Pnom, zero3)
                 else:
                     y, yd, f, b = ll_io(X[i], hist[src, leaders[i, 0]], hist[src, leaders[i, 1]], Pnom, zero3)
             u, _s, e = smc_law(y, yd, f, b, ref, gains[i], amask[i])

@@ -17,6 +17,16 @@ Derived afresh rather than transcribed; where the paper's printed equations go w
   is a smooth function of the positions; ``b`` follows from linearity of the jets in ``p3_ddot``.
 * The plant's rotor-lag force and the fuselage drag are part of ``f`` and ``b``, so the description is
   exact for the modelled helicopter (checked against finite differences in the tests).
+
+**The l-alpha frame.** The paper defines l, alpha and z in the leader's body frame {1} (``LALPHA_BODY``,
+the default): a leader that pitches by theta tilts its follower's slot with it, moving it by about
+``l theta`` — vertically, for a follower behind it. Down an l-alpha column each follower then has to pitch
+more than the helicopter it follows to keep up, and a fast manoeuvre for the column's depth loses its tail
+(``mission.advice``; benchmarks/bench_chain.py). ``LALPHA_HEADING`` reads the same outputs in the leader's
+*heading* frame (its yaw alone; roll and pitch ignored): the slot turns with the leader's heading but does not
+tilt. It is the same description applied to :func:`heading_record` of the leader's record — a frame with
+the leader's yaw psi1, rotating at (0, 0, psi1_dot) with angular acceleration (0, 0, psi1_ddot) — so
+every l-alpha kernel serves both.
 """
 
 from __future__ import annotations
@@ -30,6 +40,54 @@ from .model import cross, euler_rates, mat_t_vec, mat_vec, rotation
 
 #: Below this |sin gamma| or |sin beta| an l-l description is singular (collinear or folded).
 LL_SINGULAR_EPS = 1e-6
+
+#: Frames of the l-alpha outputs (see the module doc), by index; the mission's ``control.lalpha_frame``.
+LALPHA_FRAMES = ("body", "heading")
+LALPHA_BODY, LALPHA_HEADING = 0, 1
+
+
+@njit
+def heading_record_into(rec: np.ndarray, out: np.ndarray) -> None:
+    """The neighbour-state record (18,) of a frame at the same control point with the leader's yaw only,
+    into ``out``: roll and pitch 0, body rates (0, 0, psi_dot) and angular acceleration (0, 0, psi_ddot),
+    the yaw's rate by Eq. (2) and its acceleration by differentiating it (the leader's attitude, rates and
+    angular acceleration). Position, velocity and acceleration are the control point's, unchanged."""
+    phi, theta = rec[9], rec[10]
+    wx, wy, wz = rec[12], rec[13], rec[14]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st, tt = math.cos(theta), math.sin(theta), math.tan(theta)
+    phid = wx + sf * tt * wy + cf * tt * wz  # Eq. (2), as euler_rates
+    thd = cf * wy - sf * wz
+    psid = (sf * wy + cf * wz) / ct
+    # d/dt of psi_dot = (sf wy + cf wz) / ct, as accel_affine's yaw row.
+    psidd = ((cf * phid * wy - sf * phid * wz) * ct + (sf * wy + cf * wz) * st * thd) / (ct * ct)
+    psidd += (sf * rec[16] + cf * rec[17]) / ct
+    for i in range(9):
+        out[i] = rec[i]
+    out[9] = 0.0
+    out[10] = 0.0
+    out[11] = rec[11]
+    out[12] = 0.0
+    out[13] = 0.0
+    out[14] = psid
+    out[15] = 0.0
+    out[16] = 0.0
+    out[17] = psidd
+
+
+@njit
+def heading_record(rec: np.ndarray) -> np.ndarray:
+    """:func:`heading_record_into` a new array."""
+    out = np.empty(18)
+    heading_record_into(rec, out)
+    return out
+
+
+@njit
+def lalpha_leader(rec: np.ndarray, frame: int) -> np.ndarray:
+    """The record an l-alpha description takes for outputs in ``frame`` (:data:`LALPHA_BODY`: ``rec``
+    itself; :data:`LALPHA_HEADING`: :func:`heading_record`)."""
+    return heading_record(rec) if frame == LALPHA_HEADING else rec
 
 
 @njit

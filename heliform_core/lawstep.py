@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from . import law
-from .io import lalpha_io, ll_io, tracker_io
+from .io import lalpha_io, lalpha_leader, ll_io, tracker_io
 from .jit import njit
 from .law import law_tail
 
@@ -63,9 +63,11 @@ def lalpha_step(
     P: np.ndarray,
     wind: np.ndarray,
     out: np.ndarray,
+    frame: int,
 ) -> int:
-    """:func:`~heliform_core.io.lalpha_io` then :func:`~heliform_core.law.law_tail` into ``out``."""
-    y, yd, f, b = lalpha_io(x, leader, P, wind)
+    """:func:`~heliform_core.io.lalpha_io` with outputs in ``frame`` (:data:`heliform_core.io.LALPHA_BODY`
+    or ``LALPHA_HEADING``) then :func:`~heliform_core.law.law_tail` into ``out``."""
+    y, yd, f, b = lalpha_io(x, lalpha_leader(leader, frame), P, wind)
     out[law.OUT_SIZE : law.OUT_SIZE + 4] = y
     return law_tail(y, yd, f, b, ref, gains, angle_mask, lo, hi, x, P, wind, out)
 
@@ -139,9 +141,10 @@ def lalpha_record_step(
     P: np.ndarray,
     wind: np.ndarray,
     out: np.ndarray,
+    frame: int,
 ) -> int:
     """:func:`lalpha_step` on the leader's record values extrapolated by ``tau`` [s]."""
-    return lalpha_step(x, extrapolated(leader, tau), ref, gains, angle_mask, lo, hi, P, wind, out)
+    return lalpha_step(x, extrapolated(leader, tau), ref, gains, angle_mask, lo, hi, P, wind, out, frame)
 
 
 @njit

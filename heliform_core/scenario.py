@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import fleetsim
+from .io import LALPHA_FRAMES
 from .mesh import Formation, output_names, topological_order, validate
 from .params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
 from .smc import ANGLE_MASK, PAPER_PRESET, Gains
@@ -84,6 +85,12 @@ class Scenario:
     limits: ActuatorLimits = DEFAULT_LIMITS
     delay_ticks: int = 0
     log_hz: float = 100.0
+    lalpha_frame: str = "body"
+    """Frame of the l-alpha outputs, one of :data:`heliform_core.io.LALPHA_FRAMES` (``body``: the paper's)."""
+
+    def __post_init__(self) -> None:
+        if self.lalpha_frame not in LALPHA_FRAMES:
+            raise ValueError(f"lalpha_frame {self.lalpha_frame!r} is not one of {', '.join(LALPHA_FRAMES)}")
 
 
 @dataclass
@@ -196,6 +203,7 @@ def run(sc: Scenario) -> SimResult:
         log_every,
         sc.delay_ticks,
         _pairs(n),
+        LALPHA_FRAMES.index(sc.lalpha_frame),
     )
     t = np.arange(X_log.shape[0]) * dt * log_every
     return SimResult(

@@ -28,6 +28,17 @@ Real SITL fleets (``heliform fleet up``) agree with both rules where checked: a 
 over 6 s lost helicopter 9 and flew the suggested 7.4 s within 1 mm; a 5-helicopter column lost helicopter
 5 in a 2 s corner and flew the suggested 2.8 s within 1 mm.
 
+Both rules are for l-α outputs in the leader's body frame (``control.lalpha_frame: body``, the paper's and
+the default). The lost tails are that frame's doing: a leader pitching by θ tilts its follower's slot with
+it (by about l·θ), so each follower down a column must pitch more than the one it follows.
+``lalpha_frame: heading`` (the leader's yaw alone, :mod:`heliform_core.io`) removes that coupling, and the
+same loop-model columns fly far faster manoeuvres: every corner tried (blends down to 0.5 s, 5.3 m/s², 8
+and 12 followers deep) within 1.4 cm, and swings with slot accelerations up to 12.6 m/s² and speeds up to
+18.4 m/s. Its swings have a limit too: 14.5 m/s² left a helicopter 3 m off and 15.2 m/s² and beyond lost
+helicopters, and in the fastest swings (2 s) 11.4 m/s² already left one 1.4 m off; so for the heading frame
+``transition pace`` warns above :data:`HEADING_PACE_MAX_MPS2` (no speed limit was seen) and ``corner pace``
+does not apply (no corner tried lost anyone).
+
 Instant changes (``transition_s`` 0, steps by design) are not assessed.
 """
 
@@ -50,6 +61,9 @@ PACE_MAX_MPS = 8.0
 """Peak slot speed relative to the virtual leader during a change [m/s] (9.8 lost helicopters)."""
 PACE_MAX_MPS2 = 5.0
 """Peak slot acceleration relative to the virtual leader during a change [m/s^2] (6.7 lost them)."""
+HEADING_PACE_MAX_MPS2 = 10.0
+"""The same for ``control.lalpha_frame: heading`` [m/s^2] (12.6 flew, 11.4 in a 2 s swing left a
+helicopter 1.4 m off, 15.2 lost them); no speed limit (18.4 m/s flew)."""
 CORNER_DEPTH_ACCEL2 = 3.6
 """Mesh depth × (peak corner acceleration of the virtual leader)² [m^2/s^4] up to which columns held their
 slots within 2 cm at path corners in the loop model (a fit; see the module doc)."""
@@ -75,10 +89,16 @@ def slot_pace(a: Formation, b: Formation, transition_s: float) -> dict[str, tupl
     return {h: (float(speed[i]), float(accel[i])) for i, h in enumerate(ids)}
 
 
-def shortest_transition_s(transition_s: float, speed_mps: float, accel_mps2: float) -> float:
+def shortest_transition_s(
+    transition_s: float,
+    speed_mps: float,
+    accel_mps2: float,
+    max_mps: float = PACE_MAX_MPS,
+    max_mps2: float = PACE_MAX_MPS2,
+) -> float:
     """The shortest transition that keeps a slot with these peaks within both limits [s]: speed scales
     with 1/T and acceleration with 1/T^2 (same shapes, slower blend)."""
-    factor = max(speed_mps / PACE_MAX_MPS, math.sqrt(accel_mps2 / PACE_MAX_MPS2), 1.0)
+    factor = max(speed_mps / max_mps, math.sqrt(accel_mps2 / max_mps2), 1.0)
     return math.ceil(transition_s * factor * 10.0) / 10.0
 
 
@@ -102,7 +122,7 @@ def corner_accels_mps2(path: PathSpec) -> list[float]:
 
 def _corner_advice(mission: Mission, source: SourceMap) -> list[Problem]:
     accels = corner_accels_mps2(mission.path)
-    if not accels:
+    if not accels or mission.control.lalpha_frame == "heading":
         return []
     used = [mission.initial_formation, *(e.formation for e in mission.timeline)]
     deepest: tuple[int, str, str] | None = None  # (depth, helicopter, formation)
@@ -128,7 +148,7 @@ def _corner_advice(mission: Mission, source: SourceMap) -> list[Problem]:
             f"{mission.path.blend_s:g} s) with helicopter {heli} {depth} followers deep "
             f"(formation {form!r}); flights in the SITL loop model lost column tails above depth x accel^2 "
             f"= {CORNER_DEPTH_ACCEL2:g} m^2/s^4 ({a_max:.2f} m/s^2 at depth {depth}; mission.advice): "
-            f"a blend_s of {blend:g} s (or slower legs) keeps within it"
+            f"a blend_s of {blend:g} s (or slower legs) keeps within it, or {_HEADING_HINT}"
         )
         found.append(
             Problem(
@@ -143,9 +163,17 @@ def _corner_advice(mission: Mission, source: SourceMap) -> list[Problem]:
     return found
 
 
+_HEADING_HINT = (
+    "control.lalpha_frame: heading (l-α slots in the leader's heading, not tilted by its pitch and roll), "
+    "in which such columns fly much faster"
+)
+
+
 def advise(mission: Mission, source: SourceMap | None = None) -> list[Problem]:
     """Advice on a valid mission (empty: nothing to say); ``source`` adds file and line numbers."""
     source = source or SourceMap()
+    heading = mission.control.lalpha_frame == "heading"
+    max_mps, max_mps2 = (math.inf, HEADING_PACE_MAX_MPS2) if heading else (PACE_MAX_MPS, PACE_MAX_MPS2)
     sep = mission.min_separation_m
     forms = {f.name: f for f in mission.formations}
     found: list[Problem] = []
@@ -159,20 +187,20 @@ def advise(mission: Mission, source: SourceMap | None = None) -> list[Problem]:
                     )
             except (FormationError, ValueError, ArithmeticError):
                 pace = {}  # an impossible halfway shape: validation's "transition geometry" reports it
-            over = {h: (v, a) for h, (v, a) in pace.items() if v > PACE_MAX_MPS or a > PACE_MAX_MPS2}
+            over = {h: (v, a) for h, (v, a) in pace.items() if v > max_mps or a > max_mps2}
             if over:
-                h, (v, a) = max(
-                    over.items(), key=lambda kv: max(kv[1][0] / PACE_MAX_MPS, kv[1][1] / PACE_MAX_MPS2)
-                )
+                h, (v, a) = max(over.items(), key=lambda kv: max(kv[1][0] / max_mps, kv[1][1] / max_mps2))
+                limits = f"{max_mps2:g} m/s^2" if heading else f"{max_mps:g} m/s or {max_mps2:g} m/s^2"
+                shortest = shortest_transition_s(e.transition_s, v, a, max_mps, max_mps2)
+                hint = "" if heading else f", or {_HEADING_HINT}"
                 path = f"timeline[{i}].transition_s"
                 others = f" (and {len(over) - 1} more)" if len(over) > 1 else ""
                 msg = (
                     f"changing {prev!r} -> {e.formation!r} over {e.transition_s:g} s, helicopter {h}'s slot "
                     f"moves at up to {v:.1f} m/s and {a:.1f} m/s^2 relative to the virtual leader{others}; "
-                    f"flights in the SITL loop model lost helicopters above {PACE_MAX_MPS:g} m/s or "
-                    f"{PACE_MAX_MPS2:g} m/s^2 "
-                    f"(mission.advice): a transition_s of {shortest_transition_s(e.transition_s, v, a):g} s "
-                    "keeps every slot within both"
+                    f"flights in the SITL loop model (l-α frame {mission.control.lalpha_frame}) lost "
+                    f"helicopters above {limits} (mission.advice): a transition_s of {shortest:g} s "
+                    f"keeps every slot within {'it' if heading else 'both'}{hint}"
                 )
                 found.append(
                     Problem(

@@ -17,8 +17,10 @@ def column(
     l_to_m: float = 5.0,
     corner_blend_s: float | None = None,
     duration_s: float | None = None,
+    lalpha_frame: str = "body",
 ) -> str:
-    """The mission text of an ``n``-helicopter column (see the module docstring)."""
+    """The mission text of an ``n``-helicopter column (see the module docstring); ``lalpha_frame`` is the
+    mission's ``control.lalpha_frame``."""
     if n < 2:
         raise ValueError(f"a column needs at least 2 helicopters, got {n}")
     swing_at_s = 3.0 if corner_blend_s is None else 40.0
@@ -38,6 +40,8 @@ def column(
         lines += ["path:", "  start_m: [0, 0, -10]", f"  blend_s: {corner_blend_s}", "  waypoints:"]
         lines += ["    - {to_m: [15, 0, -10], speed_mps: 1}", "    - {to_m: [15, 40, -10], speed_mps: 1}"]
     lines += ["control:", "  rate_hz: 100", "  gains: rate"]
+    if lalpha_frame != "body":
+        lines += [f"  lalpha_frame: {lalpha_frame}"]
     flown_s = (
         duration_s
         if duration_s is not None

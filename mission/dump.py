@@ -93,6 +93,8 @@ def to_document(m: Mission) -> dict[str, Any]:
         for g in m.control.gains:
             gains[g.scheme] = {"lambda": list(g.lam), "k": list(g.k), "delta": list(g.delta)}
     doc["control"] = {"rate_hz": m.control.rate_hz, "gains": gains}
+    if m.control.lalpha_frame != "body":  # the default stays unwritten, as files before the key have it
+        doc["control"]["lalpha_frame"] = m.control.lalpha_frame
     doc["min_separation_m"] = m.min_separation_m
     if m.simulation is not None:
         doc["simulation"] = _simulation(m.simulation)

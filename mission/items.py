@@ -12,8 +12,8 @@ cmd       record     param1..param4                                 x / y / z
 ========  =========  =============================================  ====================================
 31010 U1  HEADER     format_version, n_fleet, n_forms, n_timeline   x CRC-32 of items 1..N-1 (signed),
           (seq 0)                                                   y N (all items), z n_waypoints
-31003 W4  CONTROL    rate_hz, gains preset (0 rate, 1 paper),       x 0
-                     initial formation index, min_separation_m
+31003 W4  CONTROL    rate_hz, gains preset (0 rate, 1 paper),       x 0, y l-alpha frame (0 body,
+                     initial formation index, min_separation_m      1 heading)
 31003 W4  GAINS      4 values of one vector (3 items per scheme)    x 1 + scheme (0 leader, 1 l-alpha,
                                                                     2 l-l), y 0 lambda, 1 k, 2 delta
 31000 W1  PATH       kind (0 straight, 1 waypoints), psi_deg,       x, y start [1e-4 m], z start z [m]
@@ -49,6 +49,7 @@ from heliform_core.mission_item import MissionItem
 from .model import (
     FORMAT_VERSION,
     GAIN_PRESETS,
+    LALPHA_FRAMES,
     MAX_NAME_BYTES,
     SCHEMES,
     ControlSpec,
@@ -193,6 +194,7 @@ def encode(mission: Mission) -> list[MissionItem]:
             m.min_separation_m,
         ),
         0,
+        LALPHA_FRAMES.index(m.control.lalpha_frame),
         what="control",
     )
     for g in m.control.gains:
@@ -368,6 +370,9 @@ def _decode(items: Sequence[MissionItem]) -> Mission:
     preset = GAIN_PRESETS[_int(ctl.param2, 1, "gains preset", 0, len(GAIN_PRESETS) - 1)]
     initial = _int(ctl.param3, 1, "initial formation index", 0, max(0, n_forms - 1))
     sep = _req(ctl.param4, 1, "min_separation_m")
+    if not 0 <= ctl.y < len(LALPHA_FRAMES):
+        raise _Bad(1, f"CONTROL item y = {ctl.y} is no l-alpha frame (0 body, 1 heading)")
+    lalpha_frame = LALPHA_FRAMES[ctl.y]
     gains: list[GainsSpec] = []
     while (it := c.peek()) is not None and it.command == CONTROL:
         vecs = []
@@ -519,7 +524,7 @@ def _decode(items: Sequence[MissionItem]) -> Mission:
         initial_formation=form_specs[initial].name,
         path=PathSpec(start, psi, vel, tuple(wps), blend),
         timeline=tuple(tl),
-        control=ControlSpec(rate, preset, tuple(gains)),
+        control=ControlSpec(rate, preset, tuple(gains), lalpha_frame),
         min_separation_m=sep,
         name=mission_name,
     )

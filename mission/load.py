@@ -24,6 +24,7 @@ from .model import (
     DEFAULT_MIN_SEPARATION_M,
     FORMAT_VERSION,
     GAIN_PRESETS,
+    LALPHA_FRAMES,
     MAX_NAME_BYTES,
     SCHEMES,
     SLOT_KEYS,
@@ -505,9 +506,12 @@ def _gains_entry(w: _Walker, scheme: str, node: Node, path: str) -> GainsSpec | 
 
 
 def _control(w: _Walker, node: Node, path: str) -> ControlSpec | None:
-    m = w.mapping(node, path, ("rate_hz", "gains"))
+    m = w.mapping(node, path, ("rate_hz", "gains", "lalpha_frame"))
     if m is None:
         return None
+    frame: str | None = "body"
+    if "lalpha_frame" in m:
+        frame = w.text(m["lalpha_frame"], f"{path}.lalpha_frame", LALPHA_FRAMES)
     rate = w.number(m["rate_hz"], f"{path}.rate_hz", lo=0.0, lo_open=True) if "rate_hz" in m else 100.0
     preset: str | None = "rate"
     gains: list[GainsSpec] = []
@@ -528,9 +532,9 @@ def _control(w: _Walker, node: Node, path: str) -> ControlSpec | None:
                     if ge is None:
                         return None
                     gains.append(ge)
-    if rate is None or preset is None:
+    if rate is None or preset is None or frame is None:
         return None
-    return ControlSpec(rate, preset, tuple(gains))
+    return ControlSpec(rate, preset, tuple(gains), frame)
 
 
 def _wind_knot(w: _Walker, node: Node, path: str) -> WindKnot | None:

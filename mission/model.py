@@ -27,6 +27,8 @@ SLOT_KEYS: dict[str, tuple[str, ...]] = {
     "l-l": ("l1_m", "l2_m", "beta_deg", "psi_deg"),
 }
 GAIN_PRESETS = ("rate", "paper")
+#: ``control.lalpha_frame``: the frame of every l-alpha link's outputs (heliform_core.io.LALPHA_FRAMES).
+LALPHA_FRAMES = ("body", "heading")
 DEFAULT_MIN_SEPARATION_M = 2.5
 DEFAULT_BLEND_S = 2.0
 MAX_NAME_BYTES = 32
@@ -170,6 +172,10 @@ class ControlSpec:
     """``rate``: k scaled so that Tc k / delta = 0.5 at ``rate_hz``; ``paper``: k = 100 (needs >= 640 Hz)."""
     gains: tuple[GainsSpec, ...] = ()
     """Per-scheme overrides of the preset."""
+    lalpha_frame: str = "body"
+    """Frame in which every l-alpha follower's l, alpha and z are measured: ``body``, the leader's body
+    frame (the paper's), or ``heading``, the leader's heading (yaw alone), in which a leader's pitch and roll
+    do not move its followers' slots (deep l-alpha columns fly much faster manoeuvres; heliform_core.io)."""
 
 
 @dataclass(frozen=True)

@@ -178,6 +178,7 @@ def to_scenario(mission: Mission) -> Scenario:
         params=params,
         delay_ticks=sim.delay_ticks,
         log_hz=min(100.0, mission.control.rate_hz),
+        lalpha_frame=mission.control.lalpha_frame,
     )
 
 

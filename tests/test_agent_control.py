@@ -86,12 +86,15 @@ def _plan(sc: Scenario) -> Plan:
     for ch in sc.changes:
         forms[ch.formation.name] = ch.formation
         timeline.append(TimelineEntry(ch.formation.name, ch.t_s, ch.duration_s))
-    return Plan(forms, sc.formation.name, sc.path, sc.gains, RATE, tuple(timeline))
+    return Plan(
+        forms, sc.formation.name, sc.path, sc.gains, RATE, tuple(timeline), lalpha_frame=sc.lalpha_frame
+    )
 
 
-@pytest.mark.parametrize("kind", ["l_alpha", "l_l"])
+@pytest.mark.parametrize("kind", ["l_alpha", "l_alpha heading", "l_l"])
 def test_agents_reproduce_the_in_process_simulator(kind: str) -> None:
-    sc = _scenario(kind)
+    kind, _, frame = kind.partition(" ")
+    sc = replace(_scenario(kind), lalpha_frame=frame or "body")
     ref = run(sc)
     errs = fly_with_agents(sc, _plan(sc))
     for h, s in zip(ref.ids, ref.schemes, strict=True):

@@ -96,6 +96,48 @@ def test_l_alpha_matches_finite_differences(seed: int, wind: tuple[float, float,
     _check(yd, fd1)
 
 
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), wind=WINDS)
+def test_l_alpha_in_the_heading_frame_matches_finite_differences(
+    seed: int, wind: tuple[float, float, float]
+) -> None:
+    """The heading frame's record (yaw rate and acceleration derived from the leader's attitude, rates and
+    angular acceleration) makes the same description exact for outputs measured in the leader's heading."""
+    rng = np.random.default_rng(seed)
+    w = np.array(wind)
+    xl, ul = _state(rng), _input(rng)
+    xf, uf = _state(rng, (rng.uniform(-8, 8), rng.uniform(4, 10), 0.0)), _input(rng)
+    mask = np.array([False, True, False, True])
+
+    def outputs(xf_: np.ndarray, xl_: np.ndarray):
+        return io.lalpha_io(xf_, io.heading_record(model.kinematics(xl_, ul, P, w)), P, w)
+
+    _y, yd, f, b = outputs(xf, xl)
+    fd2, fd1 = _second_derivative(outputs, [xf, xl], [uf, ul], w, mask)
+    _check(f + b @ uf, fd2)
+    _check(yd, fd1)
+
+
+def test_l_alpha_heading_outputs_ignore_the_leader_s_roll_and_pitch() -> None:
+    """Body frame: the leader's pitch tilts the slot (z12 moves by about l sin theta); heading frame: the
+    same geometry reads the same outputs at any roll and pitch, and the heading's own outputs at hover."""
+    rng = np.random.default_rng(7)
+    xf = _state(rng, (-5.0, 0.0, 0.0))
+    level = np.zeros(12)
+    level[8] = 0.3
+    tilted = level.copy()
+    tilted[6], tilted[7] = 0.2, -0.5
+    u = np.array([NOMINAL.mass_kg * 9.81, 0.0, 0.0, 0.0])
+    y_level = io.lalpha_io(xf, model.kinematics(level, u, P, np.zeros(3)), P, np.zeros(3))[0]
+    rec = model.kinematics(tilted, u, P, np.zeros(3))
+    rec[0:3] = model.kinematics(level, u, P, np.zeros(3))[0:3]  # the same control point
+    y_body = io.lalpha_io(xf, rec, P, np.zeros(3))[0]
+    y_heading = io.lalpha_io(xf, io.lalpha_leader(rec, io.LALPHA_HEADING), P, np.zeros(3))[0]
+    np.testing.assert_allclose(y_heading, y_level, atol=1e-12)
+    assert abs(y_body[2] - y_level[2]) > 1.0  # 5 m behind a leader pitched 0.5 rad
+    assert io.lalpha_leader(rec, io.LALPHA_BODY) is rec
+
+
 def _ll_states(rng: np.random.Generator):
     x1 = _state(rng, (0.0, 2.5, 0.0))
     x2 = _state(rng, (0.0, -2.5, 0.0))

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from heliform_core import law, lawstep
-from heliform_core.io import lalpha_io, ll_io, tracker_io
+from heliform_core.io import LALPHA_BODY, LALPHA_HEADING, heading_record, lalpha_io, ll_io, tracker_io
 from heliform_core.model import kinematics, saturate
 from heliform_core.neighbour import MAX_EXTRAPOLATION_S, extrapolate_state
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
@@ -58,7 +58,10 @@ def test_a_non_finite_command_is_flagged_and_not_saturated_into_use() -> None:
 
 
 @settings(max_examples=100, deadline=None)  # the first example compiles the kernels
-@given(seed=st.integers(0, 2**32 - 1), scheme=st.sampled_from(["leader", "l-alpha", "l-l"]))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    scheme=st.sampled_from(["leader", "l-alpha", "l-alpha heading", "l-l"]),
+)
 def test_lawstep_is_the_description_then_law_tail(seed: int, scheme: str) -> None:
     rng = np.random.default_rng(seed)
     x = rng.normal(size=12) * [5, 5, 5, 1, 1, 1, 0.3, 0.3, 0.5, 0.5, 0.5, 0.5]
@@ -67,15 +70,20 @@ def test_lawstep_is_the_description_then_law_tail(seed: int, scheme: str) -> Non
     lead2 = rng.normal(size=18) * 0.3
     lead2[0:3] += [-5.0, 0.0, 0.0]
     ref = rng.normal(size=(3, 4))
+    heading = scheme == "l-alpha heading"
+    scheme = "l-alpha" if heading else scheme
     gains, mask = PRESET_100HZ[scheme].packed(), ANGLE_MASK[scheme]
     out = np.full(lawstep.OUT_SIZE, np.nan)
     want = np.full(law.OUT_SIZE, np.nan)
     if scheme == "leader":
         y, yd, f, b = tracker_io(x, P, W)
         code = lawstep.tracker_step(x, ref, gains, mask, LO, HI, P, W, out)
+    elif heading:
+        y, yd, f, b = lalpha_io(x, heading_record(lead1), P, W)
+        code = lawstep.lalpha_step(x, lead1, ref, gains, mask, LO, HI, P, W, out, LALPHA_HEADING)
     elif scheme == "l-alpha":
         y, yd, f, b = lalpha_io(x, lead1, P, W)
-        code = lawstep.lalpha_step(x, lead1, ref, gains, mask, LO, HI, P, W, out)
+        code = lawstep.lalpha_step(x, lead1, ref, gains, mask, LO, HI, P, W, out, LALPHA_BODY)
     else:
         try:
             y, yd, f, b = ll_io(x, lead1, lead2, P, W)
@@ -106,8 +114,9 @@ def test_record_steps_extrapolate_as_neighbour_does(seed: int, dt_ms: float) -> 
         got, want = np.full(lawstep.OUT_SIZE, np.nan), np.full(lawstep.OUT_SIZE, np.nan)
         try:
             if scheme == "l-alpha":
-                code = lawstep.lalpha_step(x, e1, ref, gains, mask, LO, HI, P, W, want)
-                assert lawstep.lalpha_record_step(x, s1, tau, ref, gains, mask, LO, HI, P, W, got) == code
+                fr = LALPHA_HEADING if seed % 2 else LALPHA_BODY
+                code = lawstep.lalpha_step(x, e1, ref, gains, mask, LO, HI, P, W, want, fr)
+                assert lawstep.lalpha_record_step(x, s1, tau, ref, gains, mask, LO, HI, P, W, got, fr) == code
             else:
                 code = lawstep.ll_step(x, e1, e2, ref, gains, mask, LO, HI, P, W, want)
                 assert (

@@ -126,3 +126,23 @@ def test_a_corner_too_sharp_for_the_column_s_depth_is_named_and_its_suggestion_f
     assert peak < 0.03  # every follower within 3 cm through the corner
     # A shallower column takes the sharp corner: 2 deep x 1.33^2 is within the limit.
     assert advise(loads(chain(3, 30.0, corner_blend_s=2.0))) == []
+
+
+def test_the_heading_frame_flies_what_the_body_frame_loses_and_has_its_own_swing_limit() -> None:
+    """control.lalpha_frame: heading — the 8-deep swing over 6 s and the 4-deep corner over 2 s that lose
+    the tail in the body frame (the two tests above) fly, and the advice is quiet about them; a swing twice
+    as fast is past the heading frame's own limit, and the warning gives the transition that fits it."""
+    swing = loads(chain(9, 6.0, lalpha_frame="heading"))
+    corner = loads(chain(5, 30.0, corner_blend_s=2.0, lalpha_frame="heading"))
+    assert advise(swing) == [] and advise(corner) == []
+    for mission in (swing, corner):
+        flown = loopsim.run(mission)
+        assert not any(h.crashed for h in flown.helicopters.values())
+        n = len(mission.fleet)
+        assert max(abs(x) for s in range(2, n + 1) for row in flown.series[s] for x in row[1:]) < 0.03
+    (p,) = advise(loads(chain(9, 3.0, lalpha_frame="heading")))
+    assert p.rule == "transition pace" and p.helicopter == 9 and "frame heading" in p.message
+    assert "10 m/s^2" in p.message and "lalpha_frame: heading (" not in p.message
+    assert 3.0 < float(p.message.split("a transition_s of ")[1].split(" s")[0]) < 4.5
+    (body,) = advise(loads(chain(9, 6.0)))
+    assert "or control.lalpha_frame: heading" in body.message

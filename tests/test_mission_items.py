@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import zlib
 from dataclasses import replace
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from mission import Mission, MissionError, decode, dump, encode, load_file, pars
 from mission.items import HEADER, MissionItem, from_mavlink, to_mavlink_kwargs
 from mission.model import (
     GAIN_PRESETS,
+    LALPHA_FRAMES,
     CommandTime,
     ControlSpec,
     FleetMember,
@@ -89,7 +91,8 @@ def missions(draw: st.DrawFn) -> Mission:
         GainsSpec(s, *(tuple(draw(positive) for _ in range(4)) for _ in range(3)))  # type: ignore[arg-type]
         for s in draw(st.lists(st.sampled_from(("leader", "l-alpha", "l-l")), unique=True, max_size=3))
     )
-    control = ControlSpec(draw(positive), draw(st.sampled_from(GAIN_PRESETS)), overrides)
+    frame = draw(st.sampled_from(LALPHA_FRAMES))
+    control = ControlSpec(draw(positive), draw(st.sampled_from(GAIN_PRESETS)), overrides, frame)
     sim = draw(
         st.one_of(
             st.none(),
@@ -159,6 +162,22 @@ def test_names_are_kept() -> None:
     m = load_file(ROOT / "examples" / "line-4.yaml")
     back = decode(encode(m))
     assert back.name == "line-4" and back.fleet[0].name == "lead" and back.timeline[1].on_command == "regroup"
+
+
+def _with_crc(items: list) -> list:
+    """The items with the header's CRC-32 recomputed (an encoder that wrote them so)."""
+    crc = zlib.crc32(b"".join(it.packed() for it in items[1:]))
+    return [replace(items[0], x=crc - 2**32 if crc > 2**31 - 1 else crc), *items[1:]]
+
+
+def test_the_l_alpha_frame_travels_in_the_control_item() -> None:
+    m = load_file(ROOT / "examples" / "line-4.yaml")
+    assert m.control.lalpha_frame == "body" and encode(m)[1].y == 0  # item lists before the key decode alike
+    heading = replace(m, control=replace(m.control, lalpha_frame="heading"))
+    items = encode(heading)
+    assert items[1].y == 1 and decode(items).control.lalpha_frame == "heading"
+    with pytest.raises(MissionError, match=r"CONTROL item y = 5 is no l-alpha frame"):
+        decode(_with_crc([items[0], replace(items[1], y=5), *items[2:]]))
 
 
 def test_tampering_is_detected() -> None:

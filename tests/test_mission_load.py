@@ -102,6 +102,7 @@ def test_missing_required_key() -> None:
         ("rate_hz: 100", "rate_hz: -5", "control.rate_hz", "range"),
         ("rate_hz: 100", "rate_hz: .nan", "control.rate_hz", "finite"),
         ("gains: rate", "gains: fast", "control.gains", "choice"),
+        ("gains: rate", "gains: rate\n  lalpha_frame: world", "control.lalpha_frame", "choice"),
         ("scheme: l-alpha, leaders: [2]", "scheme: l-beta, leaders: [2]", "topology[2].scheme", "choice"),
         ("scheme: l-alpha, leaders: [2]", "scheme: l-l, leaders: [2]", "topology[2].leaders", "leader count"),
         ("transition_s: 6}\n  - {on", "transition_s: -1}\n  - {on", "timeline[0].transition_s", "range"),

@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from heliform import sweep as sweep_cli
 from heliform_core import sweep
@@ -16,8 +17,9 @@ from heliform_core.scenario import WindProfile, run
 CFG = sweep.SweepConfig(scenario="l-alpha", samples=4, duration_s=20.0, delays_s=(0.0,))
 
 
-def test_batch_matches_reference_simulator() -> None:
-    base = sweep.base_scenario(CFG)
+@pytest.mark.parametrize("frame", ["body", "heading"])
+def test_batch_matches_reference_simulator(frame: str) -> None:
+    base = replace(sweep.base_scenario(CFG), lalpha_frame=frame)
     sc = replace(
         base, wind=WindProfile(tuple((t, vx * 7.0, vy * 7.0, vz * 7.0) for t, vx, vy, vz in base.wind.knots))
     )
@@ -27,6 +29,14 @@ def test_batch_matches_reference_simulator() -> None:
         np.testing.assert_allclose(res.err_final[g], np.abs(ref.E[-1]), atol=1e-9)
         np.testing.assert_allclose(res.max_thrust_n[g], ref.max_thrust_after_1s, atol=1e-9)
         assert abs(res.min_separation_m[g] - ref.min_separation_m) < 1e-9
+    # The frame reaches both simulators: the wind tilts the leader, and the two frames read it apart.
+    other = run(replace(sc, lalpha_frame="heading" if frame == "body" else "body"))
+    assert np.max(np.abs(other.Y[-1] - ref.Y[-1])) > 1e-6
+
+
+def test_a_scenario_refuses_an_unknown_l_alpha_frame() -> None:
+    with pytest.raises(ValueError, match="lalpha_frame 'world' is not one of body, heading"):
+        replace(sweep.base_scenario(CFG), lalpha_frame="world")
 
 
 def test_delay_is_per_copy() -> None:
