@@ -78,9 +78,12 @@ def test_tracker_matches_finite_differences(seed: int, wind: tuple[float, float,
     _check(yd, fd1)
 
 
+@pytest.mark.parametrize("frame", [io.LALPHA_BODY, io.LALPHA_HEADING])
 @SETTINGS
 @given(seed=st.integers(0, 2**32 - 1), wind=WINDS)
-def test_l_alpha_matches_finite_differences(seed: int, wind: tuple[float, float, float]) -> None:
+def test_l_alpha_matches_finite_differences(frame: int, seed: int, wind: tuple[float, float, float]) -> None:
+    """In the body frame, and in the heading frame through its record (the yaw rate and acceleration
+    derived from the leader's attitude, rates and angular acceleration): the same description, exact."""
     rng = np.random.default_rng(seed)
     w = np.array(wind)
     xl, ul = _state(rng), _input(rng)
@@ -88,29 +91,7 @@ def test_l_alpha_matches_finite_differences(seed: int, wind: tuple[float, float,
     mask = np.array([False, True, False, True])
 
     def outputs(xf_: np.ndarray, xl_: np.ndarray):
-        return io.lalpha_io(xf_, model.kinematics(xl_, ul, P, w), P, w)
-
-    _y, yd, f, b = outputs(xf, xl)
-    fd2, fd1 = _second_derivative(outputs, [xf, xl], [uf, ul], w, mask)
-    _check(f + b @ uf, fd2)
-    _check(yd, fd1)
-
-
-@SETTINGS
-@given(seed=st.integers(0, 2**32 - 1), wind=WINDS)
-def test_l_alpha_in_the_heading_frame_matches_finite_differences(
-    seed: int, wind: tuple[float, float, float]
-) -> None:
-    """The heading frame's record (yaw rate and acceleration derived from the leader's attitude, rates and
-    angular acceleration) makes the same description exact for outputs measured in the leader's heading."""
-    rng = np.random.default_rng(seed)
-    w = np.array(wind)
-    xl, ul = _state(rng), _input(rng)
-    xf, uf = _state(rng, (rng.uniform(-8, 8), rng.uniform(4, 10), 0.0)), _input(rng)
-    mask = np.array([False, True, False, True])
-
-    def outputs(xf_: np.ndarray, xl_: np.ndarray):
-        return io.lalpha_io(xf_, io.heading_record(model.kinematics(xl_, ul, P, w)), P, w)
+        return io.lalpha_io(xf_, io.lalpha_leader(model.kinematics(xl_, ul, P, w), frame), P, w)
 
     _y, yd, f, b = outputs(xf, xl)
     fd2, fd1 = _second_derivative(outputs, [xf, xl], [uf, ul], w, mask)
