@@ -8,11 +8,13 @@ import logging
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from heliform_core import paper
+from heliform_core.io import LALPHA_FRAMES
 from heliform_core.mesh import FormationError
 from heliform_core.scenario import Scenario, SimResult, run, settling_time, summary
 from heliform_core.smc import PAPER_PRESET, PRESET_100HZ, GainBoundError, preset_for_rate
@@ -44,6 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--substeps", type=int, default=1, help="RK4 physics steps per control period")
     p.add_argument("--transition", type=float, default=8.0, help="cube: formation-change duration [s]")
+    p.add_argument(
+        "--lalpha-frame",
+        choices=LALPHA_FRAMES,
+        default="body",
+        help="frame of the l-alpha outputs: body (the leader's, the paper's) or heading (its yaw only)",
+    )
     p.add_argument("--json", type=Path, help="write the result document (README: sim JSON)")
     p.add_argument("--plot", type=Path, help="write the figures as PNG into this directory")
     return p
@@ -61,11 +69,7 @@ def make_scenario(args: argparse.Namespace, wind: bool) -> Scenario:
     if args.scenario == "cube":
         kw["transition_s"] = args.transition
     sc = SCENARIOS[args.scenario](**kw)  # type: ignore[operator]
-    if args.substeps != 1:
-        from dataclasses import replace
-
-        sc = replace(sc, substeps=args.substeps)
-    return sc
+    return replace(sc, substeps=args.substeps, lalpha_frame=args.lalpha_frame)
 
 
 def _fmt(v: float, unit: str) -> str:

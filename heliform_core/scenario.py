@@ -265,6 +265,7 @@ def summary(res: SimResult, series_hz: float = 10.0) -> dict:
         "wind": bool(np.any(np.asarray(sc.wind.knots)[:, 1:] != 0.0)),
         "rate_hz": sc.rate_hz,
         "duration_s": sc.duration_s,
+        "lalpha_frame": sc.lalpha_frame,
         "min_separation_m": res.min_separation_m,
         "vehicles": vehicles,
         "series": series,

@@ -46,3 +46,19 @@ def test_sim_at_100hz_with_rate_gains(tmp_path: Path) -> None:
 def test_unknown_command_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["frobnicate"]) == 2
     assert "unknown command 'frobnicate'" in capsys.readouterr().err
+
+
+def test_sim_in_the_heading_frame_says_so_and_reads_other_outputs(tmp_path: Path) -> None:
+    """The JSON names the frame; both fly the paper's l-alpha case (its wind is on the follower, so the
+    leader stays level and the two frames' slots nearly agree); an unknown frame is a usage error."""
+    docs = {}
+    for frame in ("body", "heading"):
+        out = tmp_path / f"{frame}.json"
+        args = ["sim", "l-alpha", "--wind", "--duration", "20", "--lalpha-frame", frame, "--json", str(out)]
+        assert main(args) == 0
+        docs[frame] = json.loads(out.read_text())
+        assert docs[frame]["lalpha_frame"] == frame
+        assert all(abs(v) < 0.05 for v in docs[frame]["vehicles"]["2"]["final_error"].values())
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "l-alpha", "--lalpha-frame", "world"])
+    assert exc.value.code == 2
