@@ -154,6 +154,11 @@ def run_size(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], 
     return row, doc
 
 
+#: Host steal [% of the cores, peak 5 s window] from which a failed real-time verdict names it: the same
+#: fleet missed 0.05 % with ≤ 0.3 % stolen and 0.9-1.3 % with 26-29 % stolen (docs/scale.md).
+STEAL_NOTE_PCT = 5.0
+
+
 def failures(row: dict[str, float], summary: dict[str, Any], named: int = 4) -> list[str]:
     """Why a size failed (empty: it passed): not real time, or a follower whose final error is missing,
     not finite or over the tolerance (:data:`FINAL_ERROR_TOL_M`, :data:`FINAL_ERROR_TOL_RAD`); one
@@ -161,7 +166,14 @@ def failures(row: dict[str, float], summary: dict[str, Any], named: int = 4) -> 
     out = []
     if not is_realtime(row):
         rtf, miss = row["realtime_factor_min"], row["deadline_miss_pct"]
-        out.append(f"not real time (factor {rtf:.3f}, misses {miss:.2f} %)")
+        steal = row.get("machine_steal_pct", 0.0)
+        host = (
+            f"; the hypervisor took {steal:.1f} % of the cores (steal): a shared host's verdict, fly it "
+            "again when the host is quieter"
+            if steal >= STEAL_NOTE_PCT
+            else ""
+        )
+        out.append(f"not real time (factor {rtf:.3f}, misses {miss:.2f} %{host})")
     bad = []
     for s, v in sorted(summary.get("vehicles", {}).items(), key=lambda kv: int(kv[0])):
         if v.get("scheme") == "leader":

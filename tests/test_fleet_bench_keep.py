@@ -63,6 +63,9 @@ def test_failures_name_the_helicopter_and_output_over_the_tolerance() -> None:
     assert "helicopter 3" in why and "l23" in why and "9.7" in why
     assert failures(_row(16, misses_pct=1.3), _summary(GOOD))[0].startswith("not real time")
     assert failures(_row(16, factor=0.95), _summary(GOOD))[0].startswith("not real time")
+    assert "steal" not in failures(_row(16, misses_pct=1.3), _summary(GOOD))[0]
+    stolen = {**_row(16, misses_pct=1.3), "machine_steal_pct": 25.7}
+    assert "the hypervisor took 25.7 % of the cores (steal)" in failures(stolen, _summary(GOOD))[0]
     # Angles against 0.1 rad, lengths against 10 cm; NaN and a missing error are failures too.
     assert failures(_row(4), _summary({"2": {"l12": 0.09, "alpha12": 0.11}})) == [
         "helicopter 2: alpha12 +0.11 rad"
