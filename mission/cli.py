@@ -83,7 +83,10 @@ def summary(m: Mission, file: str) -> str:
     else:
         lines.append(f"path: {len(p.waypoints)} waypoints from {start}, corner blend {p.blend_s:g} s")
     over = f" + overrides ({', '.join(g.scheme for g in m.control.gains)})" if m.control.gains else ""
-    lines.append(f"control: {m.control.rate_hz:g} Hz, gains preset {m.control.gains_preset}{over}")
+    lines.append(
+        f"control: {m.control.rate_hz:g} Hz, gains preset {m.control.gains_preset}{over}, "
+        f"l-α frame {m.control.lalpha_frame}"
+    )
     lines.append(f"encoding: {len(encode(m))} MISSION_ITEM_INT items")
     return "\n".join(lines)
 
