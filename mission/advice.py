@@ -36,8 +36,10 @@ same loop-model columns fly far faster manoeuvres: every corner tried (90° at 1
 up to 13.3 m/s², 4 to 16 followers deep) within 1.7 cm, and swings with slot accelerations up to 12.6 m/s²
 and speeds up to 18.4 m/s. Its swings have a limit too: 14.5 m/s² left a helicopter 3 m off and 15.2 m/s²
 and beyond lost helicopters, and in the fastest swings (2 s) 11.4 m/s² already left one 1.4 m off; so for
-the heading frame ``transition pace`` warns above :data:`HEADING_PACE_MAX_MPS2` (no speed limit was seen)
-and ``corner pace`` does not apply (no corner tried lost anyone).
+the heading frame ``transition pace`` warns above :data:`HEADING_PACE_MAX_MPS2` (no speed limit was seen;
+conservative: of the flights in ``benchmarks/bench_chain.py`` it also warns on three that flew, at
+10.9-11.4 m/s²; neither the acceleration nor the jerk alone separates the rest) and ``corner pace`` does not
+apply (no corner tried lost anyone).
 
 Instant changes (``transition_s`` 0, steps by design) are not assessed.
 """
