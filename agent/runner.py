@@ -45,6 +45,7 @@ from .control import FormationController, Plan, direct_followers_of, direct_lead
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
 from .predict import SETPOINT_LATENCY_S, OdometryAge, hold_lead_s, replayed_state
+from .streams import StreamWatch
 from .zenoh_link import NeighbourLink, ZenohConfig
 
 log = logging.getLogger("heliform.agent")
@@ -214,6 +215,8 @@ class Agent:
             signing.apply(self.mav, cfg.signing_key, link_id=3)
             signing.apply(self.rx, cfg.signing_key, link_id=3)
         self.table = NeighbourTable()
+        self.streams = StreamWatch()
+        """Leaders whose full-rate stream fell silent while their slow copies come (agent.streams)."""
         self.clock = AgentClock(cfg.sysid, cfg.clock_offset_ns, cfg.clock_sync, speed=cfg.speed)
         self.link = NeighbourLink(
             cfg.zenoh, cfg.fleet, cfg.sysid, [], local_ns=self.clock.local_ns, rings=True
@@ -418,6 +421,7 @@ class Agent:
         self._flown_leaders = ctl.leaders
         full = self._direct_leaders | set(self._flown_leaders)
         self.link.follow(sorted(full), sorted(leaders_of(ctl.plan, self.cfg.sysid) - full))
+        self.streams.following(self.link.rings, self.clock.local_ns())
 
     def _on_fleet_command(self, m: mavlink2.MAVLink_message) -> None:
         try:
@@ -505,13 +509,23 @@ class Agent:
                 recv = sub.try_recv
                 while (sample := recv()) is not None:
                     table.receive(sample.payload.to_bytes(), now_ns, expect_sysid=lead)
-            while link.probes:  # their slow-stream copies, stamped on arrival: the transport latency
-                payload, rx_ns = link.probes.popleft()
-                stamped = stamp_of(payload)
-                if stamped is not None:
-                    sysid, stamp = stamped
-                    stamp += clock.corrections.get(sysid, 0)
-                    self.stats.latency_s.append((clock.to_fleet(rx_ns) - stamp) * 1e-9)
+            if link.probes:  # their slow-stream copies, stamped on arrival: the transport latency
+                streams = self.streams
+                while link.probes:
+                    payload, rx_ns = link.probes.popleft()
+                    stamped = stamp_of(payload)
+                    if stamped is not None:
+                        sysid, stamp = stamped
+                        streams.probed(sysid, rx_ns)
+                        stamp += clock.corrections.get(sysid, 0)
+                        self.stats.latency_s.append((clock.to_fleet(rx_ns) - stamp) * 1e-9)
+                for lead in streams.due(now_ns, table.arrived_at_ns):
+                    log.warning(
+                        "leader %d: its full-rate records stopped while its slow copies still arrive; "
+                        "subscribing again",
+                        lead,
+                    )
+                    link.refresh(lead)
         while link.inbox:
             payload, rx_ns, key_sysid = link.inbox.popleft()
             rec = table.receive(payload, rx_ns, expect_sysid=key_sysid)
@@ -752,6 +766,8 @@ class Agent:
             doc.update(self.status_doc())
             doc["pid"] = os.getpid()
             doc["dropped_neighbour_records"] = dict(self.table.dropped)
+            doc["neighbour_records"] = {str(k): v for k, v in sorted(self.table.accepted_from.items())}
+            doc["resubscriptions"] = self.streams.refreshes
             doc["stale_odometry"] = self.odometry.refused  # not newer than the held one: not used
             doc["tick_cpu_us"] = self.phases.summary()
             if self.controller is not None:

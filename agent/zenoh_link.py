@@ -242,6 +242,22 @@ class NeighbourLink:
                 del self.rings[k[0]]
                 self._probes.pop(k[0]).undeclare()
 
+    def refresh(self, lead: int) -> None:
+        """Declare the full-rate subscription of followed leader ``lead`` (and its probe) again: the new one
+        first, then the old one goes (``agent.streams``: one that receives nothing while the slow copies
+        arrive)."""
+        if lead not in self.rings:
+            return
+        sub = self.session.declare_subscriber(
+            state_key(self.fleet, lead), zenoh.handlers.RingChannel(RING_CAPACITY)
+        )
+        probe = self.session.declare_subscriber(slow_state_key(self.fleet, lead), _direct(self._on_probe))
+        old_sub, old_probe = self.rings[lead], self._probes[lead]
+        self._subs[(lead, False)] = self.rings[lead] = sub
+        self._probes[lead] = probe
+        old_sub.undeclare()
+        old_probe.undeclare()
+
     @property
     def following(self) -> tuple[set[int], set[int]]:
         """(leaders heard at the full rate, leaders heard on the slow stream)."""

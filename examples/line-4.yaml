@@ -19,7 +19,7 @@ topology:
   - {sysid: 4, scheme: l-alpha, leaders: [3]}
 
 formations:
-  trail:                      # alpha_deg 180: straight behind the leader (in the leader's heading frame)
+  trail:                      # alpha_deg 180: straight behind the leader (in its body frame: level, its heading)
     slots:
       - {sysid: 1}
       - {sysid: 2, l_m: 5, alpha_deg: 180}

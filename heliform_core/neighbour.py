@@ -121,7 +121,11 @@ class NeighbourTable:
 
     newest: dict[int, NeighbourState] = field(default_factory=dict)
     received_at_ns: dict[int, int] = field(default_factory=dict)
+    arrived_at_ns: dict[int, int] = field(default_factory=dict)
+    """Per expected sender (``receive``'s ``expect_sysid``), when its last payload arrived, used or not."""
     accepted: int = 0
+    accepted_from: dict[int, int] = field(default_factory=dict)
+    """Records accepted per sender (a follower that never hears a leader shows it here as no entry)."""
     dropped: dict[str, int] = field(default_factory=dict)
 
     def _drop(self, reason: str) -> None:
@@ -135,6 +139,8 @@ class NeighbourTable:
         ``expect_sysid``: the sender the transport says it came from (its key); a record claiming another
         sysid is a forgery or a mix-up and is dropped ("sysid-mismatch").
         """
+        if expect_sysid is not None:
+            self.arrived_at_ns[expect_sysid] = now_ns
         try:
             rec = decode(payload)
         except NeighbourDecodeError as exc:
@@ -153,6 +159,7 @@ class NeighbourTable:
         self.newest[rec.sysid] = rec
         self.received_at_ns[rec.sysid] = now_ns
         self.accepted += 1
+        self.accepted_from[rec.sysid] = self.accepted_from.get(rec.sysid, 0) + 1
         return True
 
     def get(self, sysid: int) -> NeighbourState | None:

@@ -10,10 +10,12 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
+import zenoh
 from conftest import free_port as _port
 from conftest import neighbour_record as _rec
 from conftest import wait_until as _wait
 
+from agent.streams import StreamWatch
 from agent.zenoh_link import SLOW_EVERY, NeighbourLink, ZenohConfig
 from heliform_core.neighbour import NeighbourState, NeighbourTable, decode, encode, stamp_of
 
@@ -391,6 +393,50 @@ def test_ring_streams_give_every_record_in_order_and_probes_their_slow_copies() 
         assert stamp_of(payload) == (1, probe.stamp_ns) and stamp_of(b"HF") is None
         b.follow([], watched=[1])  # no longer followed: the ring and its probe go, the slow stream stays
         assert not b.rings and b.following == (set(), {1})
+    finally:
+        if b is not None:
+            b.close()
+        a.close()
+
+
+def test_a_full_rate_subscription_that_receives_nothing_is_found_and_declared_again() -> None:
+    """The follower's ring subscription is swapped for one that hears nothing (as seen once in a SITL
+    fleet: a follower never heard its leader's full-rate stream while the slow copies arrived); the
+    watch names the leader and ``refresh`` brings the records back through ``rings``."""
+    pa, pb = _port(), _port()
+    a = NeighbourLink(ZenohConfig("peer", (f"tcp/127.0.0.1:{pa}",), (f"tcp/127.0.0.1:{pb}",)), "t", 1, [])
+    b = None
+    try:
+        b = NeighbourLink(
+            ZenohConfig("peer", (f"tcp/127.0.0.1:{pb}",), (f"tcp/127.0.0.1:{pa}",)), "t", 2, [1], rings=True
+        )
+        table, watch = NeighbourTable(), StreamWatch(silent_after_s=0.3)
+        watch.following(b.rings, time.time_ns())
+        real = b.rings[1]
+        b.rings[1] = b._subs[(1, False)] = b.session.declare_subscriber(
+            "t-nothing/here", zenoh.handlers.RingChannel(8)
+        )
+        real.undeclare()
+        named: list[int] = []
+
+        def drain() -> list[int]:  # the agent loop's ring read and probe handling, with the watch
+            now = time.time_ns()
+            seqs = []
+            while (sample := b.rings[1].try_recv()) is not None:
+                rec = table.receive(sample.payload.to_bytes(), now, expect_sysid=1)
+                if rec is not None:
+                    seqs.append(rec.seq)
+            while b.probes:
+                watch.probed(1, b.probes.popleft()[1])
+            for lead in watch.due(now, table.arrived_at_ns):
+                named.append(lead)
+                b.refresh(lead)
+            return seqs
+
+        burst = _Bursts(a, drain)
+        _wait(burst.until(2 * SLOW_EVERY), 10.0, "records through the refreshed subscription")
+        assert named == [1] and table.accepted_from == {1: len(burst.seqs)}
+        assert set(b.rings) == {1} and b.following == ({1}, set())
     finally:
         if b is not None:
             b.close()
