@@ -361,7 +361,9 @@ def test_a_lost_router_does_not_stop_the_neighbour_traffic(layout: str) -> None:
         routers.close()
 
 
-def test_ring_streams_give_every_record_in_order_and_probes_their_slow_copies() -> None:
+@pytest.fixture
+def ring_peers() -> Iterator[tuple[NeighbourLink, NeighbourLink]]:
+    """Helicopter 1 and its follower 2, which reads 1's full-rate stream from a ring (as agents do)."""
     pa, pb = _port(), _port()
     a = NeighbourLink(ZenohConfig("peer", (f"tcp/127.0.0.1:{pa}",), (f"tcp/127.0.0.1:{pb}",)), "t", 1, [])
     b = None
@@ -369,75 +371,72 @@ def test_ring_streams_give_every_record_in_order_and_probes_their_slow_copies() 
         b = NeighbourLink(
             ZenohConfig("peer", (f"tcp/127.0.0.1:{pb}",), (f"tcp/127.0.0.1:{pa}",)), "t", 2, [1], rings=True
         )
-        assert set(b.rings) == {1} and b.following == ({1}, set())
-        ring, table = b.rings[1], NeighbourTable()
-
-        def from_ring() -> list[int]:
-            seqs = []
-            while (sample := ring.try_recv()) is not None:  # what the agent's loop does per tick
-                rec = table.receive(sample.payload.to_bytes(), time.time_ns(), expect_sysid=1)
-                assert rec is not None
-                seqs.append(rec.seq)
-            return seqs
-
-        burst = _Bursts(a, from_ring)
-        _wait(
-            burst.until(3 * SLOW_EVERY, lambda: len(b.probes) >= 2), 10.0, "the full stream through the ring"
-        )
-        assert not b.inbox  # no callback for the full-rate stream
-        tail = burst.seqs[-2 * SLOW_EVERY :]
-        assert tail == list(range(tail[0], tail[0] + len(tail)))  # every record, once, in order
-        payload, rx_ns = b.probes.popleft()
-        probe = decode(payload)
-        assert probe.seq % SLOW_EVERY == 0 and rx_ns >= probe.stamp_ns  # a stamped slow copy
-        assert stamp_of(payload) == (1, probe.stamp_ns) and stamp_of(b"HF") is None
-        b.follow([], watched=[1])  # no longer followed: the ring and its probe go, the slow stream stays
-        assert not b.rings and b.following == (set(), {1})
+        yield a, b
     finally:
         if b is not None:
             b.close()
         a.close()
 
 
-def test_a_full_rate_subscription_that_receives_nothing_is_found_and_declared_again() -> None:
+def test_ring_streams_give_every_record_in_order_and_probes_their_slow_copies(
+    ring_peers: tuple[NeighbourLink, NeighbourLink],
+) -> None:
+    a, b = ring_peers
+    assert set(b.rings) == {1} and b.following == ({1}, set())
+    ring, table = b.rings[1], NeighbourTable()
+
+    def from_ring() -> list[int]:
+        seqs = []
+        while (sample := ring.try_recv()) is not None:  # what the agent's loop does per tick
+            rec = table.receive(sample.payload.to_bytes(), time.time_ns(), expect_sysid=1)
+            assert rec is not None
+            seqs.append(rec.seq)
+        return seqs
+
+    burst = _Bursts(a, from_ring)
+    _wait(burst.until(3 * SLOW_EVERY, lambda: len(b.probes) >= 2), 10.0, "the full stream through the ring")
+    assert not b.inbox  # no callback for the full-rate stream
+    tail = burst.seqs[-2 * SLOW_EVERY :]
+    assert tail == list(range(tail[0], tail[0] + len(tail)))  # every record, once, in order
+    payload, rx_ns = b.probes.popleft()
+    probe = decode(payload)
+    assert probe.seq % SLOW_EVERY == 0 and rx_ns >= probe.stamp_ns  # a stamped slow copy
+    assert stamp_of(payload) == (1, probe.stamp_ns) and stamp_of(b"HF") is None
+    b.follow([], watched=[1])  # no longer followed: the ring and its probe go, the slow stream stays
+    assert not b.rings and b.following == (set(), {1})
+
+
+def test_a_full_rate_subscription_that_receives_nothing_is_found_and_declared_again(
+    ring_peers: tuple[NeighbourLink, NeighbourLink],
+) -> None:
     """The follower's ring subscription is swapped for one that hears nothing (as seen once in a SITL
     fleet: a follower never heard its leader's full-rate stream while the slow copies arrived); the
     watch names the leader and ``refresh`` brings the records back through ``rings``."""
-    pa, pb = _port(), _port()
-    a = NeighbourLink(ZenohConfig("peer", (f"tcp/127.0.0.1:{pa}",), (f"tcp/127.0.0.1:{pb}",)), "t", 1, [])
-    b = None
-    try:
-        b = NeighbourLink(
-            ZenohConfig("peer", (f"tcp/127.0.0.1:{pb}",), (f"tcp/127.0.0.1:{pa}",)), "t", 2, [1], rings=True
-        )
-        table, watch = NeighbourTable(), StreamWatch(silent_after_s=0.3)
-        watch.following(b.rings, time.time_ns())
-        real = b.rings[1]
-        b.rings[1] = b._subs[(1, False)] = b.session.declare_subscriber(
-            "t-nothing/here", zenoh.handlers.RingChannel(8)
-        )
-        real.undeclare()
-        named: list[int] = []
+    a, b = ring_peers
+    table, watch = NeighbourTable(), StreamWatch(silent_after_s=0.3)
+    watch.following(b.rings, time.time_ns())
+    real = b.rings[1]
+    b.rings[1] = b._subs[(1, False)] = b.session.declare_subscriber(
+        "t-nothing/here", zenoh.handlers.RingChannel(8)
+    )
+    real.undeclare()
+    named: list[int] = []
 
-        def drain() -> list[int]:  # the agent loop's ring read and probe handling, with the watch
-            now = time.time_ns()
-            seqs = []
-            while (sample := b.rings[1].try_recv()) is not None:
-                rec = table.receive(sample.payload.to_bytes(), now, expect_sysid=1)
-                if rec is not None:
-                    seqs.append(rec.seq)
-            while b.probes:
-                watch.probed(1, b.probes.popleft()[1])
-            for lead in watch.due(now, table.arrived_at_ns):
-                named.append(lead)
-                b.refresh(lead)
-            return seqs
+    def drain() -> list[int]:  # the agent loop's ring read and probe handling, with the watch
+        now = time.time_ns()
+        seqs = []
+        while (sample := b.rings[1].try_recv()) is not None:
+            rec = table.receive(sample.payload.to_bytes(), now, expect_sysid=1)
+            if rec is not None:
+                seqs.append(rec.seq)
+        while b.probes:
+            watch.probed(1, b.probes.popleft()[1])
+        for lead in watch.due(now, table.arrived_at_ns):
+            named.append(lead)
+            b.refresh(lead)
+        return seqs
 
-        burst = _Bursts(a, drain)
-        _wait(burst.until(2 * SLOW_EVERY), 10.0, "records through the refreshed subscription")
-        assert named == [1] and table.accepted_from == {1: len(burst.seqs)}
-        assert set(b.rings) == {1} and b.following == ({1}, set())
-    finally:
-        if b is not None:
-            b.close()
-        a.close()
+    burst = _Bursts(a, drain)
+    _wait(burst.until(2 * SLOW_EVERY), 10.0, "records through the refreshed subscription")
+    assert named == [1] and table.accepted_from == {1: len(burst.seqs)}
+    assert set(b.rings) == {1} and b.following == ({1}, set())
