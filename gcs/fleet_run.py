@@ -612,6 +612,7 @@ class FleetRun:
         return {
             "scenario": self.mission.name or "mission",
             "mode": "sitl",
+            "lalpha_frame": self.mission.control.lalpha_frame,
             "duration_s": None,
             "start_ns": self.started_at_ns,
             "speed": self.speed,

@@ -80,6 +80,7 @@ def test_every_follower_reaches_its_formation(fleet_run: Path) -> None:
     # The load watch sampled the flight: the fleet's own share of the cores is part of the machine's.
     assert 0.0 < doc["fleet_cpu_share_peak"] <= doc["machine_busy_share_peak"] + 0.05 <= 1.1
     assert isinstance(doc["machine_saturated"], bool)
+    assert doc["lalpha_frame"] == "body"  # the mission's control.lalpha_frame (default)
     assert 0.0 <= doc["machine_steal_share_peak"] <= doc["machine_busy_share_peak"] + 0.05
 
 
