@@ -12,6 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent.plan import plan_from_items
 from mission import Mission, MissionError, decode, dump, encode, load_file, parse
 from mission.items import HEADER, MissionItem, from_mavlink, to_mavlink_kwargs
 from mission.model import (
@@ -176,6 +177,7 @@ def test_the_l_alpha_frame_travels_in_the_control_item() -> None:
     heading = replace(m, control=replace(m.control, lalpha_frame="heading"))
     items = encode(heading)
     assert items[1].y == 1 and decode(items).control.lalpha_frame == "heading"
+    assert plan_from_items(items).lalpha_frame == "heading"  # what an agent flies after its download
     with pytest.raises(MissionError, match=r"CONTROL item y = 5 is no l-alpha frame"):
         decode(_with_crc([items[0], replace(items[1], y=5), *items[2:]]))
 
