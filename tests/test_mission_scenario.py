@@ -127,3 +127,14 @@ def test_waypoint_mission_simulates() -> None:
     assert isinstance(sc.path, WaypointPath)
     res = run(sc)
     assert np.isfinite(res.X).all() and res.min_separation_m > 4.0
+
+
+def test_the_mission_s_l_alpha_frames_are_the_kernels() -> None:
+    """The file's vocabulary (mission.model, which imports nothing) names exactly the frames the kernels
+    know, and a mission's frame reaches the simulated scenario."""
+    from heliform_core.io import LALPHA_FRAMES as KERNEL_FRAMES
+    from mission.model import LALPHA_FRAMES
+
+    assert LALPHA_FRAMES == KERNEL_FRAMES
+    m = load_file(ROOT / "examples" / "column-9.yaml")
+    assert m.control.lalpha_frame == "heading" and to_scenario(m).lalpha_frame == "heading"
