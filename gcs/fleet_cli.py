@@ -10,6 +10,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,6 +99,18 @@ def _bench(args: argparse.Namespace) -> int:
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1))
     return 0
+
+
+def status_warnings(summary: dict[str, Any]) -> list[str]:
+    """One line per helicopter whose agent did not end the flight flying its slot (its last status is not
+    ``ok``): e.g. a follower that never heard its leader and stayed on the ground, whose final errors are
+    simply missing from the table above."""
+    out = []
+    for h, v in sorted(summary.get("vehicles", {}).items(), key=lambda kv: int(kv[0])):
+        status = v.get("status")
+        if status != "ok":
+            out.append(f"helicopter {h} ended the flight with agent status {status!r} (agent-{h}.log)")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -193,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     print(json.dumps({h: v["final_error"] for h, v in doc["vehicles"].items()}, indent=1))
     print(f"min separation {doc['min_separation_m']:.2f} m; run directory {run_dir}")
+    for line in status_warnings(doc):
+        print(f"warning: {line}", file=sys.stderr)
     if args.json:
         shutil.copy(run_dir / "summary.json", args.json)
     return 0

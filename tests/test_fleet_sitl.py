@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from gcs.fleet_cli import status_warnings
 from heliform_core.scenario import run as run_sim
 from mission.load import load_file
 from mission.scenario import to_scenario
@@ -81,7 +82,24 @@ def test_every_follower_reaches_its_formation(fleet_run: Path) -> None:
     assert 0.0 < doc["fleet_cpu_share_peak"] <= doc["machine_busy_share_peak"] + 0.05 <= 1.1
     assert isinstance(doc["machine_saturated"], bool)
     assert doc["lalpha_frame"] == "body"  # the mission's control.lalpha_frame (default)
+    assert (
+        status_warnings(doc) == [] and b"warning: helicopter" not in (fleet_run / "fleet-up.out").read_bytes()
+    )
     assert 0.0 <= doc["machine_steal_share_peak"] <= doc["machine_busy_share_peak"] + 0.05
+
+
+def test_a_helicopter_that_did_not_fly_its_slot_is_named_at_the_end() -> None:
+    doc = {
+        "vehicles": {
+            "1": {"scheme": "leader", "status": "ok", "final_error": {}},
+            "9": {"scheme": "l-alpha", "status": "leader(s) 8 stale or missing", "final_error": {}},
+            "8": {"scheme": "l-alpha", "status": "leader(s) 7 stale or missing", "final_error": {}},
+        }
+    }
+    assert status_warnings(doc) == [
+        "helicopter 8 ended the flight with agent status 'leader(s) 7 stale or missing' (agent-8.log)",
+        "helicopter 9 ended the flight with agent status 'leader(s) 8 stale or missing' (agent-9.log)",
+    ]
 
 
 def test_every_process_is_gone_and_recorded(fleet_run: Path) -> None:
