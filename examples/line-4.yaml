@@ -43,6 +43,8 @@ path:
 control:
   rate_hz: 100                # agents' loop rate; preset "rate" scales k so that Tc k / delta = 0.5
   gains: rate
+  # lalpha_frame: body        # the default, the paper's (l, alpha, z in the leader's body frame);
+                              # heading: its yaw only (README, "The l-α frame"; examples/column-9.yaml)
 
 simulation:
   duration_s: 35
