@@ -46,7 +46,7 @@ class StreamWatch:
     def due(self, now_ns: int, heard_ns: Mapping[int, int]) -> list[int]:
         """Leaders whose full stream has been silent for ``silent_after_ns`` while their slow copies came
         (``heard_ns``: per leader, when its last full-rate record arrived, e.g. the neighbour table's
-        ``received_at_ns``); each is then given ``silent_after_ns`` again before it can be named anew."""
+        ``arrived_at_ns``); each is then given ``silent_after_ns`` again before it can be named anew."""
         quiet = self.silent_after_ns
         out = []
         for lead, since in self._since.items():
