@@ -14,11 +14,32 @@ import asyncio
 import importlib.util
 import logging
 from pathlib import Path
+from typing import Any
 
 from heliform import sim_cli
 
 log = logging.getLogger("heliform.demo")
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def saturation_note(summary: dict[str, Any], mission: Path) -> str | None:
+    """What to make of the table when the machine was saturated in flight (``fleet up``'s load watch):
+    the agents then miss control deadlines and the errors are the machine's, not the controller's. None
+    when it was not."""
+    if not summary.get("machine_saturated"):
+        return None
+    misses = max(
+        (v.get("deadline_miss_fraction") or 0.0 for v in summary.get("vehicles", {}).values()), default=0.0
+    )
+    busy = summary.get("machine_busy_share_peak") or 1.0
+    steal = summary.get("machine_steal_share_peak") or 0.0
+    stolen = f", {steal:.0%} of them taken by the hypervisor (steal)" if steal >= 0.05 else ""
+    return (
+        f"  note: this machine was saturated in flight (up to {busy:.0%} of its cores busy{stolen}); the "
+        f"agents missed up to {misses:.0%} of their control deadlines, so these errors are the machine's, "
+        "not the formation law's. Run it again on a quieter host, or slower: "
+        f"heliform fleet up {mission} --speed 0.5"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
         errs = "  ".join(f"{k}={e:+.3f}" for k, e in v["final_error"].items()) or "(lead)"
         print(f"  {hid:>3} {v['scheme']:<8} {errs}")
     print(f"  minimum separation {doc['min_separation_m']:.2f} m")
+    note = saturation_note(doc, args.mission)
+    if note is not None:
+        print(note)
     if importlib.util.find_spec("heliform.plot_cli") is not None:
         from heliform import plot_cli
 
