@@ -91,11 +91,16 @@ def machine_times_s(stat: Path = Path("/proc/stat")) -> tuple[float, float]:
     return (sum(fields[:8]) - idle) / tck, steal / tck  # guest time is inside user already
 
 
+def _stat_cpu_s(stat: str) -> float:
+    """utime + stime [s] of a /proc ``stat`` line (a process's or a thread's; the name may hold spaces)."""
+    fields = stat.rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def cpu_s_of(pid: int) -> float | None:
     """CPU seconds (user + system, all threads) process ``pid`` has used; None when it is gone."""
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(stat[11]) + int(stat[12])) / os.sysconf("SC_CLK_TCK")
+        return _stat_cpu_s(Path(f"/proc/{pid}/stat").read_text())
     except (OSError, IndexError, ValueError):
         return None
 
@@ -103,7 +108,6 @@ def cpu_s_of(pid: int) -> float | None:
 def thread_cpu_s(pid: int) -> dict[str, float]:
     """CPU seconds (user + system) per thread group of a live process: "main" (its first thread: a
     heliform process's loop) and the others by name, pools summed (Zenoh's ``rx-0``, ``rx-1`` -> ``rx``)."""
-    tck = os.sysconf("SC_CLK_TCK")
     out: dict[str, float] = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
@@ -111,9 +115,8 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
         except OSError:
             continue  # the thread ended meanwhile
         name = text[text.index("(") + 1 : text.rindex(")")]
-        fields = text.rsplit(")", 1)[1].split()
         group = "main" if int(task.name) == pid else name.rstrip("0123456789").rstrip("-") or name
-        out[group] = out.get(group, 0.0) + (int(fields[11]) + int(fields[12])) / tck
+        out[group] = out.get(group, 0.0) + _stat_cpu_s(text)
     return out
 
 
