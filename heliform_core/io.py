@@ -47,21 +47,27 @@ LALPHA_BODY, LALPHA_HEADING = 0, 1
 
 
 @njit
+def yaw_accel(phi: float, theta: float, wx: float, wy: float, wz: float, wdy: float, wdz: float) -> float:
+    """psi_ddot: the derivative of Eq. (2)'s psi_dot = (s_phi wy + c_phi wz) / c_theta for body rates
+    (wx, wy, wz) and body angular accelerations (., wdy, wdz) [rad/s^2]."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st, tt = math.cos(theta), math.sin(theta), math.tan(theta)
+    phid = wx + sf * tt * wy + cf * tt * wz  # Eq. (2), as euler_rates
+    thd = cf * wy - sf * wz
+    out = ((cf * phid * wy - sf * phid * wz) * ct + (sf * wy + cf * wz) * st * thd) / (ct * ct)
+    return out + (sf * wdy + cf * wdz) / ct
+
+
+@njit
 def heading_record_into(rec: np.ndarray, out: np.ndarray) -> None:
     """The neighbour-state record (18,) of a frame at the same control point with the leader's yaw only,
     into ``out``: roll and pitch 0, body rates (0, 0, psi_dot) and angular acceleration (0, 0, psi_ddot),
     the yaw's rate by Eq. (2) and its acceleration by differentiating it (the leader's attitude, rates and
     angular acceleration). Position, velocity and acceleration are the control point's, unchanged."""
     phi, theta = rec[9], rec[10]
-    wx, wy, wz = rec[12], rec[13], rec[14]
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st, tt = math.cos(theta), math.sin(theta), math.tan(theta)
-    phid = wx + sf * tt * wy + cf * tt * wz  # Eq. (2), as euler_rates
-    thd = cf * wy - sf * wz
-    psid = (sf * wy + cf * wz) / ct
-    # d/dt of psi_dot = (sf wy + cf wz) / ct, as accel_affine's yaw row.
-    psidd = ((cf * phid * wy - sf * phid * wz) * ct + (sf * wy + cf * wz) * st * thd) / (ct * ct)
-    psidd += (sf * rec[16] + cf * rec[17]) / ct
+    wy, wz = rec[13], rec[14]
+    psid = (math.sin(phi) * wy + math.cos(phi) * wz) / math.cos(theta)  # Eq. (2)
+    psidd = yaw_accel(phi, theta, rec[12], wy, wz, rec[16], rec[17])
     for i in range(9):
         out[i] = rec[i]
     out[9] = 0.0
@@ -142,11 +148,8 @@ def accel_affine(
 
     # Yaw: psi_dot = (s_phi wy + c_phi wz) / c_theta, differentiated.
     cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    er = euler_rates(phi, theta, w)
-    phid, thd = er[0], er[1]
-    psidd0 = ((cf * phid * wy - sf * phid * wz) * ct + (sf * wy + cf * wz) * st * thd) / (ct * ct)
-    psidd0 += (sf * wd0[1] + cf * wd0[2]) / ct
+    ct = math.cos(theta)
+    psidd0 = yaw_accel(phi, theta, wx, wy, wz, wd0[1], wd0[2])
     bpsi = np.empty(4)
     for j in range(4):
         bpsi[j] = (sf * Bw[1, j] + cf * Bw[2, j]) / ct
