@@ -41,6 +41,7 @@ TIMESYNC with the vehicle compares the vehicle's clock (simulated time since boo
 
 from __future__ import annotations
 
+import logging
 import socket
 import struct
 import time
@@ -59,6 +60,8 @@ from .control import FormationController, leaders_of
 
 if TYPE_CHECKING:
     from .zenoh_link import NeighbourLink
+
+log = logging.getLogger("heliform.agent")
 
 #: Re-choose the clock parent and recompute conversions at most this often [ns].
 _UPDATE_NS = 100_000_000
@@ -234,12 +237,38 @@ class AgentClock:
         if tracked != self._tracked:
             self._tracked = tracked
             self.fleet.track(candidates, fast=fast)
+        was = (self.fleet.synced, self.fleet.parent)
         self.fleet.update(now, candidates, reference=ref == self.sysid)
+        if (self.fleet.synced, self.fleet.parent) != was and not self.fleet.reference:
+            if self.fleet.synced:
+                log.info(
+                    "fleet clock synced to helicopter %s (stratum %d, +-%.2f ms)",
+                    self.fleet.parent,
+                    self.fleet.stratum,
+                    self.fleet.uncertainty_ns * 1e-6,
+                )
+            else:
+                log.warning("fleet clock lost its parent: %s", self.unsynced_reason())
         # Wall offsets between two fleet clocks, read on the simulated scale of the records' stamps.
         speed = self.speed
         self.corrections = {p: round(self.fleet.correction_ns(p, now) * speed) for p in self.fleet.peers}
         for peer, query in self.fleet.due_queries(now):
             link.query_clock(peer, query)
+
+    def unsynced_reason(self) -> str:
+        """Why the fleet clock is not synced, for a log line: what each candidate parent has answered."""
+        if not self.fleet.peers:
+            return "no clock parent known yet (the mission names the peers)"
+        now = self.local_ns()
+        parts = []
+        for p, peer in sorted(self.fleet.peers.items()):
+            est = peer.filt.estimate(now)
+            parts.append(
+                f"helicopter {p}: {peer.replies} replies, {est.samples} recent samples"
+                + ("" if peer.synced or not peer.replies else ", its own clock not synced")
+            )
+        dropped = ", ".join(f"{k} {v}" for k, v in sorted(self.fleet.dropped.items()))
+        return "; ".join(parts) + (f"; dropped: {dropped}" if dropped else "")
 
     def convert(self, neighbours: Mapping[int, NeighbourState]) -> Mapping[int, NeighbourState]:
         """The records with their stamps read on our fleet clock."""

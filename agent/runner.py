@@ -69,6 +69,9 @@ FEEDFORWARD_TAU_S = 0.1
 FREEZE_AFTER_TICKS = 100
 #: Interval between OFFBOARD_FORMATION requests until the vehicle's HEARTBEAT shows the mode [s].
 OFFBOARD_RETRY_S = 1.0
+#: A fleet command refused for the same reason is logged at most this often [s] (the GCS asks again every
+#: 0.3 s while it waits; the repeats show whether, e.g., the clock exchange makes progress).
+REFUSAL_LOG_S = 3.0
 
 
 def offboard_wanted(mode: int | None, granted_before: bool) -> bool:
@@ -216,6 +219,8 @@ class Agent:
             signing.apply(self.rx, cfg.signing_key, link_id=3)
         self.table = NeighbourTable()
         self.streams = StreamWatch()
+        self._refusals_logged: dict[int, float] = {}
+        """Per refusal reason, when it may be logged again [monotonic s]."""
         """Leaders whose full-rate stream fell silent while their slow copies come (agent.streams)."""
         self.clock = AgentClock(cfg.sysid, cfg.clock_offset_ns, cfg.clock_sync, speed=cfg.speed)
         self.link = NeighbourLink(
@@ -428,21 +433,19 @@ class Agent:
             cmd = fc.from_msg(m)
         except fc.FleetCommandError as exc:
             log.warning("refused fleet command from %s: %s", m.get_srcSystem(), exc)
-            self._ack(m, mavlink2.MAV_RESULT_DENIED)
+            self._ack(m, mavlink2.MAV_RESULT_DENIED, fc.REFUSED_INVALID)
             return
-        if self.controller is None:
-            self._ack(m, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)
+        refusal = self._refusal(cmd)
+        if refusal is not None:
+            result, reason = refusal
+            self._ack(m, result, reason)
+            now = time.monotonic()
+            if now >= self._refusals_logged.get(reason, -math.inf):  # at most every REFUSAL_LOG_S per reason
+                self._refusals_logged[reason] = now + REFUSAL_LOG_S
+                detail = f" ({self.clock.unsynced_reason()})" if reason == fc.REFUSED_CLOCK else ""
+                log.info("refused a %s command: %s%s", fc.ACTIONS[cmd.action], fc.REFUSALS[reason], detail)
             return
-        names = list(self.controller.plan.formations)
-        if cmd.action == fc.ACTION_FORMATION and cmd.formation_index >= len(names):
-            self._ack(m, mavlink2.MAV_RESULT_DENIED)
-            return
-        if cmd.action == fc.ACTION_FORMATION and self.controller.t0_ns is None:
-            self._ack(m, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)
-            return
-        if cmd.action == fc.ACTION_START and not self.clock.ready:
-            self._ack(m, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)  # its instant is on a clock we lack
-            return
+        self._refusals_logged.clear()
         # A newer start replaces a pending one (the GCS re-times the start until every agent is ready).
         same = (
             (lambda c: c.action == fc.ACTION_START) if cmd.action == fc.ACTION_START else (lambda c: c == cmd)
@@ -450,10 +453,24 @@ class Agent:
         self._pending = [c for c in self._pending if not same(c)] + [cmd]
         self._ack(m, mavlink2.MAV_RESULT_ACCEPTED)
 
-    def _ack(self, m: mavlink2.MAVLink_message, result: int) -> None:
+    def _refusal(self, cmd: fc.FleetCommand) -> tuple[int, int] | None:
+        """(MAV_RESULT, reason of :data:`~heliform_core.fleet_commands.REFUSALS`) if this agent cannot take
+        ``cmd`` now, else None."""
+        if self.controller is None:
+            return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_NO_MISSION
+        if cmd.action == fc.ACTION_FORMATION:
+            if cmd.formation_index >= len(self.controller.plan.formations):
+                return mavlink2.MAV_RESULT_DENIED, fc.REFUSED_NO_FORMATION
+            if self.controller.t0_ns is None:
+                return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_NOT_STARTED
+        if cmd.action == fc.ACTION_START and not self.clock.ready:
+            return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_CLOCK  # its instant is on that clock
+        return None
+
+    def _ack(self, m: mavlink2.MAVLink_message, result: int, reason: int = 0) -> None:
         self.send(
             mavlink2.MAVLink_command_ack_message(
-                m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+                m.command, result, 0, reason, m.get_srcSystem(), m.get_srcComponent()
             )
         )
 

@@ -159,9 +159,23 @@ class FleetClient:
         msg: Any = None,
     ) -> int:
         """Send COMMAND_LONG (or ``msg``) and wait for its COMMAND_ACK; returns the MAV_RESULT."""
+        ack = await self.command_ack(sysid, command, params, component, retries, timeout_s, msg)
+        return int(ack.result)
+
+    async def command_ack(
+        self,
+        sysid: int,
+        command: int,
+        params: Sequence[float] = (),
+        component: int = 1,
+        retries: int = 3,
+        timeout_s: float = 1.0,
+        msg: Any = None,
+    ) -> Any:
+        """:meth:`command`, returning the whole COMMAND_ACK (its ``result_param2`` may say why)."""
         p = list(params) + [0.0] * (7 - len(params))
         out = msg or mavlink2.MAVLink_command_long_message(sysid, component, command, 0, *p)
-        fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
 
         def on_msg(m: Any, _addr: tuple[str, int]) -> None:
             if (
@@ -172,7 +186,7 @@ class FleetClient:
                 and m.result != mavlink2.MAV_RESULT_IN_PROGRESS
                 and not fut.done()
             ):
-                fut.set_result(int(m.result))
+                fut.set_result(m)
 
         self.link.listeners.append(on_msg)
         try:
@@ -250,10 +264,16 @@ class FleetClient:
 
         async def one(s: int) -> tuple[int, str | None]:
             try:
-                r = await self.command(s, fc.HELIFORM_CMD, component=fc.AGENT_COMPONENT, msg=cmd.to_msg(s))
+                ack = await self.command_ack(
+                    s, fc.HELIFORM_CMD, component=fc.AGENT_COMPONENT, msg=cmd.to_msg(s)
+                )
             except (FleetError, KeyError) as exc:
                 return s, str(exc)
-            return s, None if r == mavlink2.MAV_RESULT_ACCEPTED else RESULT_NAMES.get(r, str(r))
+            r = int(ack.result)
+            if r == mavlink2.MAV_RESULT_ACCEPTED:
+                return s, None
+            reason = fc.REFUSALS.get(int(getattr(ack, "result_param2", 0)))
+            return s, RESULT_NAMES.get(r, str(r)) + (f" ({reason})" if reason else "")
 
         results = await asyncio.gather(*(one(s) for s in sysids))
         return {s: e for s, e in results if e}

@@ -53,6 +53,8 @@ AGENT_WAVE = 8
 """Agents started together by :meth:`FleetRun.start_agents_in_waves`."""
 AGENT_WAVE_TIMEOUT_S = 30.0
 """The longest wait for a wave's agents before the next wave starts anyway [s]."""
+STUCK_AGENT_S = 20.0
+"""An agent that has refused the start this long [s] is restarted, once (:meth:`FleetRun.start`)."""
 
 
 def free_tcp_port() -> int:
@@ -276,15 +278,35 @@ class FleetRun:
             self.client.link.listeners.remove(on_msg)
 
     def restart_agent(self, sysid: int) -> subprocess.Popen[bytes]:
-        """Start helicopter ``sysid``'s agent again (after it died or was killed); same links."""
+        """Start helicopter ``sysid``'s agent again (after it died or was killed); same links.
+        ``fleet.json`` is written again with the new pid."""
         m = self.members[sysid]
         if m.agent is not None and m.agent.poll() is None:
             raise RuntimeError(f"agent {sysid} is still running (pid {m.agent.pid})")
         m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{sysid}.restart.log")
+        if self.client is not None:
+            self.write_fleet_json(self.client.link.port)
         return m.agent
 
+    async def replace_agent(self, sysid: int, timeout_s: float = 10.0) -> subprocess.Popen[bytes]:
+        """Stop helicopter ``sysid``'s agent (SIGINT, so that it writes its figures; killed after
+        ``timeout_s``) and start it again (:meth:`restart_agent`)."""
+        p = self.members[sysid].agent
+        if p is not None and p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                await asyncio.wait_for(asyncio.to_thread(p.wait), timeout_s)
+            except TimeoutError:
+                p.kill()
+                await asyncio.to_thread(p.wait)
+        return self.restart_agent(sysid)
+
     def write_fleet_json(self, gcs_port: int) -> None:
-        doc = {
+        (self.run_dir / "fleet.json").write_text(json.dumps(self.fleet_doc(gcs_port), indent=1))
+
+    def fleet_doc(self, gcs_port: int) -> dict[str, Any]:
+        """``fleet.json``'s content: every process's pid and every URL it listens on."""
+        return {
             "fleet": self.fleet_name,
             "clocks": self.clocks.doc(),
             "gcs": {
@@ -311,7 +333,6 @@ class FleetRun:
                 for m in self.members.values()
             ],
         }
-        (self.run_dir / "fleet.json").write_text(json.dumps(doc, indent=1))
 
     def _cpu_snapshot(self) -> dict[int, float]:
         out = {}
@@ -425,15 +446,20 @@ class FleetRun:
         """A fleet-wide start at one instant (returned, fleet time [simulated ns]), once every agent
         accepts; the instant lies ``lead_s`` wall seconds ahead (the commands' trip is network time).
 
-        Agents accept the start only once they hold the mission. One start instant is offered and the
-        agents that have not accepted it are asked again (same instant) until all have; if that takes
-        too close to the instant, a later instant is offered to everyone (a newer start replaces a
-        pending one in each agent), so no agent ever starts before the others are told.
+        Agents accept the start only once they hold the mission and their fleet clock is synced. One
+        start instant is offered and the agents that have not accepted it are asked again (same
+        instant) until all have; if that takes too close to the instant, a later instant is offered to
+        everyone (a newer start replaces a pending one in each agent), so no agent ever starts before
+        the others are told. An agent that keeps refusing for :data:`STUCK_AGENT_S` is restarted once,
+        with a warning naming its reason: a fresh process joins the fleet's Zenoh mesh anew (a CI run
+        once saw a follower whose fleet clock did not sync in 60 s while its leader's had).
         """
         client = self.client
         assert client is not None
         ids = sorted(self.members)
         deadline = time.monotonic() + timeout_s
+        refusing_since: dict[int, float] = {}
+        restarted: set[int] = set()
         while True:
             start_wall_ns = time.time_ns() + int(lead_s * 1e9)
             start = fc.FleetCommand(fc.ACTION_START, self.fleet_ns(start_wall_ns))
@@ -442,6 +468,21 @@ class FleetRun:
             failed: dict[int, str] = {}
             while True:  # at least one round, then retries while the instant is still ahead
                 failed = await client.fleet_command_all(start, pending)
+                now = time.monotonic()
+                for s in set(pending) - set(failed):
+                    refusing_since.pop(s, None)
+                for s in failed:
+                    refusing_since.setdefault(s, now)
+                for s in sorted(failed):
+                    if s not in restarted and now - refusing_since[s] >= STUCK_AGENT_S:
+                        restarted.add(s)
+                        log.warning(
+                            "helicopter %d's agent refused the start for %.0f s (%s): restarting it",
+                            s,
+                            now - refusing_since[s],
+                            failed[s],
+                        )
+                        await self.replace_agent(s)
                 pending = sorted(failed)
                 if not pending or time.time_ns() >= start_wall_ns - margin_ns:
                     break
@@ -449,7 +490,13 @@ class FleetRun:
             if not pending:
                 break
             if time.monotonic() > deadline:
-                raise RuntimeError(f"agents did not accept the start: {failed}")
+                raise RuntimeError(
+                    "agents did not accept the start: "
+                    + "; ".join(
+                        f"helicopter {s}: {why} (see {self.run_dir / f'agent-{s}.log'})"
+                        for s, why in sorted(failed.items())
+                    )
+                )
         self.started_at_ns = start.at_ns
         self.cpu_at_start = self._cpu_snapshot()
         self.cpu_t0 = time.monotonic()

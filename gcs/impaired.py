@@ -179,7 +179,12 @@ class ImpairedFleetRun(FleetRun):
                     self.zenoh_via[m.sysid] = f"tcp/{rules[len(udp) + k]['listen']}"
         self.start_agents()
         self.write_fleet_json(port)
-        doc = json.loads((self.run_dir / "fleet.json").read_text())
+        return port
+
+    def fleet_doc(self, gcs_port: int) -> dict[str, Any]:
+        """The fleet's ``fleet.json`` with the impairment and the relays' rules; agents reach their
+        vehicles and Zenoh through the relays."""
+        doc = super().fleet_doc(gcs_port)
         doc["impairment"] = {
             **asdict(self.impairment),
             "on_wire": asdict(self.wire),
@@ -195,8 +200,7 @@ class ImpairedFleetRun(FleetRun):
             if self.zenoh_via:
                 h["agent"]["zenoh_listen"] = None
                 h["agent"]["zenoh_connect"] = self.zenoh_via[h["sysid"]]
-        (self.run_dir / "fleet.json").write_text(json.dumps(doc, indent=1))
-        return port
+        return doc
 
     def start_agents(self) -> None:
         """Like FleetRun's, but through the relay (see :meth:`agent_args`); zenoh endpoints are chosen in

@@ -14,6 +14,10 @@ x, y    fleet-clock instant the action takes effect: x = whole seconds since the
         fleet-wide start or change happens together, whatever each command's delay.
 ======  ==============================================================================
 
+The agent's COMMAND_ACK says why it refused in ``result_param2`` (:data:`REFUSALS`): 1 = no mission
+loaded, 2 = its fleet clock is not synced (a start's instant is on that clock), 3 = the mission has not
+started (a formation change), 4 = no such formation, 5 = not a valid fleet command.
+
 Hold and land are the autopilot's business: the GCS sends DO_SET_MODE / NAV_LAND to component 1.
 """
 
@@ -29,6 +33,20 @@ AGENT_COMPONENT = 191
 ACTION_START = 1
 ACTION_FORMATION = 2
 ACTIONS = {ACTION_START: "start", ACTION_FORMATION: "formation"}
+
+REFUSED_NO_MISSION = 1
+REFUSED_CLOCK = 2
+REFUSED_NOT_STARTED = 3
+REFUSED_NO_FORMATION = 4
+REFUSED_INVALID = 5
+REFUSALS = {
+    REFUSED_NO_MISSION: "no mission loaded",
+    REFUSED_CLOCK: "fleet clock not synced",
+    REFUSED_NOT_STARTED: "mission not started",
+    REFUSED_NO_FORMATION: "no such formation",
+    REFUSED_INVALID: "not a valid fleet command",
+}
+"""Why an agent refused a fleet command: COMMAND_ACK ``result_param2`` -> text."""
 
 
 class FleetCommandError(ValueError):

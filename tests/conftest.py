@@ -51,6 +51,32 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.xdist_group("fleet"))
 
 
+def run_log_tails(root: Path, lines: int = 10, limit_chars: int = 8000) -> str:
+    """The last ``lines`` of every agent and vehicle log under ``root`` (a fleet test's run directory),
+    agents first: what a failed fleet test's report shows, since CI keeps no run directories."""
+    logs = sorted(root.rglob("agent-*.log")) + sorted(root.rglob("vehicle-*.log"))
+    out = []
+    for f in logs:
+        try:
+            tail = f.read_text(errors="replace").splitlines()[-lines:]
+        except OSError:
+            continue
+        out.append(f"--- {f.relative_to(root)}\n" + "\n".join(tail))
+    text = "\n".join(out)
+    return text if len(text) <= limit_chars else "...\n" + text[-limit_chars:]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    outcome = yield
+    rep = outcome.get_result()  # type: ignore[attr-defined]
+    if rep.when != "call" or not rep.failed or item.get_closest_marker("fleet") is None:
+        return
+    tmp = getattr(item, "funcargs", {}).get("tmp_path")
+    if isinstance(tmp, Path) and (text := run_log_tails(tmp)):
+        rep.sections.append(("the fleet's logs (last lines)", text))
+
+
 #: The first start compiles the numba kernels (cached on disk afterwards).
 STARTUP_DEADLINE_S = 90.0
 

@@ -115,6 +115,9 @@ def test_agent_survives_garbage_and_refuses_absurd_values(tmp_path: Path) -> Non
                 if m.get_type() == "HEARTBEAT":
                     hb = m
         assert hb is not None and proc.poll() is None
+        # A start it cannot take yet (no mission) is refused with the reason in result_param2.
+        start = fc.FleetCommand(fc.ACTION_START, 10**18).to_msg(4)
+        veh.sendto(start.pack(mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)), addr)
         acks = []
         veh.settimeout(0.05)
         end = time.monotonic() + 1.0
@@ -140,6 +143,12 @@ def test_agent_survives_garbage_and_refuses_absurd_values(tmp_path: Path) -> Non
     assert doc["bad_odometry"] == 400  # every non-finite ODOMETRY refused, none became a state
     assert doc["commands"] == 0
     assert sent == 2000
+    reasons = {(a.result, a.result_param2) for a in acks}
+    assert (mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_NO_MISSION) in reasons, reasons
+    assert reasons <= {
+        (mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_NO_MISSION),
+        (mavlink2.MAV_RESULT_DENIED, fc.REFUSED_INVALID),  # the flood's unknown action
+    }, reasons
     # Every frame the agent sends carries the next sequence number (a receiver counts losses by them); our
     # socket's buffer may overflow during the flood, which shows as a forward jump, never as a repeat.
     steps = [(b - a) % 256 for a, b in zip(seqs[:-1], seqs[1:], strict=True)]
