@@ -44,6 +44,11 @@ from typing import Any
 
 import zenoh
 
+#: A peer's connect endpoint that is not up is tried again after this long, doubling up to the max [ms]
+#: (Zenoh's defaults, 1 s and 4 s, would leave a fleet's late agent unlinked for seconds).
+CONNECT_RETRY_INIT_MS = 250
+CONNECT_RETRY_MAX_MS = 1000
+
 
 @dataclass(frozen=True)
 class ZenohConfig:
@@ -74,9 +79,14 @@ class ZenohConfig:
         if self.connect:
             c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.mode != "client":
-            # Peers start in any order: never block or fail on a peer that is not up yet.
+            # Peers start in any order: never fail on a peer that is not up yet, and keep trying it in the
+            # background. Zenoh's timeout 0 means *no retry*: an endpoint down at open was never tried
+            # again (measured: 20 s, no link), so a pair whose first attempts both failed stayed apart.
+            # With -1 a peer's open still returns at once (0.5 s, measured) and the endpoint is retried.
             c.insert_json5("connect/exit_on_failure", "false")
-            c.insert_json5("connect/timeout_ms", "0")
+            c.insert_json5("connect/timeout_ms", "-1")
+            retry = {"period_init_ms": CONNECT_RETRY_INIT_MS, "period_max_ms": CONNECT_RETRY_MAX_MS}
+            c.insert_json5("connect/retry", json.dumps({**retry, "period_increase_factor": 2.0}))
         c.insert_json5("transport/link/tx/lease", str(self.lease_ms))
         if self.lowlatency:
             c.insert_json5("transport/unicast/lowlatency", "true")

@@ -172,3 +172,14 @@ class AgentStatusFeed:
     def close(self) -> None:
         self._sub.undeclare()
         self.session.close()
+
+
+def zenoh_connects(peers: Mapping[int, Sequence[int]]) -> dict[int, list[int]]:
+    """Whom each agent *connects to* among its :func:`zenoh_peers` (all of them listen): the peers with a
+    lower sysid, so that every pair is linked by one connection. Two peers that both connect to each
+    other open two transports at once, which Zenoh resolves by closing one (its duplicate-link
+    handling), and an endpoint retried while its peer's session already exists costs a refused handshake
+    every retry period (measured: a TIME-WAIT socket every few seconds per such pair, for the whole
+    flight). A connector retries its endpoints until they are up (``agent.zenoh_link``), and a peer
+    that restarts is connected to again by the other side, so the start order does not matter."""
+    return {s: [p for p in ps if p < s] for s, ps in peers.items()}

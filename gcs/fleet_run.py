@@ -41,7 +41,7 @@ from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import initial_velocity_mps
 
-from .agents import zenoh_peers
+from .agents import zenoh_connects, zenoh_peers
 from .clock_faults import ClockFaults
 from .fleet import FleetClient
 from .forward import Forwarder, parse_target
@@ -230,9 +230,11 @@ class FleetRun:
     def mesh_zenoh_args(self, m: Member) -> list[str]:
         """Agent ``m``'s Zenoh peer options: its endpoint, and links only within the formation mesh
         (:func:`gcs.agents.zenoh_peers`) with gossip off so that no agent links to the rest (a full mesh
-        costs every agent a link per member)."""
+        costs every agent a link per member); of each linked pair the higher sysid connects
+        (:func:`gcs.agents.zenoh_connects`)."""
         args = ["--zenoh-listen", m.zenoh_listen, "--zenoh-gossip", "off"]
-        for other in zenoh_peers({s: x.leaders for s, x in self.members.items()})[m.sysid]:
+        peers = zenoh_peers({s: x.leaders for s, x in self.members.items()})
+        for other in zenoh_connects(peers)[m.sysid]:
             args += ["--zenoh-connect", self.members[other].zenoh_listen]
         return args
 

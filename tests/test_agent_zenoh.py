@@ -84,6 +84,23 @@ class _Bursts:
         return cond
 
 
+def test_a_peer_that_connects_before_its_peer_listens_links_once_it_does() -> None:
+    """Fleets link each pair one way (the higher sysid connects, gcs.agents.zenoh_connects), so the
+    connector must keep trying an endpoint that is not up yet: with Zenoh's connect timeout 0 it never
+    tried again. b starts first and connects to a's endpoint (its open returns after that first attempt
+    has failed); a comes up later, listening only."""
+    pa, pb = _port(), _port()
+    b = NeighbourLink(ZenohConfig("peer", (f"tcp/127.0.0.1:{pb}",), (f"tcp/127.0.0.1:{pa}",)), "t", 2, [1])
+    a = None
+    try:
+        a = NeighbourLink(ZenohConfig("peer", (f"tcp/127.0.0.1:{pa}",)), "t", 1, [])
+        _exchange(a, b)
+    finally:
+        b.close()
+        if a is not None:
+            a.close()
+
+
 def test_a_watched_ancestor_is_heard_on_the_slow_stream_until_it_is_followed(
     peers: tuple[NeighbourLink, NeighbourLink],
 ) -> None:
@@ -308,8 +325,10 @@ def _listening(port: int) -> bool:
 
 @pytest.mark.parametrize("layout", ["peers-of-one-router", "clients-of-two-routers"])
 def test_a_lost_router_does_not_stop_the_neighbour_traffic(layout: str) -> None:
-    """Peers that joined through a router connect to each other directly (Zenoh gossip), and clients of
-    two joined routers move to the other: the router's loss stops no leader's records."""
+    """Peers that joined through a router and link to their mesh directly, and clients of two joined
+    routers that move to the other: the router's loss stops no leader's records. (Peers that relied on
+    the router's gossip for their direct links lost records in 3 of 30 runs: a gossip-learnt pair that
+    never linked, as the README says; each peer now also connects to its mesh peers with lower sysids.)"""
     routers = _Routers()
     links: list[NeighbourLink] = []
     try:
@@ -322,10 +341,12 @@ def test_a_lost_router_does_not_stop_the_neighbour_traffic(layout: str) -> None:
             both = (f"tcp/127.0.0.1:{first}", f"tcp/127.0.0.1:{second}")
             cfgs = [ZenohConfig("client", (), both), ZenohConfig("client", (), both[::-1])] * 2
             doomed = first
+        listen: list[str] = []
         for sysid, leaders in ((1, []), (2, [1]), (3, [2])):
             cfg = cfgs[sysid - 1]
-            if cfg.mode == "peer":  # each peer listens on its own port
-                cfg = ZenohConfig("peer", (f"tcp/127.0.0.1:{_port()}",), cfg.connect)
+            if cfg.mode == "peer":  # each listens on its own port and connects to the router and its mesh
+                listen.append(f"tcp/127.0.0.1:{_port()}")
+                cfg = ZenohConfig("peer", (listen[-1],), (*cfg.connect, *listen[:-1]))
             links.append(NeighbourLink(cfg, "rl", sysid, leaders))
         _exchange(links[0], links[1])
         _exchange(links[1], links[2])

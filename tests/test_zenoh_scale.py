@@ -17,7 +17,7 @@ from conftest import neighbour_record as _rec
 from conftest import wait_until as _wait
 
 from agent.zenoh_link import RUNTIME_ONE_THREAD, NeighbourLink, ZenohConfig
-from gcs.agents import zenoh_peers
+from gcs.agents import zenoh_connects, zenoh_peers
 from gcs.fleet_bench import mission_text
 from gcs.fleet_run import FleetRun
 from mission.load import loads
@@ -31,6 +31,15 @@ def test_peers_are_ancestors_descendants_and_the_reference() -> None:
     peers = zenoh_peers({1: [], 2: [1], 3: [2, 1], 4: [3], 5: []})
     assert peers == {1: [2, 3, 4, 5], 2: [1, 3, 4], 3: [1, 2, 4], 4: [1, 2, 3], 5: [1]}
     assert all(a in peers[b] for a, ps in peers.items() for b in ps)  # symmetric
+
+
+def test_each_linked_pair_is_connected_once_by_its_higher_sysid() -> None:
+    peers = zenoh_peers({1: [], 2: [1], 3: [2, 1], 4: [3], 5: []})
+    connects = zenoh_connects(peers)
+    assert connects == {1: [], 2: [1], 3: [1, 2], 4: [1, 2, 3], 5: [1]}
+    linked = {frozenset((a, b)) for a, bs in peers.items() for b in bs}
+    pairs = [frozenset((a, b)) for a, bs in connects.items() for b in bs]
+    assert len(pairs) == len(linked) and set(pairs) == linked  # every linked pair, each by one connection
 
 
 def test_peers_of_the_bench_fleet_grow_with_the_mesh_not_the_fleet() -> None:
