@@ -219,9 +219,9 @@ class Agent:
             signing.apply(self.rx, cfg.signing_key, link_id=3)
         self.table = NeighbourTable()
         self.streams = StreamWatch()
+        """Leaders whose full-rate stream fell silent while their slow copies come (agent.streams)."""
         self._refusals_logged: dict[int, float] = {}
         """Per refusal reason, when it may be logged again [monotonic s]."""
-        """Leaders whose full-rate stream fell silent while their slow copies come (agent.streams)."""
         self.clock = AgentClock(cfg.sysid, cfg.clock_offset_ns, cfg.clock_sync, speed=cfg.speed)
         self.link = NeighbourLink(
             cfg.zenoh, cfg.fleet, cfg.sysid, [], local_ns=self.clock.local_ns, rings=True

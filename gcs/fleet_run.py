@@ -454,7 +454,8 @@ class FleetRun:
         everyone (a newer start replaces a pending one in each agent), so no agent ever starts before
         the others are told. An agent that keeps refusing for :data:`STUCK_AGENT_S` is restarted once,
         with a warning naming its reason: a fresh process joins the fleet's Zenoh mesh anew (a CI run
-        once saw a follower whose fleet clock did not sync in 60 s while its leader's had).
+        once saw a follower refuse the start for 60 s while its leader accepted it; its reason was not
+        recorded then).
         """
         client = self.client
         assert client is not None

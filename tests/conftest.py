@@ -72,8 +72,14 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
     rep = outcome.get_result()  # type: ignore[attr-defined]
     if rep.when != "call" or not rep.failed or item.get_closest_marker("fleet") is None:
         return
-    tmp = getattr(item, "funcargs", {}).get("tmp_path")
-    if isinstance(tmp, Path) and (text := run_log_tails(tmp)):
+    # tmp_path, or the run directory a module-scoped flight fixture hands over (alone or in a tuple).
+    roots: list[Path] = []
+    for value in getattr(item, "funcargs", {}).values():
+        for v in value if isinstance(value, tuple | list) else (value,):
+            if isinstance(v, Path) and v.is_dir() and v not in roots:
+                roots.append(v)
+    text = "\n".join(t for t in map(run_log_tails, roots) if t)
+    if text:
         rep.sections.append(("the fleet's logs (last lines)", text))
 
 
