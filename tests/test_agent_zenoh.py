@@ -323,17 +323,20 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-@pytest.mark.parametrize("layout", ["peers-of-one-router", "clients-of-two-routers"])
+@pytest.mark.parametrize(
+    "layout", ["peers-of-one-router", "gossip-peers-of-one-router", "clients-of-two-routers"]
+)
 def test_a_lost_router_does_not_stop_the_neighbour_traffic(layout: str) -> None:
-    """Peers that joined through a router and link to their mesh directly, and clients of two joined
-    routers that move to the other: the router's loss stops no leader's records. (Peers that relied on
-    the router's gossip for their direct links lost records in 3 of 30 runs: a gossip-learnt pair that
-    never linked, as the README says; each peer now also connects to its mesh peers with lower sysids.)"""
+    """Peers that joined through a router and link to each other directly (given their mesh's endpoints,
+    or learning them by the router's gossip), and clients of two joined routers that move to the other:
+    the router's loss stops no leader's records. (With both sides of a gossip-learnt pair connecting, a
+    pair sometimes never linked: 3 of 50 runs lost a follower's records; agent.zenoh_link now has only
+    the greater Zenoh id connect.)"""
     routers = _Routers()
     links: list[NeighbourLink] = []
     try:
         first = routers.start()
-        if layout == "peers-of-one-router":
+        if layout.endswith("peers-of-one-router"):
             cfgs = [ZenohConfig("peer", (f"tcp/127.0.0.1:{_port()}",), (f"tcp/127.0.0.1:{first}",))] * 3
             doomed = first
         else:
@@ -344,9 +347,10 @@ def test_a_lost_router_does_not_stop_the_neighbour_traffic(layout: str) -> None:
         listen: list[str] = []
         for sysid, leaders in ((1, []), (2, [1]), (3, [2])):
             cfg = cfgs[sysid - 1]
-            if cfg.mode == "peer":  # each listens on its own port and connects to the router and its mesh
+            if cfg.mode == "peer":  # each listens on its own port, connects to the router (and its mesh)
                 listen.append(f"tcp/127.0.0.1:{_port()}")
-                cfg = ZenohConfig("peer", (listen[-1],), (*cfg.connect, *listen[:-1]))
+                mesh = () if layout.startswith("gossip") else tuple(listen[:-1])
+                cfg = ZenohConfig("peer", (listen[-1],), (*cfg.connect, *mesh))
             links.append(NeighbourLink(cfg, "rl", sysid, leaders))
         _exchange(links[0], links[1])
         _exchange(links[1], links[2])
@@ -363,7 +367,7 @@ def test_a_lost_router_does_not_stop_the_neighbour_traffic(layout: str) -> None:
             return len(links[1].inbox) > 20 and len(links[2].inbox) > 20
 
         _wait(both_followers_hear, 10.0, "records after the router was lost")
-        if layout == "peers-of-one-router":  # direct links: nobody even looked gone
+        if layout.endswith("peers-of-one-router"):  # direct links: nobody even looked gone
             for link in links:
                 assert not [ev for ev in link.liveliness if not ev[1]], (link.sysid, list(link.liveliness))
         else:  # a client's tokens go with its router and come back through the other one
