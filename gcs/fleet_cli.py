@@ -56,6 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="MAVLink 2 signing key (64 hex digits) for every vehicle, agent and this GCS",
     )
+    up.add_argument(
+        "--restart-agents",
+        action="store_true",
+        help="start an agent that exits in flight again (at most 3 times per helicopter), as a companion "
+        "computer's supervisor would; it rejoins its slot (default: its vehicle's failsafe holds it)",
+    )
     from .impaired import add_arguments as add_impair_arguments
 
     add_impair_arguments(up)
@@ -102,10 +108,13 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def status_warnings(summary: dict[str, Any]) -> list[str]:
-    """One line per helicopter whose agent did not end the flight flying its slot (its last status is not
-    ``ok``): e.g. a follower that never heard its leader and stayed on the ground, whose final errors are
-    simply missing from the table above."""
-    out = []
+    """One line per vehicle or agent process that exited in flight (``process_exits``), then one per
+    helicopter whose agent did not end the flight flying its slot (its last status is not ``ok``): e.g. a
+    follower that never heard its leader and stayed on the ground, whose final errors are simply missing
+    from the table above."""
+    from .fleet_run import ProcessExit
+
+    out = [ProcessExit.from_doc(e).describe() for e in summary.get("process_exits", [])]
     for h, v in sorted(summary.get("vehicles", {}).items(), key=lambda kv: int(kv[0])):
         status = v.get("status")
         if status != "ok":
@@ -180,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
                     forward=args.forward,
                     signing_key_file=args.signing_key,
                     clocks=clocks,
+                    restart_agents=args.restart_agents,
                 )
             )
         else:
@@ -196,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
                     forward=args.forward,
                     links=impaired[1],
                     clocks=clocks,
+                    restart_agents=args.restart_agents,
                 )
             )
     except (RuntimeError, TimeoutError) as exc:

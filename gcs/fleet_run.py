@@ -55,6 +55,10 @@ AGENT_WAVE_TIMEOUT_S = 30.0
 """The longest wait for a wave's agents before the next wave starts anyway [s]."""
 STUCK_AGENT_S = 20.0
 """An agent that has refused the start this long [s] is restarted, once (:meth:`FleetRun.start`)."""
+AGENT_RESTARTS_MAX = 3
+"""With :attr:`FleetRun.restart_agents`, how often one helicopter's agent is started again in flight."""
+PROCESS_WATCH_S = 0.5
+"""How often :meth:`FleetRun.fly` looks for vehicle and agent processes that exited [wall s]."""
 
 
 def free_tcp_port() -> int:
@@ -73,6 +77,65 @@ class Member:
     onboard_url: str = ""
     zenoh_listen: str = ""
     ready: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ProcessExit:
+    """A vehicle or agent process of the fleet that exited before the run stopped it."""
+
+    helicopter: int
+    process: str
+    """``"vehicle"`` or ``"agent"``."""
+    returncode: int
+    """Its exit status; negative: the signal that ended it (-9: SIGKILL)."""
+    t_s: float
+    """Mission time at which the ground station noticed [simulated s since the start; NaN before it]."""
+    log: str
+    """Its log file's name in the run directory."""
+    restarted: bool
+    """Whether the ground station started it again (:attr:`FleetRun.restart_agents`)."""
+
+    def describe(self) -> str:
+        when = f"at t={self.t_s:.1f} s" if math.isfinite(self.t_s) else "before the start"
+        again = "; started again" if self.restarted else ""
+        return (
+            f"helicopter {self.helicopter}'s {self.process} exited with status {self.returncode} {when}"
+            f"{again} (see {self.log})"
+        )
+
+    @classmethod
+    def from_doc(cls, d: dict[str, Any]) -> ProcessExit:
+        """Back from :meth:`doc` (summary.json's ``process_exits``)."""
+        t_s = d.get("t_s")
+        return cls(
+            int(d["helicopter"]),
+            str(d["process"]),
+            int(d["returncode"]),
+            math.nan if t_s is None else float(t_s),
+            str(d["log"]),
+            bool(d["restarted"]),
+        )
+
+    def doc(self) -> dict[str, Any]:
+        return {
+            "helicopter": self.helicopter,
+            "process": self.process,
+            "returncode": self.returncode,
+            "t_s": self.t_s if math.isfinite(self.t_s) else None,
+            "log": self.log,
+            "restarted": self.restarted,
+        }
+
+
+def _last_line(path: Path) -> str:
+    """The last non-empty line of a log (the traceback's message, usually), or ""."""
+    try:
+        with path.open("rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - 4096))
+            lines = [ln for ln in f.read().decode("utf-8", "replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1].strip() if lines else ""
 
 
 def _proc_figures(pid: int) -> dict[str, float]:
@@ -132,6 +195,15 @@ class FleetRun:
         self.sim_clock: dict[int, list[tuple[float, float]]] = {}
         """Per vehicle, [(simulated time since boot [s], wall time [s]) at the first and newest ATTITUDE
         after the start]: how fast each vehicle's simulation really ran."""
+        self.restart_agents = False
+        """Start an agent that exits in flight again (at most :data:`AGENT_RESTARTS_MAX` times per
+        helicopter), as a companion computer's supervisor would: it downloads the mission from its
+        vehicle and rejoins its slot. Off: the vehicle's failsafe holds it and the exit is reported."""
+        self.exits: list[ProcessExit] = []
+        """Every vehicle or agent process :meth:`watch_processes` found exited, in order."""
+        self._exit_seen: set[int] = set()
+        self._log_names: dict[int, str] = {}
+        self._restarts: dict[int, int] = {}
 
     # --- time ------------------------------------------------------------------------------------
     def fleet_ns(self, wall_ns: int | None = None) -> int:
@@ -147,9 +219,11 @@ class FleetRun:
     # --- processes -----------------------------------------------------------------------------
     def _spawn(self, args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
         with log_path.open("wb") as out:
-            return subprocess.Popen(
+            p = subprocess.Popen(
                 [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
             )
+        self._log_names[p.pid] = log_path.name
+        return p
 
     def start_vehicles(self, gcs_port: int) -> None:
         sim = self.mission.simulation
@@ -281,11 +355,14 @@ class FleetRun:
 
     def restart_agent(self, sysid: int) -> subprocess.Popen[bytes]:
         """Start helicopter ``sysid``'s agent again (after it died or was killed); same links.
-        ``fleet.json`` is written again with the new pid."""
+        Its log is ``agent-N.restart.log`` (the k-th restart's ``agent-N.restart-k.log``); ``fleet.json``
+        is written again with the new pid."""
         m = self.members[sysid]
         if m.agent is not None and m.agent.poll() is None:
             raise RuntimeError(f"agent {sysid} is still running (pid {m.agent.pid})")
-        m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{sysid}.restart.log")
+        k = self._restarts[sysid] = self._restarts.get(sysid, 0) + 1
+        name = f"agent-{sysid}.restart.log" if k == 1 else f"agent-{sysid}.restart-{k}.log"
+        m.agent = self._spawn(self.agent_args(m), self.run_dir / name)
         if self.client is not None:
             self.write_fleet_json(self.client.link.port)
         return m.agent
@@ -302,6 +379,31 @@ class FleetRun:
                 p.kill()
                 await asyncio.to_thread(p.wait)
         return self.restart_agent(sysid)
+
+    def watch_processes(self) -> list[ProcessExit]:
+        """The vehicle and agent processes found exited since the last call (each reported once, with a
+        warning naming its log's last line); with :attr:`restart_agents`, an exited agent is started again
+        (``agent-N.restart.log``, fleet.json rewritten). Called by :meth:`fly`; a test's own flight loop
+        can call it too."""
+        new: list[ProcessExit] = []
+        for m in self.members.values():
+            for kind in ("vehicle", "agent"):
+                p = getattr(m, kind)
+                if p is None or p.pid in self._exit_seen or p.poll() is None:
+                    continue
+                self._exit_seen.add(p.pid)
+                name = self._log_names.get(p.pid, f"{kind}-{m.sysid}.log")
+                restarts = sum(1 for e in self.exits if e.helicopter == m.sysid and e.restarted)
+                again = kind == "agent" and self.restart_agents and restarts < AGENT_RESTARTS_MAX
+                t_s = self.mission_time_s() if self.started_at_ns is not None else math.nan
+                e = ProcessExit(m.sysid, kind, int(p.returncode), t_s, name, again)
+                last = _last_line(self.run_dir / name)
+                log.warning("%s%s", e.describe(), f": {last}" if last else "")
+                if again:
+                    self.restart_agent(m.sysid)
+                self.exits.append(e)
+                new.append(e)
+        return new
 
     def write_fleet_json(self, gcs_port: int) -> None:
         (self.run_dir / "fleet.json").write_text(json.dumps(self.fleet_doc(gcs_port), indent=1))
@@ -550,6 +652,7 @@ class FleetRun:
         names = [f.name for f in self.mission.formations]
         next_status = 0.0
         next_load = 0.0
+        next_watch = 0.0
         while (now_mission := self.mission_time_s()) < duration_s:
             # Sent a wall second early, effective exactly at the scheduled mission time (as the simulation
             # has it).
@@ -571,6 +674,9 @@ class FleetRun:
                         f"; not acknowledged by {sorted(failed)}" if failed else "",
                     )
             self._track_separation()
+            if time.monotonic() >= next_watch:
+                next_watch = time.monotonic() + PROCESS_WATCH_S
+                self.watch_processes()
             if time.monotonic() >= next_load:
                 next_load = time.monotonic() + self.overload.cfg.window_s
                 self._watch_load()
@@ -672,6 +778,7 @@ class FleetRun:
             "machine_steal_share_peak": round(self.overload.peak_steal_share, 3),
             "machine_saturated": self.overload.warned,
             "min_separation_m": self.min_separation_m,
+            "process_exits": [e.doc() for e in self.exits],
             "clocks": self.clocks.doc(),
             "vehicles": vehicles,
         }
@@ -717,9 +824,11 @@ async def fleet_up(
     forward: Sequence[str] = (),
     signing_key_file: Path | None = None,
     clocks: ClockFaults | None = None,
+    restart_agents: bool = False,
 ) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     run = FleetRun(mission, run_dir, speed=speed, signing_key_file=signing_key_file, clocks=clocks)
+    run.restart_agents = restart_agents
     figures: dict[int, dict[str, dict[str, float]]] = {}
     try:
         await run.bring_up(gcs_port, forward, upload_first=True)

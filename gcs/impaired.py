@@ -260,10 +260,12 @@ async def impaired_fleet_up(
     forward: Sequence[str] = (),
     links: Sequence[str] = LINKS,
     clocks: ClockFaults | None = None,
+    restart_agents: bool = False,
 ) -> dict[str, Any]:
     """:func:`gcs.fleet_run.fleet_up` with the ``links`` impaired; summary.json gains ``impairment``."""
     run_dir.mkdir(parents=True, exist_ok=True)
     run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed, links=links, clocks=clocks)
+    run.restart_agents = restart_agents
     figures: dict[int, dict[str, dict[str, float]]] = {}
     log.info(
         "impairment on every link: %s (simulated time; on the wire %s)",

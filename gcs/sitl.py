@@ -210,6 +210,12 @@ class SitlFleet:
                 if mode != OFFBOARD_FORMATION and s not in problems:
                     name = MODE_NAMES.get(mode, "?") if mode is not None else "unknown"
                     problems[s] = f"vehicle in mode {name}"
+            # A process gone is the reason whatever its vehicle's mode says (a test may restart it).
+            self.run.watch_processes()
+            for e in self.run.exits:
+                proc = getattr(self.run.members[e.helicopter], e.process)
+                if e.helicopter in self.sysids and proc is not None and proc.poll() is not None:
+                    problems[e.helicopter] = e.describe()
             if not problems:
                 ok_since = now if ok_since is None else ok_since
                 if now - ok_since >= hold_s:

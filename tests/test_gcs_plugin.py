@@ -14,11 +14,15 @@ ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
 
 USER_TESTS = """
+import json
 import math
 import os
+import signal
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.sitl import FormationTimeout
 
 
 @pytest.mark.sitl_mission({mission!r})
@@ -36,6 +40,12 @@ def test_fly_the_pair(sitl_fleet):
     assert failed == {{}}
     with open(os.environ["PIDS_OUT"], "w") as f:
         f.write(str(sitl_fleet.run_dir))
+    # A process gone is named as the reason (its vehicle still reports OFFBOARD for a moment: hold_s).
+    with open(os.path.join(str(sitl_fleet.run_dir), "fleet.json")) as f:
+        helicopters = json.load(f)["helicopters"]
+    os.kill(next(h["agent"]["pid"] for h in helicopters if h["sysid"] == 2), signal.SIGKILL)
+    with pytest.raises(FormationTimeout, match="helicopter 2's agent exited with status -9"):
+        sitl_fleet.wait_for_formation(0.3, 0.1, timeout_s=2, hold_s=1.0)
 
 
 @pytest.mark.sitl_mission({mission!r})
