@@ -289,16 +289,9 @@ async def cmd_start(args: argparse.Namespace) -> int:
         ids = await _targets_of(client, args)
         start_wall_ns = time.time_ns() + int(args.lead_s * 1e9)
         cmd = fc.FleetCommand(fc.ACTION_START, _fleet_ns(args, start_wall_ns))
-        # An agent refuses a start until its clock agrees with the fleet's (TEMPORARILY_REJECTED) or it
-        # holds the mission: offer the same instant again to those until half the lead time is left.
+        # The same instant to the refusing agents again until half the lead time (at most 1 s) is left.
         margin_ns = int(min(1.0, args.lead_s / 2) * 1e9)
-        pending = list(ids)
-        while True:
-            failed = await client.fleet_command_all(cmd, pending)
-            pending = sorted(failed)
-            if not pending or time.time_ns() >= start_wall_ns - margin_ns:
-                break
-            await asyncio.sleep(0.3)
+        failed = await client.offer(cmd, ids, start_wall_ns - margin_ns)
     return _report(f"start at {cmd.at_ns * 1e-9:.3f}", ids, failed)
 
 

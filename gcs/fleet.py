@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Awaitable, Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,8 @@ from heliform_core.mission_item import MissionItem
 from .link import GcsLink
 
 RESULT_NAMES = {v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
+OFFER_RETRY_S = 0.3
+"""Interval at which :meth:`FleetClient.offer` asks the refusing agents again [wall s]."""
 
 
 class FleetError(RuntimeError):
@@ -277,6 +279,28 @@ class FleetClient:
 
         results = await asyncio.gather(*(one(s) for s in sysids))
         return {s: e for s, e in results if e}
+
+    async def offer(
+        self,
+        cmd: fc.FleetCommand,
+        sysids: Iterable[int],
+        until_wall_ns: int,
+        each_round: Callable[[dict[int, str]], Awaitable[None]] | None = None,
+    ) -> dict[int, str]:
+        """:meth:`fleet_command_all`, then again to the agents that refused it, every
+        :data:`OFFER_RETRY_S`, until all have accepted or the wall clock reaches ``until_wall_ns`` (one
+        round at least); returns the last round's refusals. Agents refuse a start until they hold the
+        mission and their fleet clock is synced (TEMPORARILY_REJECTED), so one instant is offered again
+        while it is still ahead. ``each_round(refusals)`` is awaited after every round."""
+        pending = sorted(set(sysids))
+        while True:
+            failed = await self.fleet_command_all(cmd, pending)
+            if each_round is not None:
+                await each_round(failed)
+            pending = sorted(failed)
+            if not pending or time.time_ns() >= until_wall_ns:
+                return failed
+            await asyncio.sleep(OFFER_RETRY_S)
 
 
 def _key(i: MissionItem) -> tuple[Any, ...]:

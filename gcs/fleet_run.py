@@ -565,34 +565,30 @@ class FleetRun:
         deadline = time.monotonic() + timeout_s
         refusing_since: dict[int, float] = {}
         restarted: set[int] = set()
+
+        async def restart_stuck(refusals: dict[int, str]) -> None:
+            now = time.monotonic()
+            for s in ids:
+                if s not in refusals:
+                    refusing_since.pop(s, None)
+            for s in sorted(refusals):
+                since = refusing_since.setdefault(s, now)
+                if s not in restarted and now - since >= STUCK_AGENT_S:
+                    restarted.add(s)
+                    log.warning(
+                        "helicopter %d's agent refused the start for %.0f s (%s): restarting it",
+                        s,
+                        now - since,
+                        refusals[s],
+                    )
+                    await self.replace_agent(s)
+
         while True:
             start_wall_ns = time.time_ns() + int(lead_s * 1e9)
             start = fc.FleetCommand(fc.ACTION_START, self.fleet_ns(start_wall_ns))
             margin_ns = int(min(1.0, lead_s / 2) * 1e9)
-            pending = list(ids)
-            failed: dict[int, str] = {}
-            while True:  # at least one round, then retries while the instant is still ahead
-                failed = await client.fleet_command_all(start, pending)
-                now = time.monotonic()
-                for s in set(pending) - set(failed):
-                    refusing_since.pop(s, None)
-                for s in failed:
-                    refusing_since.setdefault(s, now)
-                for s in sorted(failed):
-                    if s not in restarted and now - refusing_since[s] >= STUCK_AGENT_S:
-                        restarted.add(s)
-                        log.warning(
-                            "helicopter %d's agent refused the start for %.0f s (%s): restarting it",
-                            s,
-                            now - refusing_since[s],
-                            failed[s],
-                        )
-                        await self.replace_agent(s)
-                pending = sorted(failed)
-                if not pending or time.time_ns() >= start_wall_ns - margin_ns:
-                    break
-                await asyncio.sleep(0.3)
-            if not pending:
+            failed = await client.offer(start, ids, start_wall_ns - margin_ns, restart_stuck)
+            if not failed:
                 break
             if time.monotonic() > deadline:
                 raise RuntimeError(
