@@ -81,11 +81,12 @@ class Member:
 
 @dataclass(frozen=True)
 class ProcessExit:
-    """A vehicle or agent process of the fleet that exited before the run stopped it."""
+    """A process of the fleet that exited before the run stopped it."""
 
-    helicopter: int
+    helicopter: int | None
+    """Whose process it was; None: the fleet's (an impaired run's relays and Zenoh router)."""
     process: str
-    """``"vehicle"`` or ``"agent"``."""
+    """``"vehicle"``, ``"agent"``, ``"relay <name>"`` or ``"router"``."""
     returncode: int
     """Its exit status; negative: the signal that ended it (-9: SIGKILL)."""
     t_s: float
@@ -98,17 +99,15 @@ class ProcessExit:
     def describe(self) -> str:
         when = f"at t={self.t_s:.1f} s" if math.isfinite(self.t_s) else "before the start"
         again = "; started again" if self.restarted else ""
-        return (
-            f"helicopter {self.helicopter}'s {self.process} exited with status {self.returncode} {when}"
-            f"{again} (see {self.log})"
-        )
+        whose = f"helicopter {self.helicopter}'s" if self.helicopter is not None else "the fleet's"
+        return f"{whose} {self.process} exited with status {self.returncode} {when}{again} (see {self.log})"
 
     @classmethod
     def from_doc(cls, d: dict[str, Any]) -> ProcessExit:
         """Back from :meth:`doc` (summary.json's ``process_exits``)."""
-        t_s = d.get("t_s")
+        t_s, h = d.get("t_s"), d.get("helicopter")
         return cls(
-            int(d["helicopter"]),
+            None if h is None else int(h),
             str(d["process"]),
             int(d["returncode"]),
             math.nan if t_s is None else float(t_s),
@@ -386,24 +385,31 @@ class FleetRun:
         (``agent-N.restart.log``, fleet.json rewritten). Called by :meth:`fly`; a test's own flight loop
         can call it too."""
         new: list[ProcessExit] = []
-        for m in self.members.values():
-            for kind in ("vehicle", "agent"):
-                p = getattr(m, kind)
-                if p is None or p.pid in self._exit_seen or p.poll() is None:
-                    continue
-                self._exit_seen.add(p.pid)
-                name = self._log_names.get(p.pid, f"{kind}-{m.sysid}.log")
-                restarts = sum(1 for e in self.exits if e.helicopter == m.sysid and e.restarted)
-                again = kind == "agent" and self.restart_agents and restarts < AGENT_RESTARTS_MAX
-                t_s = self.mission_time_s() if self.started_at_ns is not None else math.nan
-                e = ProcessExit(m.sysid, kind, int(p.returncode), t_s, name, again)
-                last = _last_line(self.run_dir / name)
-                log.warning("%s%s", e.describe(), f": {last}" if last else "")
-                if again:
-                    self.restart_agent(m.sysid)
-                self.exits.append(e)
-                new.append(e)
+        for sysid, kind, p in self.watched_processes():
+            if p.pid in self._exit_seen or p.poll() is None:
+                continue
+            self._exit_seen.add(p.pid)
+            name = self._log_names.get(p.pid, f"{kind}-{sysid}.log")
+            restarts = sum(1 for e in self.exits if e.helicopter == sysid and e.restarted)
+            again = kind == "agent" and self.restart_agents and restarts < AGENT_RESTARTS_MAX
+            t_s = self.mission_time_s() if self.started_at_ns is not None else math.nan
+            e = ProcessExit(sysid, kind, int(p.returncode), t_s, name, again)
+            last = _last_line(self.run_dir / name)
+            log.warning("%s%s", e.describe(), f": {last}" if last else "")
+            if again and sysid is not None:
+                self.restart_agent(sysid)
+            self.exits.append(e)
+            new.append(e)
         return new
+
+    def watched_processes(self) -> list[tuple[int | None, str, subprocess.Popen[bytes]]]:
+        """(helicopter, kind, process) of every process :meth:`watch_processes` looks after."""
+        return [
+            (m.sysid, kind, p)
+            for m in self.members.values()
+            for kind, p in (("vehicle", m.vehicle), ("agent", m.agent))
+            if p is not None
+        ]
 
     def write_fleet_json(self, gcs_port: int) -> None:
         (self.run_dir / "fleet.json").write_text(json.dumps(self.fleet_doc(gcs_port), indent=1))

@@ -230,6 +230,15 @@ class ImpairedFleetRun(FleetRun):
         """FleetRun's start with a lead long enough for every agent's acknowledgement to survive loss."""
         return await super().start(lead_s, timeout_s)
 
+    def watched_processes(self) -> list[tuple[int | None, str, subprocess.Popen[bytes]]]:
+        """The helicopters' processes, and the relays and router every link of theirs goes through."""
+        fleet: list[tuple[int | None, str, subprocess.Popen[bytes]]] = [
+            (None, f"relay {name}", p) for name, p in self.relays.items()
+        ]
+        if self.router is not None:
+            fleet.append((None, "router", self.router))
+        return super().watched_processes() + fleet
+
     def close(self) -> dict[int, dict[str, dict[str, float]]]:
         figures = super().close()
         for name, p in [*self.relays.items(), *([("router", self.router)] if self.router else [])]:

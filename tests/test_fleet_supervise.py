@@ -142,3 +142,35 @@ def test_an_agent_killed_in_flight_is_started_again_and_rejoins(tmp_path: Path) 
     follower = doc["vehicles"]["2"]
     assert follower["status"] == "ok", follower["status"]
     assert follower["final_error"] and all(abs(e) < 0.1 for e in follower["final_error"].values()), follower
+
+
+def test_an_impaired_runs_relay_and_router_are_watched_too(tmp_path: Path) -> None:
+    from gcs.impaired import ImpairedFleetRun
+    from heliform_core.impair import Impairment
+
+    run = ImpairedFleetRun(load_file(PAIR), tmp_path, Impairment(loss=0.1))
+    run.restart_agents = True
+    try:
+        run.relays["gcs"] = run._spawn(
+            ["-c", "import sys; print('relay: port taken'); sys.exit(1)"], tmp_path / "relay-gcs.log"
+        )
+        run.router = run._spawn(["-c", SLEEPER], tmp_path / "router.log")
+        seen: list[ProcessExit] = []
+        _until(lambda: seen.extend(run.watch_processes()) or seen, 10.0, "the relay's exit")
+        assert [e.doc() for e in seen] == [
+            {
+                "helicopter": None,
+                "process": "relay gcs",
+                "returncode": 1,
+                "t_s": None,
+                "log": "relay-gcs.log",
+                "restarted": False,
+            }
+        ]
+        assert (
+            seen[0].describe()
+            == "the fleet's relay gcs exited with status 1 before the start (see relay-gcs.log)"
+        )
+        assert run.router.poll() is None and run.watch_processes() == []
+    finally:
+        run.close()
