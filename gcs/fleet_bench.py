@@ -36,7 +36,7 @@ from typing import Any
 from pymavlink import mavutil
 
 from gcs.agents import is_angle, zenoh_peers
-from gcs.fleet_run import fleet_up
+from gcs.fleet_run import ProcessExit, fleet_up
 from mission.load import loads
 
 log = logging.getLogger("heliform.fleet.bench")
@@ -160,9 +160,10 @@ STEAL_NOTE_PCT = 5.0
 
 
 def failures(row: dict[str, float], summary: dict[str, Any], named: int = 4) -> list[str]:
-    """Why a size failed (empty: it passed): not real time, or a follower whose final error is missing,
-    not finite or over the tolerance (:data:`FINAL_ERROR_TOL_M`, :data:`FINAL_ERROR_TOL_RAD`); one
-    reason per helicopter, the first ``named`` helicopters named and the rest counted."""
+    """Why a size failed (empty: it passed): not real time, a process that exited in flight, or a follower
+    whose final error is missing, not finite or over the tolerance (:data:`FINAL_ERROR_TOL_M`,
+    :data:`FINAL_ERROR_TOL_RAD`); one reason per helicopter, the first ``named`` helicopters named and the
+    rest counted."""
     out = []
     if not is_realtime(row):
         rtf, miss = row["realtime_factor_min"], row["deadline_miss_pct"]
@@ -174,6 +175,7 @@ def failures(row: dict[str, float], summary: dict[str, Any], named: int = 4) -> 
             else ""
         )
         out.append(f"not real time (factor {rtf:.3f}, misses {miss:.2f} %{host})")
+    out += [ProcessExit.from_doc(e).describe() for e in summary.get("process_exits", [])]
     bad = []
     for s, v in sorted(summary.get("vehicles", {}).items(), key=lambda kv: int(kv[0])):
         if v.get("scheme") == "leader":

@@ -29,6 +29,18 @@ def _summary(errors: dict[str, dict[str, float]]) -> dict[str, Any]:
     return {"vehicles": vehicles}
 
 
+def _exit(sysid: int, process: str, returncode: int, t_s: float) -> dict[str, Any]:
+    log = f"{process}-{sysid}.log"
+    return {
+        "helicopter": sysid,
+        "process": process,
+        "returncode": returncode,
+        "t_s": t_s,
+        "log": log,
+        "restarted": False,
+    }
+
+
 GOOD = {"2": {"l12": 0.001, "alpha12": 0.0001, "z12": 0.0, "psi2": 0.0}}
 OUTLIER = {"2": {"l12": 0.001, "alpha12": 0.0, "z12": 0.0, "psi2": 0.0}, "3": {"l23": 9.7, "alpha23": 0.0}}
 
@@ -72,6 +84,10 @@ def test_failures_name_the_helicopter_and_output_over_the_tolerance() -> None:
     ]
     assert "l12" in failures(_row(4), _summary({"2": {"l12": math.nan}}))[0]
     assert "no final error" in failures(_row(4), _summary({"2": {}}))[0]
+    died = {**_summary(GOOD), "process_exits": [_exit(2, "agent", -9, 4.21)]}
+    assert failures(_row(4), died) == [
+        "helicopter 2's agent exited with status -9 at t=4.2 s (see agent-2.log)"
+    ]
     # A whole fleet off its slots: one reason per helicopter, the first few named.
     everyone = {str(s): {"l12": 5.0, "z12": -3.0} for s in range(2, 17)}
     whys = failures(_row(16), _summary(everyone), named=4)
