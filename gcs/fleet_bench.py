@@ -116,11 +116,13 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q / 100 * len(xs)))] if xs else float("nan")
 
 
-def run_size(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], dict[str, Any]]:
+def run_size(
+    n: int, flight_s: float, run_dir: Path, fork_server: bool = False
+) -> tuple[dict[str, float], dict[str, Any]]:
     """Fly an ``n``-helicopter fleet for ``flight_s`` in ``run_dir`` and measure it: the size's row and
-    the flight's summary (``summary.json``)."""
+    the flight's summary (``summary.json``). ``fork_server``: as ``fleet up --fork-server``."""
     mission = loads(mission_text(n, flight_s))
-    doc = asyncio.run(fleet_up(mission, run_dir, flight_s, status=False))
+    doc = asyncio.run(fleet_up(mission, run_dir, flight_s, status=False, fork_server=fork_server))
     rtf = realtime_factors(run_dir / "gcs.tlog")
     agents = [json.loads((run_dir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
     vs = doc["vehicles"].values()
@@ -246,7 +248,11 @@ def median_run(rows: list[dict[str, float]]) -> dict[str, float]:
 
 
 def bench(
-    sizes: list[int], flight_s: float, keep_runs: Path | None = None, repeat: int = 1
+    sizes: list[int],
+    flight_s: float,
+    keep_runs: Path | None = None,
+    repeat: int = 1,
+    fork_server: bool = False,
 ) -> dict[str, Any]:
     """Fly each size ``repeat`` times in turn (stopping after the first size whose median run is not real
     time); see the module docstring for which run directories are kept and where."""
@@ -268,7 +274,7 @@ def bench(
             run_dir = Path(tempfile.mkdtemp(prefix=f"bench-fleet-{label}-"))
         why: list[str] = []
         try:
-            row, summary = run_size(n, flight_s, run_dir)
+            row, summary = run_size(n, flight_s, run_dir, fork_server)
             why = failures(row, summary)
         except BaseException as exc:
             why = [f"flight did not finish: {exc!r}"]

@@ -62,6 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="start an agent that exits in flight again (at most 3 times per helicopter), as a companion "
         "computer's supervisor would; it rejoins its slot (default: its vehicle's failsafe holds it)",
     )
+    up.add_argument(
+        "--fork-server",
+        action="store_true",
+        help="fork every vehicle and agent from one warmed interpreter (gcs.forkserver) instead of starting "
+        "each afresh: shared compiled code, less CPU per tick and at start-up",
+    )
     from .impaired import add_arguments as add_impair_arguments
 
     add_impair_arguments(up)
@@ -86,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep every size's run directory as DIR/fleet-<N> (default: keep only the sizes that failed, "
         "under runs/fleet-bench-<time>/)",
     )
+    b.add_argument(
+        "--fork-server", action="store_true", help="fly every size with fleet up --fork-server's processes"
+    )
     return p
 
 
@@ -99,7 +108,7 @@ def _bench(args: argparse.Namespace) -> int:
         print("heliform fleet bench: --repeat must be at least 1", file=sys.stderr)
         return 2
     sizes = [n for n in (4, 8, 16, 32, 64, 128, 254) if n <= args.max] or [args.max]
-    doc = bench(sizes, args.flight_s, args.keep_runs, args.repeat)
+    doc = bench(sizes, args.flight_s, args.keep_runs, args.repeat, fork_server=args.fork_server)
     print(table(doc["sizes"]))
     print("\n".join(kept_lines(doc)))
     if args.json:
@@ -190,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
                     signing_key_file=args.signing_key,
                     clocks=clocks,
                     restart_agents=args.restart_agents,
+                    fork_server=args.fork_server,
                 )
             )
         else:
@@ -207,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
                     links=impaired[1],
                     clocks=clocks,
                     restart_agents=args.restart_agents,
+                    fork_server=args.fork_server,
                 )
             )
     except (RuntimeError, TimeoutError) as exc:

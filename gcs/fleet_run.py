@@ -44,6 +44,7 @@ from mission.scenario import initial_velocity_mps
 from .agents import zenoh_connects, zenoh_peers
 from .clock_faults import ClockFaults
 from .fleet import FleetClient
+from .forkserver import ForkedProcess, ForkServer
 from .forward import Forwarder, parse_target
 from .overload import OverloadWatch, Sample, cpu_s_of, machine_times_s, process_cpu_s
 
@@ -61,6 +62,10 @@ PROCESS_WATCH_S = 0.5
 """How often :meth:`FleetRun.fly` looks for vehicle and agent processes that exited [wall s]."""
 
 
+Process = subprocess.Popen[bytes] | ForkedProcess
+"""A vehicle's or agent's process: started afresh, or forked by :mod:`gcs.forkserver`."""
+
+
 def free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -72,8 +77,8 @@ class Member:
     sysid: int
     role: str
     leaders: list[int]
-    vehicle: subprocess.Popen[bytes] | None = None
-    agent: subprocess.Popen[bytes] | None = None
+    vehicle: Process | None = None
+    agent: Process | None = None
     onboard_url: str = ""
     zenoh_listen: str = ""
     ready: dict[str, Any] = field(default_factory=dict)
@@ -203,6 +208,10 @@ class FleetRun:
         self._exit_seen: set[int] = set()
         self._log_names: dict[int, str] = {}
         self._restarts: dict[int, int] = {}
+        self.use_fork_server = False
+        """Fork every vehicle and agent from one warmed interpreter (:mod:`gcs.forkserver`) instead of
+        starting each afresh: shared compiled code and imports, less CPU per tick and start-up."""
+        self.fork_server: ForkServer | None = None
 
     # --- time ------------------------------------------------------------------------------------
     def fleet_ns(self, wall_ns: int | None = None) -> int:
@@ -216,11 +225,15 @@ class FleetRun:
         return (self.fleet_ns() - self.started_at_ns) * 1e-9
 
     # --- processes -----------------------------------------------------------------------------
-    def _spawn(self, args: list[str], log_path: Path) -> subprocess.Popen[bytes]:
-        with log_path.open("wb") as out:
-            p = subprocess.Popen(
-                [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-            )
+    def _spawn(self, args: list[str], log_path: Path) -> Process:
+        p: Process
+        if self.fork_server is not None and ForkServer.handles(args):
+            p = self.fork_server.spawn(args, log_path)
+        else:
+            with log_path.open("wb") as out:
+                p = subprocess.Popen(
+                    [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+                )
         self._log_names[p.pid] = log_path.name
         return p
 
@@ -352,7 +365,7 @@ class FleetRun:
         finally:
             self.client.link.listeners.remove(on_msg)
 
-    def restart_agent(self, sysid: int) -> subprocess.Popen[bytes]:
+    def restart_agent(self, sysid: int) -> Process:
         """Start helicopter ``sysid``'s agent again (after it died or was killed); same links.
         Its log is ``agent-N.restart.log`` (the k-th restart's ``agent-N.restart-k.log``); ``fleet.json``
         is written again with the new pid."""
@@ -366,7 +379,7 @@ class FleetRun:
             self.write_fleet_json(self.client.link.port)
         return m.agent
 
-    async def replace_agent(self, sysid: int, timeout_s: float = 10.0) -> subprocess.Popen[bytes]:
+    async def replace_agent(self, sysid: int, timeout_s: float = 10.0) -> Process:
         """Stop helicopter ``sysid``'s agent (SIGINT, so that it writes its figures; killed after
         ``timeout_s``) and start it again (:meth:`restart_agent`)."""
         p = self.members[sysid].agent
@@ -402,7 +415,7 @@ class FleetRun:
             new.append(e)
         return new
 
-    def watched_processes(self) -> list[tuple[int | None, str, subprocess.Popen[bytes]]]:
+    def watched_processes(self) -> list[tuple[int | None, str, Process]]:
         """(helicopter, kind, process) of every process :meth:`watch_processes` looks after."""
         return [
             (m.sysid, kind, p)
@@ -502,6 +515,8 @@ class FleetRun:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # Before any process starts: a fresh checkout's processes would all compile the same kernels at once.
         await asyncio.to_thread(ensure_warm, self.run_dir, self.mission)
+        if self.use_fork_server and self.fork_server is None:
+            self.fork_server = await asyncio.to_thread(ForkServer.open, self.run_dir / "forkserver.log")
         port = await self.open_gcs(gcs_port, forward)
         self.start_vehicles(port)
         await self.wait_ready()
@@ -516,6 +531,9 @@ class FleetRun:
     def close(self) -> dict[int, dict[str, dict[str, float]]]:
         """Stop every process and close the GCS link and forwarder (safe to call more than once)."""
         figures = self.stop_all()
+        if self.fork_server is not None:
+            self.fork_server.close()
+            self.fork_server = None
         if self.forwarder is not None:
             self.forwarder.close()
         if self.client is not None:
@@ -827,10 +845,12 @@ async def fleet_up(
     signing_key_file: Path | None = None,
     clocks: ClockFaults | None = None,
     restart_agents: bool = False,
+    fork_server: bool = False,
 ) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     run = FleetRun(mission, run_dir, speed=speed, signing_key_file=signing_key_file, clocks=clocks)
     run.restart_agents = restart_agents
+    run.use_fork_server = fork_server
     figures: dict[int, dict[str, dict[str, float]]] = {}
     try:
         await run.bring_up(gcs_port, forward, upload_first=True)

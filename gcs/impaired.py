@@ -38,7 +38,7 @@ from heliform_core.impair import Impairment, ImpairmentError, parse_impairment_s
 from mission.model import Mission
 
 from .clock_faults import ClockFaults
-from .fleet_run import FleetRun, Member, free_tcp_port
+from .fleet_run import FleetRun, Member, Process, free_tcp_port
 
 log = logging.getLogger("heliform.fleet")
 
@@ -101,12 +101,12 @@ class ImpairedFleetRun(FleetRun):
         """What the relays apply on the wall clock: the same impairment at this speed."""
         self.seed = seed
         self.links = frozenset(links)
-        self.relays: dict[str, subprocess.Popen[bytes]] = {}
+        self.relays: dict[str, Process] = {}
         self.relay_ready: dict[str, dict[str, Any]] = {}
         self.agent_vehicle_url: dict[int, str] = {}
         self.zenoh_via: dict[int, str] = {}
         self.relay_counters: dict[str, Any] = {}
-        self.router: subprocess.Popen[bytes] | None = None
+        self.router: Process | None = None
         self.router_listen = ""
 
     async def _start_relay(
@@ -230,9 +230,9 @@ class ImpairedFleetRun(FleetRun):
         """FleetRun's start with a lead long enough for every agent's acknowledgement to survive loss."""
         return await super().start(lead_s, timeout_s)
 
-    def watched_processes(self) -> list[tuple[int | None, str, subprocess.Popen[bytes]]]:
+    def watched_processes(self) -> list[tuple[int | None, str, Process]]:
         """The helicopters' processes, and the relays and router every link of theirs goes through."""
-        fleet: list[tuple[int | None, str, subprocess.Popen[bytes]]] = [
+        fleet: list[tuple[int | None, str, Process]] = [
             (None, f"relay {name}", p) for name, p in self.relays.items()
         ]
         if self.router is not None:
@@ -270,11 +270,13 @@ async def impaired_fleet_up(
     links: Sequence[str] = LINKS,
     clocks: ClockFaults | None = None,
     restart_agents: bool = False,
+    fork_server: bool = False,
 ) -> dict[str, Any]:
     """:func:`gcs.fleet_run.fleet_up` with the ``links`` impaired; summary.json gains ``impairment``."""
     run_dir.mkdir(parents=True, exist_ok=True)
     run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed, links=links, clocks=clocks)
     run.restart_agents = restart_agents
+    run.use_fork_server = fork_server
     figures: dict[int, dict[str, dict[str, float]]] = {}
     log.info(
         "impairment on every link: %s (simulated time; on the wire %s)",

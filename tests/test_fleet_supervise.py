@@ -16,6 +16,7 @@ import pytest
 import gcs.fleet_run as fleet_run
 from gcs.fleet_cli import status_warnings
 from gcs.fleet_run import FleetRun, ProcessExit
+from gcs.forkserver import ForkedProcess
 from mission.load import load_file
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -125,10 +126,12 @@ async def _fly_killing_agent_2(run: FleetRun, flight_s: float, kill_at_s: float)
 
 
 @pytest.mark.fleet
-def test_an_agent_killed_in_flight_is_started_again_and_rejoins(tmp_path: Path) -> None:
+@pytest.mark.parametrize("fork_server", [False, True], ids=["started", "forked"])
+def test_an_agent_killed_in_flight_is_started_again_and_rejoins(tmp_path: Path, fork_server: bool) -> None:
     run_dir = tmp_path / "run"
     run = FleetRun(load_file(PAIR), run_dir)
     run.restart_agents = True
+    run.use_fork_server = fork_server  # (gcs.forkserver: the restart is forked too)
     doc = asyncio.run(_fly_killing_agent_2(run, flight_s=16.0, kill_at_s=3.0))
     (exit_,) = doc["process_exits"]
     assert exit_["helicopter"] == 2 and exit_["process"] == "agent" and exit_["returncode"] == -signal.SIGKILL
@@ -139,6 +142,7 @@ def test_an_agent_killed_in_flight_is_started_again_and_rejoins(tmp_path: Path) 
         h["sysid"]: h["agent"]["pid"] for h in json.loads((run_dir / "fleet.json").read_text())["helicopters"]
     }
     assert run.members[2].agent is not None and pids[2] == run.members[2].agent.pid
+    assert all(isinstance(m.agent, ForkedProcess) == fork_server for m in run.members.values())
     follower = doc["vehicles"]["2"]
     assert follower["status"] == "ok", follower["status"]
     assert follower["final_error"] and all(abs(e) < 0.1 for e in follower["final_error"].values()), follower

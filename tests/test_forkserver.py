@@ -1,0 +1,96 @@
+"""``gcs.forkserver``: vehicles and agents forked from one warmed interpreter are real processes of their
+own, adopted by the ground station (it waits for them and reads their exit status), with their own logs,
+signals and sockets."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.forkserver import ForkedProcess, ForkServer, ForkServerError
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ForkServer]:
+    s = ForkServer.open(tmp_path_factory.mktemp("forkserver") / "forkserver.log")
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def _until(cond, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.02)
+
+
+def test_a_forked_agent_runs_main_with_its_log_and_exit_status(server: ForkServer, tmp_path: Path) -> None:
+    log = tmp_path / "agent-9.log"
+    p = server.spawn(["-m", "agent", "--sysid", "0"], log)
+    assert p.wait(timeout=30) == 2  # the agent's own argument check
+    assert "--sysid must be 1..254, got 0" in log.read_text()
+    help_log = tmp_path / "help.log"
+    assert server.spawn(["-m", "agent", "--help"], help_log).wait(timeout=30) == 0
+    assert "--zenoh-listen" in help_log.read_text()
+
+
+def test_a_forked_vehicle_speaks_mavlink_and_stops_on_sigint(server: ForkServer, tmp_path: Path) -> None:
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    p: ForkedProcess | None = None
+    try:
+        gcs.bind(("127.0.0.1", 0))
+        gcs.settimeout(0.5)
+        port = gcs.getsockname()[1]
+        log = tmp_path / "vehicle-7.log"
+        p = server.spawn(["-m", "vehicle_sim", "--sysid", "7", f"--gcs=udpout:127.0.0.1:{port}"], log)
+        mav = mavlink2.MAVLink(None)
+        heard: list[int] = []
+
+        def heartbeat() -> bool:
+            try:
+                data = gcs.recv(4096)
+            except TimeoutError:
+                return False
+            msgs = mav.parse_buffer(data) or []
+            heard.extend(m.get_srcSystem() for m in msgs if m.get_type() == "HEARTBEAT")
+            return 7 in heard
+
+        _until(heartbeat, 30.0, "vehicle 7's HEARTBEAT")
+        assert p.poll() is None
+        with pytest.raises(subprocess.TimeoutExpired):
+            p.wait(timeout=0.05)
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=15) == 0
+        assert "stopping" in log.read_text()
+        p.send_signal(signal.SIGINT)  # gone: nothing to signal, no error
+    finally:
+        gcs.close()
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait(timeout=5)
+
+
+def test_a_killed_process_reports_the_signal(server: ForkServer, tmp_path: Path) -> None:
+    p = server.spawn(["-m", "vehicle_sim", "--sysid", "8", "--gcs=udpout:127.0.0.1:9"], tmp_path / "v.log")
+    try:
+        _until(lambda: "vehicle 8" in (tmp_path / "v.log").read_text(), 30.0, "vehicle 8's start")
+    finally:
+        p.kill()
+    assert p.wait(timeout=10) == -signal.SIGKILL
+
+
+def test_only_vehicles_and_agents_are_forked(server: ForkServer, tmp_path: Path) -> None:
+    assert not ForkServer.handles(["-m", "heliform", "relay"]) and ForkServer.handles(["-m", "agent"])
+    with pytest.raises(ForkServerError, match=r"not a forkable module: \['-m', 'heliform'\]"):
+        server.spawn(["-m", "heliform", "relay"], tmp_path / "relay.log")
+    still_serving = server.spawn(["-m", "agent", "--help"], tmp_path / "again.log")
+    assert still_serving.wait(timeout=30) == 0
