@@ -274,7 +274,7 @@ def bench(
             run_dir = Path(tempfile.mkdtemp(prefix=f"bench-fleet-{label}-"))
         why: list[str] = []
         try:
-            row, summary = run_size(n, flight_s, run_dir, fork_server)
+            row, summary = run_size(n, flight_s, run_dir, fork_server=fork_server)
             why = failures(row, summary)
         except BaseException as exc:
             why = [f"flight did not finish: {exc!r}"]

@@ -51,10 +51,14 @@ class FakeFlights:
     def __init__(self, results: dict[int, tuple[dict[str, float], dict[str, Any]] | BaseException]) -> None:
         self.results = results
         self.run_dirs: dict[int, Path] = {}
+        self.fork_server: dict[int, bool] = {}
 
-    def __call__(self, n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], dict[str, Any]]:
+    def __call__(
+        self, n: int, flight_s: float, run_dir: Path, fork_server: bool = False
+    ) -> tuple[dict[str, float], dict[str, Any]]:
         assert run_dir.is_dir() and not any(run_dir.iterdir()), "each flight gets an empty run directory"
         self.run_dirs[n] = run_dir
+        self.fork_server[n] = fork_server
         for name in RUN_FILES:
             (run_dir / name).write_text(f"{name} of {n}\n")
         result = self.results[n]
@@ -101,6 +105,9 @@ def test_a_passing_size_leaves_nothing_behind(in_tmp: Path, monkeypatch: pytest.
     doc = bench([4], 1.0)
     assert doc["kept_runs"] == {} and doc["failed"] == {}
     assert not fake.run_dirs[4].exists()
+    assert fake.fork_server == {4: False}
+    bench([4], 1.0, fork_server=True)  # `fleet bench --fork-server` flies each size that way
+    assert fake.fork_server == {4: True}
     assert not (in_tmp / "runs").exists()
 
 
@@ -151,7 +158,9 @@ def test_a_repeated_size_is_judged_by_its_median_run(tmp_path: Path, monkeypatch
     }
     flown: list[tuple[int, str]] = []
 
-    def fake(n: int, flight_s: float, run_dir: Path) -> tuple[dict[str, float], dict[str, Any]]:
+    def fake(
+        n: int, flight_s: float, run_dir: Path, fork_server: bool = False
+    ) -> tuple[dict[str, float], dict[str, Any]]:
         flown.append((n, run_dir.name))
         (run_dir / "summary.json").write_text("{}")
         return results[n].pop(0), _summary(GOOD)
