@@ -59,7 +59,7 @@ STUCK_AGENT_S = 20.0
 AGENT_RESTARTS_MAX = 3
 """With :attr:`FleetRun.restart_agents`, how often one helicopter's agent is started again in flight."""
 PROCESS_WATCH_S = 0.5
-"""How often :meth:`FleetRun.fly` looks for vehicle and agent processes that exited [wall s]."""
+"""How often :meth:`FleetRun.fly` looks for the fleet's processes that exited [wall s]."""
 
 
 Process = subprocess.Popen[bytes] | ForkedProcess
@@ -204,8 +204,8 @@ class FleetRun:
         helicopter), as a companion computer's supervisor would: it downloads the mission from its
         vehicle and rejoins its slot. Off: the vehicle's failsafe holds it and the exit is reported."""
         self.exits: list[ProcessExit] = []
-        """Every vehicle or agent process :meth:`watch_processes` found exited, in order."""
-        self._exit_seen: set[int] = set()
+        """Every process :meth:`watch_processes` found exited, in order."""
+        self._exit_seen: set[Process] = set()  # the objects, not pids: a pid may be reused
         self._log_names: dict[int, str] = {}
         self._restarts: dict[int, int] = {}
         self.use_fork_server = False
@@ -393,15 +393,15 @@ class FleetRun:
         return self.restart_agent(sysid)
 
     def watch_processes(self) -> list[ProcessExit]:
-        """The vehicle and agent processes found exited since the last call (each reported once, with a
-        warning naming its log's last line); with :attr:`restart_agents`, an exited agent is started again
+        """The fleet's processes (:meth:`watched_processes`) found exited since the last call, each
+        reported once with a warning naming its log's last line; with :attr:`restart_agents`, an exited agent is started again
         (``agent-N.restart.log``, fleet.json rewritten). Called by :meth:`fly`; a test's own flight loop
         can call it too."""
         new: list[ProcessExit] = []
         for sysid, kind, p in self.watched_processes():
-            if p.pid in self._exit_seen or p.poll() is None:
+            if p in self._exit_seen or p.poll() is None:
                 continue
-            self._exit_seen.add(p.pid)
+            self._exit_seen.add(p)
             name = self._log_names.get(p.pid, f"{kind}-{sysid}.log")
             restarts = sum(1 for e in self.exits if e.helicopter == sysid and e.restarted)
             again = kind == "agent" and self.restart_agents and restarts < AGENT_RESTARTS_MAX
