@@ -394,9 +394,9 @@ class FleetRun:
 
     def watch_processes(self) -> list[ProcessExit]:
         """The fleet's processes (:meth:`watched_processes`) found exited since the last call, each
-        reported once with a warning naming its log's last line; with :attr:`restart_agents`, an exited agent is started again
-        (``agent-N.restart.log``, fleet.json rewritten). Called by :meth:`fly`; a test's own flight loop
-        can call it too."""
+        reported once with a warning naming its log's last line; with :attr:`restart_agents`, an exited
+        agent is started again (``agent-N.restart.log``, fleet.json rewritten). Called by :meth:`fly`; a
+        test's own flight loop can call it too."""
         new: list[ProcessExit] = []
         for sysid, kind, p in self.watched_processes():
             if p in self._exit_seen or p.poll() is None:
