@@ -64,9 +64,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     up.add_argument(
         "--fork-server",
-        action="store_true",
-        help="fork every vehicle and agent from one warmed interpreter (gcs.forkserver) instead of starting "
-        "each afresh: shared compiled code, less CPU per tick and at start-up",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fork every vehicle and agent from one warmed interpreter (gcs.forkserver; the default) or, "
+        "with --no-fork-server, start each afresh: forked, they share compiled code and imports (less CPU "
+        "per tick, less memory, a light start)",
     )
     from .impaired import add_arguments as add_impair_arguments
 
@@ -93,7 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
         "under runs/fleet-bench-<time>/)",
     )
     b.add_argument(
-        "--fork-server", action="store_true", help="fly every size with fleet up --fork-server's processes"
+        "--fork-server",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fly every size with forked processes, as fleet up does by default (--no-fork-server: each "
+        "process started afresh)",
     )
     return p
 

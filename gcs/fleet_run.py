@@ -44,7 +44,7 @@ from mission.scenario import initial_velocity_mps
 from .agents import zenoh_connects, zenoh_peers
 from .clock_faults import ClockFaults
 from .fleet import FleetClient
-from .forkserver import ForkedProcess, ForkServer
+from .forkserver import ForkedProcess, ForkServer, ForkServerError
 from .forward import Forwarder, parse_target
 from .overload import OverloadWatch, Sample, cpu_s_of, machine_times_s, process_cpu_s
 
@@ -516,7 +516,7 @@ class FleetRun:
         # Before any process starts: a fresh checkout's processes would all compile the same kernels at once.
         await asyncio.to_thread(ensure_warm, self.run_dir, self.mission)
         if self.use_fork_server and self.fork_server is None:
-            self.fork_server = await asyncio.to_thread(ForkServer.open, self.run_dir / "forkserver.log")
+            self.fork_server = await asyncio.to_thread(self.open_fork_server)
         port = await self.open_gcs(gcs_port, forward)
         self.start_vehicles(port)
         await self.wait_ready()
@@ -527,6 +527,15 @@ class FleetRun:
             self.start_agents()
         self.write_fleet_json(port)
         return port
+
+    def open_fork_server(self) -> ForkServer | None:
+        """The fork server :attr:`use_fork_server` asks for, or None (with a warning) when it cannot start:
+        the fleet then starts each process afresh."""
+        try:
+            return ForkServer.open(self.run_dir / "forkserver.log")
+        except (ForkServerError, OSError, AttributeError) as exc:  # AttributeError: no prctl (not Linux)
+            log.warning("no fork server (%s): every vehicle and agent is started afresh", exc)
+            return None
 
     def close(self) -> dict[int, dict[str, dict[str, float]]]:
         """Stop every process and close the GCS link and forwarder (safe to call more than once)."""

@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     mission = load_file(args.mission)
     duration = mission.simulation.duration_s if mission.simulation and mission.simulation.duration_s else 35.0
     sitl = args.run_dir / "sitl"
-    doc = asyncio.run(fleet_up(mission, sitl, duration))
+    doc = asyncio.run(fleet_up(mission, sitl, duration, fork_server=True))  # as `fleet up` does
     print()
     print(f"SITL fleet {doc['scenario']}: final formation errors (m / rad) after {duration:g} s")
     for hid, v in doc["vehicles"].items():

@@ -94,3 +94,24 @@ def test_only_vehicles_and_agents_are_forked(server: ForkServer, tmp_path: Path)
         server.spawn(["-m", "heliform", "relay"], tmp_path / "relay.log")
     still_serving = server.spawn(["-m", "agent", "--help"], tmp_path / "again.log")
     assert still_serving.wait(timeout=30) == 0
+
+
+def test_a_fleet_whose_fork_server_cannot_start_starts_its_processes_afresh(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from gcs import fleet_run
+    from mission.load import load_file
+
+    def broken(_log: Path, timeout_s: float = 0.0) -> ForkServer:
+        raise ForkServerError("fork server exited (status 1)")
+
+    monkeypatch.setattr(fleet_run.ForkServer, "open", staticmethod(broken))
+    run = fleet_run.FleetRun(load_file(Path(__file__).parent / "data" / "gcs-pair.yaml"), tmp_path)
+    run.use_fork_server = True
+    assert run.open_fork_server() is None
+    assert (
+        "no fork server (fork server exited (status 1)): every vehicle and agent is started afresh"
+        in caplog.text
+    )
+    p = run._spawn(["-m", "agent", "--help"], tmp_path / "agent.log")
+    assert isinstance(p, subprocess.Popen) and p.wait(timeout=30) == 0
