@@ -1,6 +1,6 @@
-"""Fleet processes forked from one warmed interpreter (``heliform fleet up --fork-server``).
+"""Fleet processes forked from one warmed interpreter (``heliform fleet up``'s default; ``--no-fork-server``).
 
-``fleet up`` normally starts each vehicle and agent as a fresh interpreter (``python -m vehicle_sim``,
+Started the usual way, each vehicle and agent is a fresh interpreter (``python -m vehicle_sim``,
 ``python -m agent``): each imports numpy, numba, pymavlink and Zenoh and loads its compiled kernels, ~0.6 s
 of CPU, and holds private copies of all of it. With the fork server, one process (``python -m
 gcs.forkserver``) imports and warms that once and forks every vehicle and agent from it: each is still
@@ -8,7 +8,8 @@ its own OS process running the same ``main`` with the same arguments, but the co
 interpreter's objects are pages shared with its siblings until written. On this VM a 100 Hz tick is
 priced by the memory it touches after a sleep, and shared code lands on the same physical cache lines
 for every process: ``benchmarks/bench_fork_share.py`` measured an agent-like tick at 131 against 172 µs
-of CPU, and 6 against 73 MiB of PSS per process. The agent's own code is unchanged (on a companion
+of CPU, and 6 against 73 MiB of PSS per process; a 16-helicopter fleet's agents used 12–22 % less CPU
+(``docs/scale.md``). The agent's own code is unchanged (on a companion
 computer it is started as usual).
 
 Protocol on a socket pair (one JSON document per line): the server says ``{"ready": true}`` once warm;
