@@ -8,10 +8,10 @@ import asyncio
 import json
 import logging
 import signal
-import time
 from pathlib import Path
 
 import pytest
+from conftest import wait_until
 
 import gcs.fleet_run as fleet_run
 from gcs.fleet_cli import status_warnings
@@ -32,13 +32,6 @@ class StandIns(FleetRun):
         return ["-c", CRASHER if m.sysid == 2 else SLEEPER]
 
 
-def _until(cond, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.02)
-
-
 def test_an_exited_agent_is_reported_once_and_restarted_at_most_three_times(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -55,7 +48,7 @@ def test_an_exited_agent_is_reported_once_and_restarted_at_most_three_times(
             seen.extend(run.watch_processes())
             return len(seen) == fleet_run.AGENT_RESTARTS_MAX + 1
 
-        _until(watched, 30.0, "the crashing agent's four exits")
+        wait_until(watched, 30.0, "the crashing agent's four exits")
         assert run.watch_processes() == []  # each exit once; the last one is not started again
         agent_2 = run.members[2].agent
         assert agent_2 is not None and agent_2.poll() == 3
@@ -99,7 +92,7 @@ def test_a_vehicle_that_exits_is_reported_and_never_restarted(tmp_path: Path) ->
             code = "import sys; sys.exit(0)" if m.sysid == 1 else SLEEPER
             m.vehicle = run._spawn(["-c", code], tmp_path / f"vehicle-{m.sysid}.log")
         seen: list[ProcessExit] = []
-        _until(lambda: seen.extend(run.watch_processes()) or seen, 10.0, "vehicle 1's exit")
+        wait_until(lambda: seen.extend(run.watch_processes()) or seen, 10.0, "vehicle 1's exit")
         assert [(e.helicopter, e.process, e.returncode, e.log, e.restarted) for e in seen] == [
             (1, "vehicle", 0, "vehicle-1.log", False)
         ]
@@ -160,7 +153,7 @@ def test_an_impaired_runs_relay_and_router_are_watched_too(tmp_path: Path) -> No
         )
         run.router = run._spawn(["-c", SLEEPER], tmp_path / "router.log")
         seen: list[ProcessExit] = []
-        _until(lambda: seen.extend(run.watch_processes()) or seen, 10.0, "the relay's exit")
+        wait_until(lambda: seen.extend(run.watch_processes()) or seen, 10.0, "the relay's exit")
         assert [e.doc() for e in seen] == [
             {
                 "helicopter": None,

@@ -7,11 +7,11 @@ from __future__ import annotations
 import signal
 import socket
 import subprocess
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import wait_until
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.forkserver import ForkedProcess, ForkServer, ForkServerError
@@ -24,13 +24,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ForkServer]:
         yield s
     finally:
         s.close()
-
-
-def _until(cond, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.02)
 
 
 def test_a_forked_agent_runs_main_with_its_log_and_exit_status(server: ForkServer, tmp_path: Path) -> None:
@@ -64,7 +57,7 @@ def test_a_forked_vehicle_speaks_mavlink_and_stops_on_sigint(server: ForkServer,
             heard.extend(m.get_srcSystem() for m in msgs if m.get_type() == "HEARTBEAT")
             return 7 in heard
 
-        _until(heartbeat, 30.0, "vehicle 7's HEARTBEAT")
+        wait_until(heartbeat, 30.0, "vehicle 7's HEARTBEAT")
         assert p.poll() is None
         with pytest.raises(subprocess.TimeoutExpired):
             p.wait(timeout=0.05)
@@ -82,7 +75,7 @@ def test_a_forked_vehicle_speaks_mavlink_and_stops_on_sigint(server: ForkServer,
 def test_a_killed_process_reports_the_signal(server: ForkServer, tmp_path: Path) -> None:
     p = server.spawn(["-m", "vehicle_sim", "--sysid", "8", "--gcs=udpout:127.0.0.1:9"], tmp_path / "v.log")
     try:
-        _until(lambda: "vehicle 8" in (tmp_path / "v.log").read_text(), 30.0, "vehicle 8's start")
+        wait_until(lambda: "vehicle 8" in (tmp_path / "v.log").read_text(), 30.0, "vehicle 8's start")
     finally:
         p.kill()
     assert p.wait(timeout=10) == -signal.SIGKILL
