@@ -198,13 +198,10 @@ def _warm() -> None:
     import agent.zenoh_link  # noqa: F401
     import vehicle_sim.cli  # noqa: F401
     import vehicle_sim.runner  # noqa: F401
-    from heliform import loopsim, warmup
+    from heliform import warmup
     from mission.load import load_file
 
-    mission = load_file(warmup.DEFAULT_MISSION)
-    loopsim.run(mission, loopsim.LoopConfig(duration_s=0.5))
-    warmup._agent_kernels(mission)
-    warmup._vehicle_loop(0.3)
+    warmup.load_kernels(load_file(warmup.DEFAULT_MISSION))
 
 
 def _child(module: str, argv: list[str], log_path: str, server: socket.socket) -> None:

@@ -106,20 +106,27 @@ def _agent_kernels(mission: Mission) -> None:
         FormationController(member.sysid, plan).warm_up()
 
 
+def load_kernels(mission: Mission) -> None:
+    """Compile, or load from numba's cache into this process, the kernels a fleet flying ``mission`` uses:
+    the loop model's half second, every agent's mission-load warm-up, a real vehicle loop. (Also what
+    :mod:`gcs.forkserver` runs before it forks the fleet's processes.)"""
+    from heliform import loopsim
+
+    loopsim.run(mission, loopsim.LoopConfig(duration_s=0.5))
+    _agent_kernels(mission)
+    _vehicle_loop(0.3)
+
+
 def warm_up(mission_path: Path = DEFAULT_MISSION) -> float:
     """Compile (or load) the kernels a fleet flying ``mission_path`` uses and write the stamp.
 
     Returns the wall time it took [s].
     """
-    from heliform import loopsim
     from mission.load import load_file
 
     t0 = time.perf_counter()
     digest = sources_digest()
-    mission = load_file(mission_path)
-    loopsim.run(mission, loopsim.LoopConfig(duration_s=0.5))
-    _agent_kernels(mission)
-    _vehicle_loop(0.3)
+    load_kernels(load_file(mission_path))
     stamp = stamp_path(digest)
     try:
         stamp.parent.mkdir(parents=True, exist_ok=True)
