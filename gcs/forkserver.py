@@ -4,8 +4,9 @@ Started the usual way, each vehicle and agent is a fresh interpreter (``python -
 ``python -m agent``): each imports numpy, numba, pymavlink and Zenoh and loads its compiled kernels, ~0.6 s
 of CPU, and holds private copies of all of it. With the fork server, one process (``python -m
 gcs.forkserver``) imports and warms that once and forks every vehicle and agent from it: each is still
-its own OS process running the same ``main`` with the same arguments, but the compiled code and the
-interpreter's objects are pages shared with its siblings until written. On this VM a 100 Hz tick is
+its own OS process running the same ``main`` with the same arguments (and the same command line for ``ps``
+and ``pgrep -f``), but the compiled code and the interpreter's objects are pages shared with its siblings
+until written. On this VM a 100 Hz tick is
 priced by the memory it touches after a sleep, and shared code lands on the same physical cache lines
 for every process: ``benchmarks/bench_fork_share.py`` measured an agent-like tick at 131 against 172 µs
 of CPU, and 6 against 73 MiB of PSS per process; a 16-helicopter fleet's agents used 12–22 % less CPU
@@ -31,6 +32,7 @@ import json
 import os
 import random
 import runpy
+import shlex
 import signal
 import socket
 import subprocess
@@ -38,6 +40,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+import setproctitle
 
 MODULES = ("agent", "vehicle_sim")
 """``python -m`` modules the server forks (any other process is started as usual)."""
@@ -220,6 +224,8 @@ def _child(module: str, argv: list[str], log_path: str, server: socket.socket) -
         os.close(fd)
         os.close(null)
         random.seed()  # the siblings would otherwise draw the same numbers
+        # ps, top and pgrep -f would otherwise show every vehicle and agent as the fork server itself.
+        setproctitle.setproctitle(shlex.join([sys.executable, "-m", module, *argv]))
         sys.argv = [module, *argv]
         runpy.run_module(module, run_name="__main__", alter_sys=True)
         code = 0

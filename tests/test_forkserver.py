@@ -59,6 +59,10 @@ def test_a_forked_vehicle_speaks_mavlink_and_stops_on_sigint(server: ForkServer,
 
         wait_until(heartbeat, 30.0, "vehicle 7's HEARTBEAT")
         assert p.poll() is None
+        # ps and pgrep -f see the command line the usual start would have, not the fork server's
+        cmdline = Path(f"/proc/{p.pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        assert f"-m vehicle_sim --sysid 7 --gcs=udpout:127.0.0.1:{port}" in cmdline
+        assert "forkserver" not in cmdline
         with pytest.raises(subprocess.TimeoutExpired):
             p.wait(timeout=0.05)
         p.send_signal(signal.SIGINT)
