@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     up.add_argument("--run-dir", type=Path, help="run directory (default runs/fleet-<time>)")
     up.add_argument("--json", type=Path, help="copy summary.json here")
-    up.add_argument("--quiet", action="store_true", help="no live status line")
+    up.add_argument("--quiet", action="store_true", help="no live status table")
     up.add_argument(
         "--gcs-port",
         type=int,

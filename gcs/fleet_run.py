@@ -41,12 +41,13 @@ from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import initial_velocity_mps
 
-from .agents import zenoh_connects, zenoh_peers
+from .agents import AgentStatusFeed, zenoh_connects, zenoh_peers
 from .clock_faults import ClockFaults
 from .fleet import FleetClient
 from .forkserver import ForkedProcess, ForkServer, ForkServerError
 from .forward import Forwarder, parse_target
 from .overload import OverloadWatch, Sample, cpu_s_of, machine_times_s, process_cpu_s
+from .status import LiveTable, render_table, snapshot
 
 log = logging.getLogger("heliform.fleet")
 
@@ -58,6 +59,9 @@ STUCK_AGENT_S = 20.0
 """An agent that has refused the start this long [s] is restarted, once (:meth:`FleetRun.start`)."""
 AGENT_RESTARTS_MAX = 3
 """With :attr:`FleetRun.restart_agents`, how often one helicopter's agent is started again in flight."""
+STATUS_TABLE_S = 5.0
+"""Written to a pipe or file, how often :meth:`FleetRun.fly` prints the status table [wall s] (a terminal
+redraws it every second)."""
 PROCESS_WATCH_S = 0.5
 """How often :meth:`FleetRun.fly` looks for the fleet's processes that exited [wall s]."""
 
@@ -212,6 +216,7 @@ class FleetRun:
         """Fork every vehicle and agent from one warmed interpreter (:mod:`gcs.forkserver`) instead of
         starting each afresh: shared compiled code and imports, less CPU per tick and start-up."""
         self.fork_server: ForkServer | None = None
+        self._status_t0 = time.monotonic()
 
     # --- time ------------------------------------------------------------------------------------
     def fleet_ns(self, wall_ns: int | None = None) -> int:
@@ -664,11 +669,11 @@ class FleetRun:
 
     async def fly(self, duration_s: float, status: bool = True) -> None:
         """Upload, start, and fly ``duration_s`` simulated seconds, sending the simulation section's
-        timeline commands at their (simulated) mission times."""
+        timeline commands at their (simulated) mission times. With ``status``, the live status table
+        (:meth:`status_table`) on standard output: redrawn every second on a terminal, else printed every
+        :data:`STATUS_TABLE_S`."""
         self.duration_s = duration_s
-        client = self.client
-        assert client is not None
-        ids = sorted(self.members)
+        assert self.client is not None
         if not self.uploaded:
             await self.upload()
         start = fc.FleetCommand(fc.ACTION_START, await self.start())
@@ -679,6 +684,29 @@ class FleetRun:
             else []
         )
         names = [f.name for f in self.mission.formations]
+        feed = self.open_status_feed() if status else None
+        live = LiveTable(sys.stdout, sys.stdout.isatty(), STATUS_TABLE_S)
+        handlers = live.watching(logging.getLogger()) if status else []
+        try:
+            await self._fly(duration_s, start, commands, names, live if status else None, feed)
+        finally:
+            for h in handlers:
+                h.removeFilter(live.filter)
+            if feed is not None:
+                feed.close()
+
+    async def _fly(
+        self,
+        duration_s: float,
+        start: fc.FleetCommand,
+        commands: list[tuple[float, str]],
+        names: list[str],
+        live: LiveTable | None,
+        feed: AgentStatusFeed | None,
+    ) -> None:
+        client = self.client
+        assert client is not None
+        ids = sorted(self.members)
         next_status = 0.0
         next_load = 0.0
         next_watch = 0.0
@@ -709,9 +737,9 @@ class FleetRun:
             if time.monotonic() >= next_load:
                 next_load = time.monotonic() + self.overload.cfg.window_s
                 self._watch_load()
-            if status and time.monotonic() >= next_status:
+            if live is not None and time.monotonic() >= next_status:
                 next_status = time.monotonic() + 1.0
-                print(self.status_line(now_mission), flush=True)
+                live.show(self.status_table(now_mission, feed), time.monotonic())
             await asyncio.sleep(0.05)
 
     def _watch_load(self) -> None:
@@ -750,19 +778,41 @@ class FleetRun:
                 t0 = t_sim + (start_wall_s - t_wall) * self.speed
                 await self.client.set_param(s, "HF_WIND_T0", t0)
 
-    def status_line(self, t_s: float) -> str:
-        assert self.client is not None
-        parts = []
-        for s in sorted(self.members):
-            v = self.client.vehicles.get(s)
-            if v is None:
-                parts.append(f"{s}:-")
-                continue
-            mode = {0: "STBY", 1: "HOLD", 2: "OFFB", 3: "FS", 4: "LAND", 5: "TKO", 6: "LND"}.get(
-                v.mode or -1, "?"
-            )
-            parts.append(f"{s}:{mode}")
-        return f"t={t_s:6.1f}s  " + " ".join(parts) + f"  min sep {self.min_separation_m:.2f} m"
+    def status_endpoints(self) -> tuple[str, list[str]]:
+        """Zenoh mode and endpoints through which the ground station hears the agents' status: a peer
+        linked to every agent's listener."""
+        return "peer", [m.zenoh_listen for m in self.members.values() if m.zenoh_listen]
+
+    def open_status_feed(self) -> AgentStatusFeed | None:
+        """The agents' status over Zenoh (role, formation, errors) for the live table; None, with a
+        warning, if it cannot be opened (the table then shows what MAVLink tells)."""
+        mode, endpoints = self.status_endpoints()
+        if not endpoints:  # agents this run did not start: their endpoints are not known here
+            return None
+        try:
+            return AgentStatusFeed(self.fleet_name, endpoints, mode)
+        except Exception as exc:  # zenoh raises its own ZError; the flight goes on without the feed
+            log.warning("no agent status over Zenoh (%s): the status table shows MAVLink only", exc)
+            return None
+
+    def status_table(self, t_s: float, feed: AgentStatusFeed | None) -> str:
+        """The live status (:func:`gcs.status.render_table`: per helicopter its mode, link, role,
+        formation and errors) under a line with the mission time ``t_s`` and the minimum separation."""
+        client = self.client
+        assert client is not None
+        link = client.link
+        snap = snapshot(
+            link.view,
+            feed.drain() if feed is not None else None,
+            time.monotonic(),
+            port=link.port,
+            fleet=self.fleet_name,
+            listened_s=time.monotonic() - self._status_t0,
+            datagrams=link.datagrams,
+            bad_frames=link.bad_frames,
+        )
+        snap["vehicles"] = [r for r in snap["vehicles"] if r["sysid"] in self.members]
+        return f"t={t_s:6.1f}s  min separation {self.min_separation_m:.2f} m\n" + render_table(snap)
 
     def summary(self, figures: dict[int, dict[str, dict[str, float]]]) -> dict[str, Any]:
         vehicles: dict[str, Any] = {}

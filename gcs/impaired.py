@@ -202,6 +202,11 @@ class ImpairedFleetRun(FleetRun):
                 h["agent"]["zenoh_connect"] = self.zenoh_via[h["sysid"]]
         return doc
 
+    def status_endpoints(self) -> tuple[str, list[str]]:
+        """With Zenoh impaired, the agents are clients of the router: the ground station is one too
+        (directly, not through a relay: its view is not the link under test)."""
+        return ("client", [self.router_listen]) if self.zenoh_via else super().status_endpoints()
+
     def start_agents(self) -> None:
         """Like FleetRun's, but through the relay (see :meth:`agent_args`); zenoh endpoints are chosen in
         :meth:`bring_up`."""

@@ -31,8 +31,9 @@ Snapshot keys (``schema`` = 1)::
 
 from __future__ import annotations
 
+import logging
 import math
-from typing import Any
+from typing import Any, TextIO
 
 from .agents import AgentStatusTable
 from .link import FleetView
@@ -135,3 +136,46 @@ def render_table(snap: dict[str, Any]) -> str:
     if not snap["vehicles"]:
         lines.append("  (no vehicle heard yet)")
     return "\n".join(lines)
+
+
+class LiveTable:
+    """A status table shown as it changes: on a terminal redrawn in place at every :meth:`show`; written
+    to a pipe or file whole, once every ``every_s`` seconds (a log of tables, not of escape codes).
+
+    Text written below the table by anyone else (a log record) would be overwritten by the next redraw:
+    :meth:`interrupted` (also a :class:`logging.Filter`, see :meth:`watching`) makes the next table start
+    below it instead.
+    """
+
+    def __init__(self, out: TextIO, tty: bool, every_s: float) -> None:
+        self.out = out
+        self.tty = tty
+        self.every_s = every_s
+        self._height = 0
+        self._next_s = -float("inf")
+
+    def show(self, text: str, now_s: float) -> None:
+        """Show ``text`` (lines, no trailing newline) at ``now_s`` [s, any monotonic clock]."""
+        if self.tty:
+            up = f"\x1b[{self._height}F\x1b[J" if self._height else ""
+            self.out.write(up + text + "\n")
+            self._height = text.count("\n") + 1
+        elif now_s >= self._next_s:
+            self._next_s = now_s + self.every_s
+            self.out.write(text + "\n\n")
+        self.out.flush()
+
+    def interrupted(self) -> None:
+        self._height = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        """As a handler's filter: every record passes, and the next table is drawn below it."""
+        self.interrupted()
+        return True
+
+    def watching(self, logger: logging.Logger) -> list[logging.Handler]:
+        """Add :meth:`filter` to ``logger``'s handlers; returns them (remove it with ``h.removeFilter``)."""
+        handlers = list(logger.handlers)
+        for h in handlers:
+            h.addFilter(self.filter)
+        return handlers

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -48,7 +49,6 @@ def fleet_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
             str(run_dir),
             "--json",
             str(run_dir / "copy.json"),
-            "--quiet",
         ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
@@ -100,6 +100,22 @@ def test_a_helicopter_that_did_not_fly_its_slot_is_named_at_the_end() -> None:
         "helicopter 8 ended the flight with agent status 'leader(s) 7 stale or missing' (agent-8.log)",
         "helicopter 9 ended the flight with agent status 'leader(s) 8 stale or missing' (agent-9.log)",
     ]
+
+
+def test_the_live_status_table_shows_mode_link_role_and_errors(fleet_run: Path) -> None:
+    # Piped, fleet up prints the whole table every few seconds; the flight's last one is checked.
+    out = (fleet_run / "fleet-up.out").read_text(errors="replace")
+    assert "\x1b[" not in out  # no terminal escapes into a pipe
+    tables = re.findall(r"^t= *-?[0-9.]+s  min separation .*?\n\n", out, re.M | re.S)
+    assert len(tables) >= 4, out[-3000:]
+    last = tables[-1].splitlines()
+    assert all(col in last[2] for col in ("sysid", "mode", "hb age", "loss", "role", "formation", "errors"))
+    rows = {int(line.split()[0]): line for line in last[3:] if line.strip()}
+    assert sorted(rows) == [1, 2, 3, 4], tables[-1]
+    for sysid, row in rows.items():
+        assert "OFFBOARD_FORMATION" in row and re.search(r" \d+\.\d% ", row), row  # mode; link loss
+        if sysid > 1:  # the followers' errors, from their agents' status over Zenoh
+            assert "l-alpha" in row and f"l{sysid - 1}{sysid}=" in row and f"psi{sysid}=" in row, row
 
 
 def test_every_process_is_gone_and_recorded(fleet_run: Path) -> None:
