@@ -55,6 +55,7 @@ MODE_ARMED_IDLE = 1
 MODE_OFFBOARD = 2
 MODE_FAILSAFE = 3
 MODE_TAKEOFF = 5
+SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE
 #: ODOMETRY older than this is not controlled on [s].
 STATE_MAX_AGE_S = 0.1
 #: A typical age of an ODOMETRY when it is read (sampled at the vehicle's 100 Hz, read at our tick: half a
@@ -67,8 +68,19 @@ FEEDFORWARD_TAU_S = 0.1
 #: Ticks after the mission start at which the process's objects are frozen out of the garbage collector
 #: (``gc.freeze``): by then the flight's compiled kernels are loaded.
 FREEZE_AFTER_TICKS = 100
-#: Interval between OFFBOARD_FORMATION requests until the vehicle's HEARTBEAT shows the mode [s].
+#: Interval between OFFBOARD_FORMATION requests after the vehicle answered one without granting it, until
+#: it reports the mode [simulated s].
 OFFBOARD_RETRY_S = 1.0
+#: Interval between OFFBOARD_FORMATION requests while the last one is unanswered [simulated s]: the request
+#: or its COMMAND_ACK was lost, and if only the ACK was, the vehicle is applying setpoints that the
+#: prediction does not replay until it learns the mode (up to the next 1 Hz HEARTBEAT otherwise); over a
+#: lossy link with 20 ms of delay that loop swung the tail of a line by metres (heliform.loopsim).
+OFFBOARD_UNANSWERED_S = 0.1
+#: A HEARTBEAT or COMMAND_ACK that tells the vehicle's mode and whose MAVLink sequence number precedes the
+#: one the held mode came from is a reordered, older frame if it comes within this much of it (over a
+#: jittery link the last 1 Hz HEARTBEAT before a grant can arrive after the grant's ACK) [simulated s].
+#: Short enough that the vehicle's 8-bit sequence does not wrap meanwhile (~105 frames a second).
+MODE_REORDER_S = 0.2
 #: A fleet command refused for the same reason is logged at most this often [s] (the GCS asks again every
 #: 0.3 s while it waits; the repeats show whether, e.g., the clock exchange makes progress).
 REFUSAL_LOG_S = 3.0
@@ -81,6 +93,27 @@ def offboard_wanted(mode: int | None, granted_before: bool) -> bool:
     stream flows again, so the vehicle is asked back, as often as it takes. HOLD or TAKEOFF only before
     the first grant: HOLD after one is an operator's choice and is left alone."""
     return mode == MODE_FAILSAFE or (not granted_before and mode in (MODE_ARMED_IDLE, MODE_TAKEOFF))
+
+
+def offboard_ask_due(
+    now_s: float,
+    asked_at_s: float,
+    answered: bool,
+    retry_s: float = OFFBOARD_RETRY_S,
+    unanswered_s: float = OFFBOARD_UNANSWERED_S,
+) -> bool:
+    """Whether to ask for OFFBOARD_FORMATION again at ``now_s``, the last request sent at ``asked_at_s``
+    and ``answered`` (its COMMAND_ACK received, either way) or not: ``unanswered_s`` after an unanswered
+    one (it or its ACK was lost), ``retry_s`` after a refusal [s, one clock]; never asked
+    (``asked_at_s`` -inf): at once."""
+    wait_s = retry_s if answered else min(retry_s, unanswered_s)
+    return asked_at_s == -math.inf or now_s >= asked_at_s + wait_s
+
+
+def seq_newer(seq: int, than: int) -> bool:
+    """Whether MAVLink sequence number ``seq`` comes after ``than`` (8 bits, wrapping; half the circle
+    ahead counts as after)."""
+    return 0 < (seq - than) & 0xFF < 128
 
 
 def record_for_followers(rec: NeighbourState, mode: int | None) -> NeighbourState:
@@ -148,6 +181,8 @@ class LoopStats:
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
     bad_frames: int = 0
     bad_odometry: int = 0
+    stale_mode: int = 0
+    """HEARTBEATs / COMMAND_ACKs not taken for the vehicle's mode: older frames than the held mode's."""
     started_wall: float = field(default_factory=time.monotonic)
     speed: float = 1.0
     """Simulated seconds per wall second (the rates below are per simulated second)."""
@@ -183,6 +218,7 @@ class LoopStats:
             "neighbour_latency_p99_ms": pct(self.latency_s, 99) * 1e3,
             "bad_frames": self.bad_frames,
             "bad_odometry": self.bad_odometry,
+            "stale_mode": self.stale_mode,
             "cpu_s": ru.ru_utime + ru.ru_stime,
             "rss_mb": ru.ru_maxrss / 1024.0,
         }
@@ -249,7 +285,13 @@ class Agent:
         self.status = "waiting for the vehicle"
         self._offboard_requested = False
         """True once the vehicle reports OFFBOARD_FORMATION after our request (asked again until then)."""
-        self._offboard_retry_at = -math.inf
+        self._offboard_asked_at = -math.inf
+        """When the last OFFBOARD_FORMATION request was sent [simulated s]."""
+        self._offboard_answered = True
+        """Whether the vehicle has acknowledged the last request (either way)."""
+        self._mode_seq: int | None = None
+        self._mode_at = -math.inf
+        """Sequence number and arrival [monotonic s] of the frame :attr:`vehicle_mode` comes from."""
         self._pending: list[fc.FleetCommand] = []
         self.peer_status: dict[int, dict[str, Any]] = {}
         self.rejoined = False
@@ -345,14 +387,11 @@ class Agent:
         elif kind == "TIMESYNC":
             self.clock.on_timesync(m.tc1, m.ts1, self.clock.rx_local_ns(self._rx_kernel_ns))
         elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
-            self._set_vehicle_mode(int(m.custom_mode))
-        elif (
-            kind == "COMMAND_ACK"
-            and m.get_srcComponent() == 1
-            and m.command == mavlink2.MAV_CMD_DO_SET_MODE
-            and m.result == mavlink2.MAV_RESULT_ACCEPTED
-        ):
-            self._set_vehicle_mode(MODE_OFFBOARD)  # the only mode we ask for; heartbeats come at 1 Hz
+            self._mode_from(m, int(m.custom_mode), now)
+        elif kind == "COMMAND_ACK" and m.command == SET_MODE and m.get_srcComponent() == 1:
+            self._offboard_answered = True
+            if m.result == mavlink2.MAV_RESULT_ACCEPTED:
+                self._mode_from(m, MODE_OFFBOARD, now)  # the only mode we ask for; heartbeats come at 1 Hz
         elif kind == "PARAM_VALUE" and m.param_id == "HF_MIS_ID":
             mid = param_int(m.param_value)
             if mid != self.mission_id and self.download is None:
@@ -372,6 +411,17 @@ class Agent:
             and m.target_component == fc.AGENT_COMPONENT
         ):
             self._on_fleet_command(m)
+
+    def _mode_from(self, m: mavlink2.MAVLink_message, mode: int, now: float) -> None:
+        """Take the vehicle's ``mode`` from frame ``m`` (received at ``now``, monotonic s) unless it is an
+        older frame than the one the held mode came from (:data:`MODE_REORDER_S`)."""
+        seq = m.get_seq()
+        recent = (now - self._mode_at) * self.clock.speed < MODE_REORDER_S
+        if self._mode_seq is not None and recent and not seq_newer(seq, self._mode_seq):
+            self.stats.stale_mode += 1
+            return
+        self._mode_seq, self._mode_at = seq, now
+        self._set_vehicle_mode(mode)
 
     def _finish_download(self) -> None:
         d = self.download
@@ -658,10 +708,13 @@ class Agent:
             mode = self.vehicle_mode
             if mode == MODE_OFFBOARD:
                 self._offboard_requested = True
-            elif now >= self._offboard_retry_at and offboard_wanted(mode, self._offboard_requested):
+            elif offboard_wanted(mode, self._offboard_requested) and offboard_ask_due(
+                sim_now, self._offboard_asked_at, self._offboard_answered
+            ):
                 # Asked again until the vehicle reports the mode: on a lossy link one request may be lost.
                 self._request_offboard()
-                self._offboard_retry_at = now + OFFBOARD_RETRY_S
+                self._offboard_asked_at = sim_now
+                self._offboard_answered = False
 
     def _set_vehicle_mode(self, mode: int) -> None:
         """The vehicle's mode. Outside OFFBOARD_FORMATION the vehicle flies on its own controller and
@@ -669,6 +722,8 @@ class Agent:
         the helicopter as it is, not as commands that were never applied would have moved it."""
         if mode != MODE_OFFBOARD:
             self._sent.clear()
+        if mode != self.vehicle_mode:
+            log.info("vehicle mode %s -> %s", self.vehicle_mode, mode)
         self.vehicle_mode = mode
 
     def _predicted_state(self, now: float) -> np.ndarray:

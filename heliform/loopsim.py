@@ -7,7 +7,7 @@ one deterministic discrete-event simulation that flies a 35 s mission in seconds
   and :class:`vehicle_sim.flight.FlightManager` (modes, setpoint timeout, failsafe hold), woken every
   5 ms at a random phase like ``vehicle_sim.runner``: at a wake the setpoints that have arrived are
   applied, the physics advances to the wake, and every other wake an ODOMETRY of the state leaves
-  (100 Hz). A HEARTBEAT (mode) leaves once a second.
+  (100 Hz). A HEARTBEAT (mode) leaves once a second and at every mode change.
 * **agents** — the real :class:`agent.control.FormationController` and
   :class:`heliform_core.neighbour.NeighbourTable`, ticking at the mission's rate on the fleet-clock grid
   (3 ms per mesh level, as ``agent.runner``), with the runner's own-state prediction
@@ -47,7 +47,9 @@ from agent.runner import (
     FEEDFORWARD_TAU_S,
     ODOMETRY_AGE_S,
     OFFBOARD_RETRY_S,
+    OFFBOARD_UNANSWERED_S,
     SETPOINT_LATENCY_S,
+    offboard_ask_due,
     offboard_wanted,
 )
 from heliform_core.impair import Impairment, ImpairmentScheduler
@@ -136,6 +138,11 @@ class LoopConfig:
     own time stamps, older samples refused) instead of ``assumed_age_s`` from the tick that reads it."""
     offboard_retry_s: float = OFFBOARD_RETRY_S
     """The agent asks for OFFBOARD_FORMATION again after this until the vehicle reports it (inf: once)."""
+    offboard_unanswered_s: float = OFFBOARD_UNANSWERED_S
+    """... and after this while its last request is unanswered (the request or the ACK lost)."""
+    mode_heartbeat: bool = True
+    """The vehicle tells a mode change at once with a HEARTBEAT (vehicle_sim.autopilot), not only at its
+    1 Hz beat."""
     flag_failsafe: bool = True
     """Records are flagged failsafe while the vehicle reports FAILSAFE_HOLD (followers fly around them)."""
     gains: dict[str, Gains] | None = None
@@ -157,6 +164,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "feedforward_tau_s": 0.0,
         "predictor": "last-command",
         "offboard_retry_s": math.inf,
+        "offboard_unanswered_s": math.inf,
+        "mode_heartbeat": False,
         "flag_failsafe": False,
     },
     "retry": {"feedforward_tau_s": 0.0, "predictor": "last-command"},
@@ -167,6 +176,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "robust+age": {"age_known": True},
     "no-hold-lead": {"hold_lead": False},
     "replay-all": {"replay_applied_only": False},
+    "slow-mode": {"offboard_unanswered_s": math.inf, "mode_heartbeat": False},
 }
 
 
@@ -248,6 +258,8 @@ class _Vehicle:
     wakes: int = 0
     failsafes: int = 0
     crashed: bool = False
+    announced: Mode | None = None
+    """The mode its last HEARTBEAT told."""
 
 
 @dataclass
@@ -270,6 +282,7 @@ class _AgentIO:
     commands: int = 0
     offboard_requested: bool = False
     offboard_asked_at: float = -math.inf
+    offboard_answered: bool = True
     last_error: np.ndarray | None = None
     alive: bool = True
     sent: deque[tuple[float, np.ndarray]] = field(default_factory=lambda: deque(maxlen=16))
@@ -375,12 +388,10 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             for msg in v.up.take(t):
                 if msg[0] == "sp":
                     v.flight.setpoint(0, msg[1], max(v.sim.t_s, msg[2] - v.phase_s))
-                elif (
-                    msg[0] == "mode"
-                    and v.flight.set_mode(int(Mode.OFFBOARD_FORMATION), v.sim.t_s) == FLIGHT_ACCEPTED
-                ):
+                elif msg[0] == "mode":
+                    ok = v.flight.set_mode(int(Mode.OFFBOARD_FORMATION), v.sim.t_s) == FLIGHT_ACCEPTED
                     for r in links_down[sysid].send(t, 13):  # the COMMAND_ACK tells the agent
-                        agents[sysid].down.put(r, ("hb", int(Mode.OFFBOARD_FORMATION)))
+                        agents[sysid].down.put(r, ("ack", int(Mode.OFFBOARD_FORMATION) if ok else None))
             v.sim.advance_to(t - v.phase_s)
             was_fs = v.flight.mode == Mode.FAILSAFE_HOLD
             v.flight.update(v.sim.t_s)
@@ -394,7 +405,10 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                 x = v.sim.x.copy()
                 for r in down.send(t, ODOMETRY_BYTES):
                     agents[sysid].down.put(r, ("odom", x, t, r))
-            if v.wakes % int(round(1.0 / WAKE_S)) == 1:
+            if v.wakes % int(round(1.0 / WAKE_S)) == 1 or (
+                cfg.mode_heartbeat and v.flight.mode != v.announced
+            ):
+                v.announced = v.flight.mode
                 for r in down.send(t, 21):
                     agents[sysid].down.put(r, ("hb", int(v.flight.mode)))
             push(t + WAKE_S, 0, sysid)
@@ -423,9 +437,12 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                     elif a.odometry.offer(int(round(msg[2] * 1e6)), msg[3], msg[3] - msg[2]):
                         a.state, a.state_at, a.state_sample_s = msg[1], msg[3], msg[2]
                 else:
-                    a.vehicle_mode = msg[1]
-                    if cfg.replay_applied_only and msg[1] != 2:
-                        a.sent.clear()
+                    if msg[0] == "ack":
+                        a.offboard_answered = True
+                    if msg[1] is not None:
+                        a.vehicle_mode = msg[1]
+                        if cfg.replay_applied_only and msg[1] != 2:
+                            a.sent.clear()
             for rec in a.nbr.take(now):
                 a.table.offer(rec, t_ns)
             if a.ctl.t0_ns is None and t_ns >= t0_ns:
@@ -482,10 +499,15 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             if a.commands > 20:
                 if a.vehicle_mode == 2:
                     a.offboard_requested = True
-                elif offboard_wanted(a.vehicle_mode, a.offboard_requested) and (
-                    a.offboard_asked_at == -math.inf or now >= a.offboard_asked_at + cfg.offboard_retry_s
+                elif offboard_wanted(a.vehicle_mode, a.offboard_requested) and offboard_ask_due(
+                    now,
+                    a.offboard_asked_at,
+                    a.offboard_answered,
+                    cfg.offboard_retry_s,
+                    cfg.offboard_unanswered_s,
                 ):
                     a.offboard_asked_at = now
+                    a.offboard_answered = False
                     for r in links_up[sysid].send(now, 40):
                         vehicles[sysid].up.put(r, ("mode",))
         elif kind == 2:

@@ -186,6 +186,8 @@ class VehicleCore:
             if role == "onboard":
                 sched.set_default_rate(mavlink2.MAVLINK_MSG_ID_ODOMETRY, cfg.odom_hz)
         self._next_heartbeat_s = -math.inf
+        self._announced_mode: Mode | None = None
+        """The mode the last HEARTBEAT told."""
         self.bad_frames = 0
         self.load_permille = 0
         self.unhandled = 0
@@ -300,11 +302,21 @@ class VehicleCore:
             out.append(Outgoing(link, msg, peer))
         if self.mission.changes != self._mission_changes:
             self._note_mission_change()
+        mode = self.flight.mode
         if wall_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = (
                 wall_s + 1.0 if wall_s - self._next_heartbeat_s > 1.0 else self._next_heartbeat_s + 1.0
             )
-            out += self._to_all([tm.heartbeat(self.flight.mode, sim.landed)])
+            out += self._to_all([tm.heartbeat(mode, sim.landed)])
+        elif mode != self._announced_mode:
+            # A mode change is told at once, not at the next 1 Hz beat: a companion whose COMMAND_ACK was
+            # lost would otherwise not know for up to a second that we apply its setpoints (or, entering
+            # FAILSAFE_HOLD, that we stopped), and its prediction would replay the wrong commands.
+            out += self._to_all([tm.heartbeat(mode, sim.landed)])
+        if mode != self._announced_mode:
+            if self._announced_mode is not None:
+                log.info("mode %s -> %s", self._announced_mode.name, mode.name)
+            self._announced_mode = mode
         built: dict[int, Message | None] | None = None
         t_s = sim.t_s
         for link, sched in enumerate(self.schedules):
