@@ -200,3 +200,21 @@ def test_mission_id_changes_with_content(spec):
         MissionItem(len(items) - 1, 2, (spec[-1][0] + 1) % 65536, 0, 1, 0.0, 0, 0, 0, 0, 0, 0),
     )
     assert mission_id_of(changed) != mission_id_of(items)
+
+
+def test_the_last_item_again_after_the_upload_is_acknowledged_again():
+    # Our MISSION_ACK lost: the client re-sends its last item until it hears one; without an answer it
+    # would time out and report a failed upload of a mission the vehicle stored.
+    s = MissionServer(1)
+    ((_o, ack),) = upload(s, 3)
+    assert ack.type == m.MAV_MISSION_ACCEPTED
+    stored = (s.items, s.mission_id, s.changes)
+    ((o, again),) = s.handle(item(2), GCS, 0.1)
+    assert o == GCS and again.get_type() == "MISSION_ACK" and again.type == m.MAV_MISSION_ACCEPTED
+    assert s.handle(item(2), GCS, 0.2)[0][1].type == m.MAV_MISSION_ACCEPTED  # as often as it comes
+    assert (s.items, s.mission_id, s.changes) == stored  # nothing uploaded again
+    assert s.handle(item(1), GCS, 0.3) == []  # not the last item: a stray duplicate
+    assert s.handle(item(2), OTHER, 0.3) == []  # not the client that uploaded
+    assert s.handle(item(2, mission_type=1), GCS, 0.3) == []  # not the mission's type
+    s.handle(count(0), GCS, 0.4)  # another transfer (a clear): the old upload's duplicates are stale
+    assert s.handle(item(2), GCS, 0.5) == []

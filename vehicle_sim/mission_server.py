@@ -16,6 +16,9 @@ answered MAV_MISSION_UNSUPPORTED and a clear is accepted (nothing stored). Behav
 * Download (MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT or legacy MISSION_REQUEST ->
   MISSION_ITEM_INT or MISSION_ITEM; the client ends with MISSION_ACK) serves a snapshot taken at the
   request, so an upload finishing meanwhile cannot mix two missions.
+* The last item again from the client whose upload just completed is answered with MISSION_ACK
+  ACCEPTED again: our ACK was lost, and the client re-sends its last item until it hears one (without
+  the answer it times out and reports a failed upload of a mission the vehicle stored).
 * A new upload from the partner of a running one restarts it; from anyone else it is DENIED while
   the upload runs (a clear too). Downloads do not block uploads.
 * MISSION_WRITE_PARTIAL_LIST is refused with MAV_MISSION_UNSUPPORTED.
@@ -89,6 +92,8 @@ class MissionServer:
         self._count = 0
         self._retries = 0
         self._last_s = 0.0
+        self._completed: tuple[Origin, tuple[int, int], int] | None = None
+        """(partner, its ids, item count) of the upload that completed last, until another starts."""
         # Download snapshot (one at a time; independent of uploads).
         self._down_key: tuple[Origin, tuple[int, int]] | None = None
         self._snapshot: tuple[MissionItem, ...] = ()
@@ -187,6 +192,7 @@ class MissionServer:
         if self.busy and not self._is_partner(origin, ids):
             return [(origin, self._ack(ids, mavlink2.MAV_MISSION_DENIED))]
         self._reset()
+        self._completed = None  # a new transfer: the last one's duplicates are stale
         if msg.count == 0:
             self._store(())
             return [(origin, self._ack(ids, mavlink2.MAV_MISSION_ACCEPTED))]
@@ -201,8 +207,14 @@ class MissionServer:
     def _on_item(
         self, msg: mavlink2.MAVLink_message, origin: Origin, ids: tuple[int, int], now_s: float
     ) -> list[Out]:
+        if (
+            not self._uploading
+            and self._completed == (origin, ids, msg.seq + 1)
+            and msg.mission_type == MISSION
+        ):
+            return [(origin, self._ack(ids, mavlink2.MAV_MISSION_ACCEPTED))]  # our ACK was lost
         if not self._uploading or not self._is_partner(origin, ids):
-            return []  # late duplicate or stray item: PX4 ignores these too
+            return []  # late duplicate or stray item
         if msg.mission_type != MISSION:
             return []
         expected = len(self._buffer)
@@ -218,10 +230,12 @@ class MissionServer:
             return [(origin, self._request())]
         self._store(tuple(self._buffer))
         self._reset()
+        self._completed = (origin, ids, self._count)
         log.info("mission uploaded: %d items, id %d", len(self.items), self.mission_id)
         return [(origin, self._ack(ids, mavlink2.MAV_MISSION_ACCEPTED))]
 
     def _store(self, items: tuple[MissionItem, ...]) -> None:
+        self._completed = None
         self.items = items
         self.mission_id = mission_id_of(items)
         self.current_seq = 0
