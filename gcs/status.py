@@ -124,7 +124,7 @@ def render_table(snap: dict[str, Any]) -> str:
         age_s = "-" if age is None else f"{age:6.1f}s"
         unknown = "?" if not snap["zenoh"] else "-"
         errs = r["errors"]
-        err_s = unknown if errs is None else " ".join(f"{k}={v:+.2f}" for k, v in errs.items())
+        err_s = unknown if errs is None else " ".join(f"{k}={v:+.3f}" for k, v in errs.items())
         line = (
             f"{r['sysid']:>5} {r['mode_name']:<18} {'yes' if r['armed'] else 'no':<5} {pos_s:<24} "
             f"{age_s:>7} {r['loss_percent']:5.1f}% {r['role'] or unknown:<8} "
