@@ -226,6 +226,7 @@ def _child(module: str, argv: list[str], log_path: str, server: socket.socket) -
         random.seed()  # the siblings would otherwise draw the same numbers
         # ps, top and pgrep -f would otherwise show every vehicle and agent as the fork server itself.
         setproctitle.setproctitle(shlex.join([sys.executable, "-m", module, *argv]))
+        setproctitle.setthreadtitle(Path(sys.executable).name[:15])  # comm, as top shows it: "python3"
         sys.argv = [module, *argv]
         runpy.run_module(module, run_name="__main__", alter_sys=True)
         code = 0

@@ -7,6 +7,7 @@ from __future__ import annotations
 import signal
 import socket
 import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -63,6 +64,7 @@ def test_a_forked_vehicle_speaks_mavlink_and_stops_on_sigint(server: ForkServer,
         cmdline = Path(f"/proc/{p.pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
         assert f"-m vehicle_sim --sysid 7 --gcs=udpout:127.0.0.1:{port}" in cmdline
         assert "forkserver" not in cmdline
+        assert Path(f"/proc/{p.pid}/comm").read_text().strip() == Path(sys.executable).name[:15]
         with pytest.raises(subprocess.TimeoutExpired):
             p.wait(timeout=0.05)
         p.send_signal(signal.SIGINT)
