@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import logging
 import math
+import shutil
+from collections.abc import Callable
 from typing import Any, TextIO
 
 from .agents import AgentStatusTable
@@ -140,27 +142,38 @@ def render_table(snap: dict[str, Any]) -> str:
 
 class LiveTable:
     """A status table shown as it changes: on a terminal redrawn in place at every :meth:`show`; written
-    to a pipe or file whole, once every ``every_s`` seconds (a log of tables, not of escape codes).
+    to a pipe or file whole, once every ``every_s`` seconds (a log of tables, not of escape codes). A table
+    taller than the terminal (``lines()``, its height now) cannot be redrawn in place (the cursor does not
+    go above the screen's top): it is then printed whole at the interval, as into a pipe.
 
     Text written below the table by anyone else (a log record) would be overwritten by the next redraw:
     :meth:`interrupted` (also a :class:`logging.Filter`, see :meth:`watching`) makes the next table start
     below it instead.
     """
 
-    def __init__(self, out: TextIO, tty: bool, every_s: float) -> None:
+    def __init__(
+        self,
+        out: TextIO,
+        tty: bool,
+        every_s: float,
+        lines: Callable[[], int] = lambda: shutil.get_terminal_size().lines,
+    ) -> None:
         self.out = out
         self.tty = tty
         self.every_s = every_s
+        self.lines = lines
         self._height = 0
         self._next_s = -float("inf")
 
     def show(self, text: str, now_s: float) -> None:
         """Show ``text`` (lines, no trailing newline) at ``now_s`` [s, any monotonic clock]."""
-        if self.tty:
+        height = text.count("\n") + 1
+        if self.tty and height < self.lines():
             up = f"\x1b[{self._height}F\x1b[J" if self._height else ""
             self.out.write(up + text + "\n")
-            self._height = text.count("\n") + 1
+            self._height = height
         elif now_s >= self._next_s:
+            self._height = 0
             self._next_s = now_s + self.every_s
             self.out.write(text + "\n\n")
         self.out.flush()

@@ -11,7 +11,7 @@ from gcs.status import LiveTable
 
 def test_a_terminal_redraws_the_table_in_place() -> None:
     out = io.StringIO()
-    live = LiveTable(out, tty=True, every_s=5.0)
+    live = LiveTable(out, tty=True, every_s=5.0, lines=lambda: 24)
     live.show("a\nb", 0.0)
     live.show("c\nd\ne", 0.1)  # redrawn at every call, whatever the interval
     live.show("f", 0.2)
@@ -34,7 +34,7 @@ def test_a_log_record_below_the_table_is_not_drawn_over() -> None:
     handler = logging.StreamHandler(out)
     logger.addHandler(handler)
     try:
-        live = LiveTable(out, tty=True, every_s=1.0)
+        live = LiveTable(out, tty=True, every_s=1.0, lines=lambda: 24)
         handlers = live.watching(logger)
         live.show("a\nb", 0.0)
         logger.warning("agent 3 exited")
@@ -49,4 +49,22 @@ def test_a_log_record_below_the_table_is_not_drawn_over() -> None:
         logger.removeHandler(handler)
     assert out.getvalue() == (
         "a\nb\nagent 3 exited\nc\nd\n\x1b[2F\x1b[Je\nf\n\x1b[2F\x1b[Jg\nh\nlater\n\x1b[2F\x1b[Ji\n"
+    )
+
+
+def test_a_table_taller_than_the_terminal_is_printed_whole_at_the_interval() -> None:
+    # The cursor cannot go above the screen's top: 32 helicopters' rows on a 24-line terminal would smear.
+    out = io.StringIO()
+    rows = [24]
+    live = LiveTable(out, tty=True, every_s=5.0, lines=lambda: rows[0])
+    tall = "\n".join(f"row {i}" for i in range(30))
+    live.show("a\nb", 0.0)
+    live.show(tall, 1.0)  # too tall: whole, no escape
+    live.show(tall, 2.0)  # and not again before the interval
+    live.show(tall, 6.0)
+    rows[0] = 40  # the terminal grew: in place again, below the last whole table
+    live.show(tall, 7.0)
+    live.show("c", 8.0)
+    assert out.getvalue() == (
+        "a\nb\n" + tall + "\n\n" + tall + "\n\n" + tall + "\n" + "\x1b[30F\x1b[J" + "c\n"
     )
