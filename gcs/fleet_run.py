@@ -684,11 +684,14 @@ class FleetRun:
             else []
         )
         names = [f.name for f in self.mission.formations]
-        feed = self.open_status_feed() if status else None
+        if not status:
+            await self._fly(duration_s, start, commands, names, None, None)
+            return
         live = LiveTable(sys.stdout, sys.stdout.isatty(), STATUS_TABLE_S)
-        handlers = live.watching(logging.getLogger()) if status else []
+        feed = self.open_status_feed()
+        handlers = live.watching(logging.getLogger())
         try:
-            await self._fly(duration_s, start, commands, names, live if status else None, feed)
+            await self._fly(duration_s, start, commands, names, live, feed)
         finally:
             for h in handlers:
                 h.removeFilter(live.filter)
