@@ -464,8 +464,8 @@ class FormationController:
                 if scheme == "leader":
                     y, yd, _f, _b = tracker_io(x, self._P, _ZERO3)
                 elif scheme == "l-alpha":
-                    lead = lalpha_leader(recs[0], self._lalpha_frame)
-                    y, yd, _f, _b = lalpha_io(x, lead, self._P, _ZERO3)
+                    leader = lalpha_leader(recs[0], self._lalpha_frame)
+                    y, yd, _f, _b = lalpha_io(x, leader, self._P, _ZERO3)
                 else:
                     y, yd, _f, _b = ll_io(x, recs[0], recs[1], self._P, _ZERO3)
             except ValueError as exc:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 import struct
 from enum import IntEnum
-from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -32,24 +31,7 @@ class BadOdometry(ValueError):
     """An ODOMETRY that cannot be turned into a state (non-finite, unknown frame)."""
 
 
-class OdometryLike(Protocol):
-    """A pymavlink ODOMETRY message or a :class:`heliform_core.mavlite.Odometry` (same field names)."""
-
-    x: float
-    y: float
-    z: float
-    q: tuple[float, float, float, float] | list[float]
-    vx: float
-    vy: float
-    vz: float
-    rollspeed: float
-    pitchspeed: float
-    yawspeed: float
-    frame_id: int
-    child_frame_id: int
-
-
-def odometry_to_state(msg: OdometryLike) -> np.ndarray:
+def odometry_to_state(msg: mavlite.Odometry | mavlink2.MAVLink_odometry_message) -> np.ndarray:
     """The 12-state of an ODOMETRY: position NED, velocity (child frame BODY_FRD or LOCAL_NED), q, rates."""
     q0, q1, q2, q3 = msg.q
     return _state(

@@ -23,6 +23,7 @@ on that loop with the underlying async :class:`gcs.sitl.SitlFleet` (``fleet.clie
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import threading
 from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
@@ -42,7 +43,7 @@ class _LoopThread:
         self.thread.start()
 
     def run(self, coro: Awaitable[T], timeout_s: float | None = None) -> T:
-        fut = asyncio.run_coroutine_threadsafe(coro, self.loop)  # type: ignore[arg-type]
+        fut: concurrent.futures.Future[T] = asyncio.run_coroutine_threadsafe(coro, self.loop)  # type: ignore[arg-type]
         return fut.result(timeout_s)
 
     def stop(self) -> None:

@@ -213,8 +213,10 @@ class SitlFleet:
             # A process gone is the reason whatever its vehicle's mode says (a test may restart it).
             self.run.watch_processes()
             for e in self.run.exits:
+                if e.helicopter is None or e.helicopter not in self.sysids:
+                    continue  # a relay or the router (an impaired run): no helicopter of ours
                 proc = getattr(self.run.members[e.helicopter], e.process)
-                if e.helicopter in self.sysids and proc is not None and proc.poll() is not None:
+                if proc is not None and proc.poll() is not None:
                     problems[e.helicopter] = e.describe()
             if not problems:
                 ok_since = now if ok_since is None else ok_since

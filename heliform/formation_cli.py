@@ -58,7 +58,7 @@ def load_formation(args: argparse.Namespace) -> Formation:
             raise ValueError("--mission needs --formation NAME")
         if importlib.util.find_spec("mission") is None:
             raise ValueError("mission files are not supported yet (use --file with a formation description)")
-        import mission  # type: ignore[import-not-found]  # noqa: F401
+        import mission  # noqa: F401
 
         raise ValueError("mission files are not supported yet (use --file with a formation description)")
     path: Path = args.file

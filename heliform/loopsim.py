@@ -463,8 +463,8 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             else:
                 age = now - a.state_at + cfg.assumed_age_s
             if cfg.predictor == "replay":
-                lead = hold_lead_s(period) if cfg.hold_lead else 0.0
-                x = replayed_state(a.state, age, a.sent, now, cfg.setpoint_latency_s, lead_s=lead)
+                lead_s = hold_lead_s(period) if cfg.hold_lead else 0.0
+                x = replayed_state(a.state, age, a.sent, now, cfg.setpoint_latency_s, lead_s=lead_s)
             else:
                 x = predicted_state(
                     a.state,

@@ -136,7 +136,7 @@ def plot_run(run_dir: Path, out_dir: Path, marker_s: float = 5.0) -> list[Path]:
         for s, p in sorted(pos.items()):
             (line,) = ax.plot(p[:, 1], p[:, 2], -p[:, 3], label=f"heli {s}")
             t = p[:, 0] - data["t0"]
-            marks = np.arange(max(t[0], 0.0), t[-1] + 1e-9, marker_s) if marker_s > 0 else []
+            marks = np.arange(max(t[0], 0.0), t[-1] + 1e-9, marker_s) if marker_s > 0 else np.empty(0)
             for tm in marks:
                 k = int(np.searchsorted(t, tm))
                 k = min(k, len(t) - 1)

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 from .items import encode
 from .load import load_file, load_file_advised
-from .model import Mission, MissionError
+from .model import Mission, MissionError, Problem
 from .scenario import phase_reports, to_scenario, unsimulated_entries
 
 log = logging.getLogger("heliform.mission")
@@ -135,7 +135,7 @@ def items_table(m: Mission) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    advice = []
+    advice: list[Problem] = []
     try:
         if args.command == "check":
             m, advice = load_file_advised(args.file)

@@ -32,7 +32,7 @@ import logging
 import math
 from collections.abc import Hashable, Sequence
 from dataclasses import replace
-from typing import NamedTuple
+from typing import NamedTuple, TypeAlias
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -91,7 +91,7 @@ FAST_GENERAL = K.WAKE_GENERAL
 
 
 #: What the vehicle sends: pymavlink messages and the hand-framed state streams.
-Message = mavlink2.MAVLink_message | Payload | tm.OdometryFrame
+Message: TypeAlias = mavlink2.MAVLink_message | Payload | tm.OdometryFrame
 
 
 class Outgoing(NamedTuple):
@@ -405,7 +405,8 @@ class VehicleCore:
         fl = self.flight
         code, status, sender = K.offboard_wake(
             rx, nrx, sim.x, sim.u, sim.u_ext, sim._ctx, fl.last_setpoint_u, self._full_scale, n, sim.h_s,
-            steps, sim.physics_hz, t_arrival, fl.last_setpoint_s, self.settings["sp_timeout_s"],
+            steps, sim.physics_hz, t_arrival, -math.inf if fl.last_setpoint_s is None else fl.last_setpoint_s,
+            self.settings["sp_timeout_s"],
             math.inf if others else odom_heap[0][0], tm.ODOMETRY_TEMPLATE, self.fast_frame, seq, self.sysid,
             COMP_ID, CRC_TABLE,
         )  # fmt: skip
@@ -471,7 +472,7 @@ class VehicleCore:
         if sim_s is not None and sim_s > t_sim:
             t_sim = sim_s
         if msg.__class__ is ActuatorTarget:  # the 100 Hz setpoint: routed and applied right here
-            sp: ActuatorTarget = msg  # type: ignore[assignment]
+            sp: ActuatorTarget = msg
             route = self.router.route_ids(
                 sp.src_system, sp.src_component, sp.target_system, sp.target_component, link
             )
@@ -485,7 +486,7 @@ class VehicleCore:
         route = self.router.route(msg, link)
         out: list[Outgoing] = []
         if route.forward and t not in _NO_FORWARD:
-            raw = bytes(msg.get_msgbuf())
+            raw = bytes(msg.get_msgbuf())  # type: ignore[union-attr]
             out += [Outgoing(i, raw=raw) for i in route.forward]
         if not route.local:
             return out

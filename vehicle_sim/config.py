@@ -81,7 +81,7 @@ class WindProfile:
                 j = next(i for i in range(1, len(ks)) if ks[i][0] >= tk)
                 a, c = ks[j - 1], ks[j]
                 w = (tk - a[0]) / (c[0] - a[0]) if c[0] > a[0] else 1.0
-                seg = tuple(a[m] + w * (c[m] - a[m]) for m in (1, 2, 3))
+                seg = (a[1] + w * (c[1] - a[1]), a[2] + w * (c[2] - a[2]), a[3] + w * (c[3] - a[3]))
             out = [out[m] + seg[m] for m in range(3)]
         return (out[0], out[1], out[2])
 
@@ -186,7 +186,7 @@ def _vec3(key: str, value: Any) -> Vec3:
         raise ConfigError(f"{key}: expected 3 numbers, got {value!r}") from exc
     if len(out) != 3:
         raise ConfigError(f"{key}: expected 3 numbers, got {len(out)}")
-    return out  # type: ignore[return-value]
+    return out
 
 
 _WIND_KEYS = {

@@ -186,7 +186,7 @@ class FlightManager:
             return False
         fs = self._fs
         u = (c0 * fs[0], c1 * fs[1], c2 * fs[2], c3 * fs[3])
-        PACK_4D.pack_into(self.last_setpoint_u, 0, *u)
+        PACK_4D.pack_into(self.last_setpoint_u.data, 0, *u)
         self.last_setpoint_s = now_s
         self.setpoints_accepted += 1
         if self.mode == Mode.OFFBOARD_FORMATION:

@@ -123,7 +123,8 @@ class UdpLink:
         infos = socket.getaddrinfo(
             self.requested.host, self.requested.port, socket.AF_INET, socket.SOCK_DGRAM
         )
-        self._target: Address = infos[0][4][:2]
+        host, port = infos[0][4][:2]  # (AF_INET: an IPv4 address and port)
+        self._target: Address = (str(host), int(port))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setblocking(False)
@@ -304,7 +305,7 @@ class UdpLink:
         p.seq = (p.seq + 1) & 0xFF
         return data
 
-    def send_bytes(self, data: bytes, addrs: list[Address]) -> None:
+    def send_bytes(self, data: bytes | memoryview, addrs: list[Address]) -> None:
         for a in addrs:
             try:
                 self.sock.sendto(data, a)

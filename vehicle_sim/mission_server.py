@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import logging
 import zlib
-from collections.abc import Hashable
+from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -60,17 +60,20 @@ def mission_id_of(items: tuple[MissionItem, ...]) -> int:
     return (crc & 0x7FFFFFFF) or 1
 
 
-def _with_optional(cls: type, args: tuple, **optional: int) -> mavlink2.MAVLink_message:
+def _with_optional(
+    cls: type[mavlink2.MAVLink_message], args: tuple, **optional: int
+) -> mavlink2.MAVLink_message:
     """Build ``cls(*args)`` and set the extension fields this pymavlink version knows."""
     msg = cls(*args)
     for k, v in optional.items():
-        if k in cls.fieldnames:
+        if k in msg.fieldnames:
             setattr(msg, k, v)
     return msg
 
 
-Origin = Hashable
-"""Who sent a message (opaque to the server: the caller's link and address)."""
+Origin: TypeAlias = Any
+"""Who sent a message: opaque to the server, which only compares and hashes it (the caller's link and
+address)."""
 
 Out = tuple[Origin, mavlink2.MAVLink_message]
 

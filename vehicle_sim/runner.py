@@ -170,8 +170,8 @@ class VehicleRunner:
         self._fast_fd = onboard.fileno()
         self._fast_peers = onboard._peers if onboard.mode == "udpin" else None
         self._rx = np.zeros(RECV_BUFFER_BYTES, np.uint8)
-        self._rx_bufs = [memoryview(self._rx)]
-        self._frame = memoryview(self.core.fast_frame)
+        self._rx_bufs = [self._rx.data]
+        self._frame = self.core.fast_frame.data
         self._frame_len = len(self._frame)
         self._stash: tuple[bytes, tuple[str, int], int] | None = None
         """A datagram the fast path read but left to the general path: (data, sender, rx_realtime_ns)."""
@@ -202,7 +202,7 @@ class VehicleRunner:
         links = self.links
         for lk, msg, peer, raw in outs:
             link = links[lk]
-            addrs = [peer] if peer is not None else link.stream_targets(now_s)  # type: ignore[list-item]
+            addrs = [peer] if peer is not None else link.stream_targets(now_s)
             if not addrs:
                 continue
             link.send_bytes(raw if raw is not None else link.pack(msg), addrs)  # type: ignore[arg-type]
@@ -272,7 +272,7 @@ class VehicleRunner:
         packer = link.packer
         n = self.core.fast_tick(self._rx, nrx, sim_s, now_s, target_s, packer.seq)
         if n == FAST_REFUSED:
-            if nrx:
+            if nrx and addr is not None:
                 self._stash = (bytes(self._rx_bufs[0][:nrx]), addr, rx_ns)
             return n
         if nrx:  # what UdpLink.accept records of a setpoint

@@ -131,7 +131,7 @@ class Simulator:
         self._cancel_pending()
         self.source, self._source = Source.OFF, SOURCE_OFF
 
-    def set_external(self, u_si: Sequence[float], from_s: float | None = None) -> None:
+    def set_external(self, u_si: Sequence[float] | np.ndarray, from_s: float | None = None) -> None:
         """Apply ``u_si`` = [T N, M_phi N m, M_theta N m, T_T N] (saturated) until changed.
 
         ``from_s``: the simulated time [s] it takes effect, at the last physics step boundary at or
@@ -143,11 +143,11 @@ class Simulator:
             if step > self.steps:
                 if self._pending_step >= 0:  # two within one wake-up: the first applies until this one
                     self.advance_to(from_s)
-                PACK_4D.pack_into(self._ctx, K.CTX_U_NEXT * 8, *u_si)
+                PACK_4D.pack_into(self._ctx.data, K.CTX_U_NEXT * 8, *u_si)
                 self._pending_step = step
                 return
         self._cancel_pending()
-        PACK_4D.pack_into(self.u_ext, 0, *u_si)
+        PACK_4D.pack_into(self.u_ext.data, 0, *u_si)
         self.source, self._source = Source.EXTERNAL, SOURCE_EXTERNAL
 
     @property
