@@ -118,7 +118,7 @@ class _FleetPort(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.fwd._vehicle_send = transport.sendto  # type: ignore[attr-defined]
-        self.fwd._own_transport = transport  # type: ignore[assignment]
+        self.fwd._own_transport = transport
 
     def error_received(self, exc: Exception) -> None:
         log.debug("fleet port: %s", exc)
@@ -161,7 +161,7 @@ class Forwarder:
         fwd = cls(targets)
         await fwd._open_sides()
         assert link.transport is not None
-        fwd._vehicle_send = link.transport.sendto
+        fwd._vehicle_send = link.sendto  # (what a forwarded tool sends goes into the fleet's .tlog too)
         fwd._link = link
         link.raw_listeners.append(fwd.from_vehicle)
         return fwd

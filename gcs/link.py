@@ -2,8 +2,9 @@
 
 Pure bookkeeping (:class:`FleetView`: per-vehicle health from what was received, and when to ask each
 vehicle for its AUTOPILOT_VERSION) is apart from the asyncio datagram edge (:class:`GcsLink`).
-Everything received can be logged to a ``.tlog`` (each datagram preceded by its 8-byte big-endian
-receive time in µs since the Unix epoch, as pymavlink's ``mavlogdump.py`` reads).
+Every frame received and sent can be logged to a ``.tlog`` (each frame preceded by its 8-byte big-endian
+receive or send time in µs since the Unix epoch, as pymavlink's ``mavlogdump.py`` reads; as MAVProxy's,
+both directions: the GCS's own frames carry its sysid 255, a forwarded tool's its own).
 
 Link health per vehicle (system id, autopilot component 1):
 
@@ -303,7 +304,7 @@ class GcsLink(asyncio.DatagramProtocol):
                 for v in self.view.version_requests_due(now):
                     data = version_request(v.sysid).pack(self.mav)
                     for addr in v.recent_addresses(now):
-                        self.transport.sendto(data, addr)
+                        self.sendto(data, addr)
                 if self.tlog:
                     self.tlog.flush()
             except Exception:  # a housekeeping hiccup must not end the link's housekeeping
@@ -330,11 +331,19 @@ class GcsLink(asyncio.DatagramProtocol):
             for cb in list(self.listeners):
                 cb(m, addr)
 
+    def sendto(self, data: bytes, addr: Address) -> None:
+        """Send one datagram from the fleet port (and log its frames to the .tlog)."""
+        if self.transport is None:
+            return
+        self.transport.sendto(data, addr)
+        if self.tlog:
+            self.tlog.write(data, time.time())
+
     def send(self, msg: Any, sysid: int) -> None:
         v = self.view.vehicles.get(sysid)
         if v is None or self.transport is None:
             raise KeyError(f"vehicle {sysid} has not been heard from")
-        self.transport.sendto(msg.pack(self.mav), v.address)
+        self.sendto(msg.pack(self.mav), v.address)
 
     def broadcast(self, msg: Any) -> None:
         """Send ``msg`` once to every source address heard from."""
@@ -342,7 +351,7 @@ class GcsLink(asyncio.DatagramProtocol):
             return
         data = msg.pack(self.mav)
         for addr in {a for v in self.view.vehicles.values() for a in v.addresses_seen}:
-            self.transport.sendto(data, addr)
+            self.sendto(data, addr)
 
     def close(self) -> None:
         if self._task is not None:

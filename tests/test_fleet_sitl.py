@@ -139,6 +139,9 @@ def test_tlog_is_readable_by_pymavlink(fleet_run: Path) -> None:
         seen.add((msg.get_srcSystem(), msg.get_type()))
     for n in range(1, 5):
         assert (n, "HEARTBEAT") in seen and (n, "LOCAL_POSITION_NED") in seen
+    # and what the ground station sent: its heartbeat, the mission upload, the arm and start commands
+    for kind in ("HEARTBEAT", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "COMMAND_LONG"):
+        assert (255, kind) in seen, kind
 
 
 def test_sitl_agrees_with_the_in_process_simulator(fleet_run: Path) -> None:

@@ -234,3 +234,34 @@ def test_forwarder_sends_to_listeners_and_routes_replies_back_by_sysid() -> None
                 s.close()
 
     asyncio.run(main())
+
+
+def test_tlog_holds_both_directions_in_order_and_mavlogdump_reads_it(tmp_path) -> None:
+    from pymavlink import mavutil
+
+    tlog = tmp_path / "gcs.tlog"
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        link = await GcsLink.open("127.0.0.1", 0, tlog, housekeeping=False)
+        v = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        v.bind(("127.0.0.1", 0))
+        v.setblocking(False)
+        try:
+            v.sendto(_hb().pack(_vehicle(7)), ("127.0.0.1", link.port))
+            await _until(lambda: 7 in link.view.vehicles)
+            link.send(mavlink2.MAVLink_command_long_message(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), 7)
+            link.broadcast(mavlink2.MAVLink_mission_request_list_message(0, 0, 0))
+            for _ in range(2):  # both arrive at the vehicle, as sent
+                await asyncio.wait_for(loop.sock_recv(v, 2048), 3.0)
+        finally:
+            v.close()
+            link.close()
+
+    asyncio.run(main())
+    log = mavutil.mavlink_connection(str(tlog))
+    got = []
+    while (m := log.recv_match()) is not None:
+        got.append((m.get_srcSystem(), m.get_type()))
+    log.close()
+    assert got == [(7, "HEARTBEAT"), (255, "COMMAND_LONG"), (255, "MISSION_REQUEST_LIST")]
