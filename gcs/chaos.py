@@ -65,6 +65,7 @@ async def fly_chaos(
     stopped on the way out, pass or fail."""
     mission = load_file(mission_path)
     run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed)
+    run.use_fork_server = True  # as `fleet up --impair` flies (the killed agent is restarted through it too)
     seen: list[str] = []
     modes: dict[int, int | None] = {}
     figures: dict[int, dict[str, dict[str, float]]] = {}

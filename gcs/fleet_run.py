@@ -196,7 +196,7 @@ class FleetRun:
         self.cpu_t0: float | None = None
         self.forwarder: Forwarder | None = None
         self.forward_urls: list[str] = []
-        self.overload = OverloadWatch(os.cpu_count() or 1, self.speed)
+        self.overload = OverloadWatch(os.cpu_count() or 1, self.speed, helicopters=len(self.members))
         """Warns once in flight when the machine's cores are saturated (:mod:`gcs.overload`)."""
         self.uploaded = False
         """Whether :meth:`upload` has put the mission on every vehicle (then :meth:`fly` does not again)."""
@@ -330,8 +330,10 @@ class FleetRun:
         return args
 
     def _choose_zenoh_endpoints(self) -> None:
+        """A Zenoh listen endpoint for every agent that has none yet (a subclass may have chosen them)."""
         for m in self.members.values():
-            m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+            if not m.zenoh_listen:
+                m.zenoh_listen = f"tcp/127.0.0.1:{free_tcp_port()}"
 
     def start_agents(self) -> None:
         self._choose_zenoh_endpoints()
@@ -411,7 +413,7 @@ class FleetRun:
             restarts = sum(1 for e in self.exits if e.helicopter == sysid and e.restarted)
             again = kind == "agent" and self.restart_agents and restarts < AGENT_RESTARTS_MAX
             t_s = self.mission_time_s() if self.started_at_ns is not None else math.nan
-            e = ProcessExit(sysid, kind, int(p.returncode), t_s, name, again)
+            e = ProcessExit(sysid, kind, int(p.returncode or 0), t_s, name, again)
             last = _last_line(self.run_dir / name)
             log.warning("%s%s", e.describe(), f": {last}" if last else "")
             if again and sysid is not None:
@@ -449,11 +451,13 @@ class FleetRun:
                     "leaders": m.leaders,
                     "vehicle": {
                         "pid": m.vehicle.pid if m.vehicle else None,
+                        "forked": isinstance(m.vehicle, ForkedProcess),
                         "gcs": m.ready.get("gcs"),
                         "onboard": m.onboard_url,
                     },
                     "agent": {
                         "pid": m.agent.pid if m.agent else None,
+                        "forked": isinstance(m.agent, ForkedProcess),
                         "vehicle": m.onboard_url.replace("udpin:", "udpout:", 1),
                         "zenoh_listen": m.zenoh_listen,
                     },
@@ -523,8 +527,9 @@ class FleetRun:
         if self.use_fork_server and self.fork_server is None:
             self.fork_server = await asyncio.to_thread(self.open_fork_server)
         port = await self.open_gcs(gcs_port, forward)
-        self.start_vehicles(port)
+        self.start_vehicles(await self.vehicles_gcs_port(port))
         await self.wait_ready()
+        await self.prepare_agent_links()
         if upload_first:
             await self.upload()
             await self.start_agents_in_waves()
@@ -532,6 +537,14 @@ class FleetRun:
             self.start_agents()
         self.write_fleet_json(port)
         return port
+
+    async def vehicles_gcs_port(self, port: int) -> int:
+        """The UDP port the vehicles send to for the GCS listening on ``port`` (a subclass's relay's)."""
+        return port
+
+    async def prepare_agent_links(self) -> None:
+        """What the agents' links go through, set up once the vehicles are ready (nothing here: the agents
+        reach their vehicles and each other directly)."""
 
     def open_fork_server(self) -> ForkServer | None:
         """The fork server :attr:`use_fork_server` asks for, or None (with a warning) when it cannot start:
@@ -572,15 +585,16 @@ class FleetRun:
         await client.wait_for_vehicles(ids, timeout_s=60)
         items = mitems.encode(self.mission.proper())
         todo = ids
-        failed: dict[int, str] = {}
+        why = ""
         for attempt in range(attempts):
             failed = await client.upload_all(items, todo)
             todo = sorted(failed)
-            if not todo:
+            why = "; ".join(f"{s}: {e}" for s, e in sorted(failed.items()))
+            if not todo or attempt + 1 == attempts:
                 break
-            log.warning("mission upload attempt %d failed for %s; retrying", attempt + 1, todo)
-        if failed:
-            raise RuntimeError("mission upload failed: " + "; ".join(f"{s}: {e}" for s, e in failed.items()))
+            log.warning("mission upload attempt %d failed for %s (%s); retrying", attempt + 1, todo, why)
+        if todo:
+            raise RuntimeError("mission upload failed: " + why)
         self.uploaded = True
         log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))
 

@@ -148,15 +148,16 @@ class ImpairedFleetRun(FleetRun):
                 raise TimeoutError("zenoh router not listening after 30 s")
             await asyncio.sleep(0.05)
 
-    async def bring_up(self, gcs_port: int = 0, forward: Sequence[str] = ()) -> int:
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        port = await self.open_gcs(gcs_port, forward)
-        vehicle_gcs_port = port
-        if "gcs" in self.links:
-            gcs_relay = await self._start_relay("gcs", [f"127.0.0.1:0=127.0.0.1:{port}"], [], 0)
-            vehicle_gcs_port = int(gcs_relay["rules"][0]["listen"].rsplit(":", 1)[1])
-        self.start_vehicles(vehicle_gcs_port)
-        await self.wait_ready()
+    async def vehicles_gcs_port(self, port: int) -> int:
+        """The vehicles reach the GCS through the ``gcs`` relay when that link is impaired."""
+        if "gcs" not in self.links:
+            return port
+        gcs_relay = await self._start_relay("gcs", [f"127.0.0.1:0=127.0.0.1:{port}"], [], 0)
+        return int(gcs_relay["rules"][0]["listen"].rsplit(":", 1)[1])
+
+    async def prepare_agent_links(self) -> None:
+        """The ``links`` relay (each agent's vehicle link and/or its Zenoh link to the router) and the
+        router, before the agents start (:meth:`agent_args` points them through it)."""
         members = list(self.members.values())
         for m in members:
             self.agent_vehicle_url[m.sysid] = m.onboard_url.replace("udpin:", "udpout:", 1)
@@ -177,9 +178,6 @@ class ImpairedFleetRun(FleetRun):
                     self.agent_vehicle_url[m.sysid] = f"udpout:{rules[k]['listen']}"
                 if tcp:
                     self.zenoh_via[m.sysid] = f"tcp/{rules[len(udp) + k]['listen']}"
-        self.start_agents()
-        self.write_fleet_json(port)
-        return port
 
     def fleet_doc(self, gcs_port: int) -> dict[str, Any]:
         """The fleet's ``fleet.json`` with the impairment and the relays' rules; agents reach their
@@ -206,12 +204,6 @@ class ImpairedFleetRun(FleetRun):
         """With Zenoh impaired, the agents are clients of the router: the ground station is one too
         (directly, not through a relay: its view is not the link under test)."""
         return ("client", [self.router_listen]) if self.zenoh_via else super().status_endpoints()
-
-    def start_agents(self) -> None:
-        """Like FleetRun's, but through the relay (see :meth:`agent_args`); zenoh endpoints are chosen in
-        :meth:`bring_up`."""
-        for m in self.members.values():
-            m.agent = self._spawn(self.agent_args(m), self.run_dir / f"agent-{m.sysid}.log")
 
     def agent_args(self, m: Member) -> list[str]:
         """FleetRun's agent command line through the relay: the vehicle link and/or Zenoh (as router
@@ -289,7 +281,7 @@ async def impaired_fleet_up(
         run.wire.describe(),
     )
     try:
-        await run.bring_up(gcs_port, forward)
+        await run.bring_up(gcs_port, forward, upload_first=True)
         await run.fly(duration_s, status)
     finally:
         figures = run.close()

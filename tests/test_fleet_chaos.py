@@ -28,6 +28,7 @@ def test_cube_change_with_loss_jitter_and_a_killed_agent(tmp_path: Path) -> None
     assert doc["speed"] == SPEED and fleet["impairment"]["on_wire"]["delay_s"] == pytest.approx(0.040)
     stats = json.loads((tmp_path / f"agent-{VICTIM}.json").read_text())
     assert stats["rejoined"] is True and stats["speed"] == SPEED
+    assert all(h["agent"]["forked"] and h["vehicle"]["forked"] for h in fleet["helicopters"])
     j = judge(doc, tmp_path)
     failed = j["bad"] or j["crashed"] or j["not_flying"] or not j["min_separation_m"] > 2.0
     if failed and j["age_p99_ms"] > OVERLOADED_AGE_P99_MS:

@@ -31,7 +31,12 @@ OVERLOADED_AGE_P99_MS = 70.0
 def test_line4_converges_with_loss_and_jitter_on_every_link(tmp_path: Path) -> None:
     mission = load_file(MISSION)
     duration = float(mission.simulation.duration_s if mission.simulation else 35.0)
-    doc = asyncio.run(impaired_fleet_up(mission, tmp_path, duration, IMPAIRMENT, seed=1, status=False))
+    doc = asyncio.run(
+        impaired_fleet_up(mission, tmp_path, duration, IMPAIRMENT, seed=1, status=False, fork_server=True)
+    )
+    # As `fleet up --impair` flies by default: vehicles and agents forked from the fork server.
+    fleet = json.loads((tmp_path / "fleet.json").read_text())
+    assert all(h["vehicle"]["forked"] and h["agent"]["forked"] for h in fleet["helicopters"]), fleet
     # Every link really went through a relay, and the UDP ones really lost datagrams.
     relays = doc["impairment"]["relays"]
     assert set(relays) == {"gcs", "links"} and doc["impairment"]["links"] == sorted(LINKS)
@@ -40,7 +45,6 @@ def test_line4_converges_with_loss_and_jitter_on_every_link(tmp_path: Path) -> N
         if rule["kind"] == "udp":
             for d in (rule["up"], rule["down"]):
                 assert 0.05 < d["dropped"] / d["packets_in"] < 0.15, rule
-    fleet = json.loads((tmp_path / "fleet.json").read_text())
     relay_ports = {r["listen"] for r in fleet["impairment"]["relays"]["links"]["rules"]}
     for h in fleet["helicopters"]:
         assert h["agent"]["vehicle"].split(":", 1)[1] in relay_ports
