@@ -11,7 +11,9 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from .zenoh_link import ZenohConfig
+from heliform_core.cliargs import positive_s
+
+from .zenoh_link import RUNTIME_AGENT, ZenohConfig, configure_runtime
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulated seconds per wall second, as the fleet's vehicles run (default 1): fleet time, "
         "the control period and every threshold are simulated time; give every agent the same X",
     )
-    p.add_argument("--duration", type=float, help="exit after this many (simulated) seconds")
+    p.add_argument("--duration", type=positive_s, help="exit after this many (simulated) seconds")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -106,17 +108,23 @@ def main(argv: list[str] | None = None) -> int:
     from .plan import plan_from_items
     from .runner import Agent, AgentConfig
 
-    cfg = AgentConfig(
-        sysid=args.sysid,
-        fleet=args.fleet,
-        vehicle=args.vehicle,
-        zenoh=ZenohConfig(
+    configure_runtime(RUNTIME_AGENT)  # (before the session opens: Zenoh reads it then)
+    try:
+        zenoh_cfg = ZenohConfig(
             args.zenoh_mode,
             tuple(args.zenoh_listen),
             tuple(args.zenoh_connect),
             auth_file=args.zenoh_auth,
             gossip=args.zenoh_gossip == "on",
-        ),
+        )
+    except ValueError as exc:
+        print(f"heliform agent: {exc}", file=sys.stderr)
+        return 2
+    cfg = AgentConfig(
+        sysid=args.sysid,
+        fleet=args.fleet,
+        vehicle=args.vehicle,
+        zenoh=zenoh_cfg,
         stats_file=args.stats_file,
         auto_offboard=not args.no_offboard,
         signing_key=None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import sys
 import threading
 
 import zenoh
@@ -23,13 +24,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--auth", metavar="FILE", help="fleet credentials file (lines user:password)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s router %(message)s")
-    cfg = ZenohConfig(
-        "router", tuple(args.listen or ["tcp/127.0.0.1:7447"]), tuple(args.connect), auth_file=args.auth
-    )
+    try:
+        cfg = ZenohConfig(
+            "router", tuple(args.listen or ["tcp/127.0.0.1:7447"]), tuple(args.connect), auth_file=args.auth
+        )
+    except ValueError as exc:
+        print(f"heliform router: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with zenoh.open(cfg.build()) as session:
+    try:
+        session = zenoh.open(cfg.build())
+    except zenoh.ZError as exc:  # e.g. an address in use
+        print(f"heliform router: cannot open the router on {', '.join(cfg.listen)}: {exc}", file=sys.stderr)
+        return 2
+    with session:
         log.info("zenoh router %s listening on %s", session.zid(), ", ".join(cfg.listen))
         stop.wait()
     return 0

@@ -48,6 +48,25 @@ import zenoh
 #: (Zenoh's defaults, 1 s and 4 s, would leave a fleet's late agent unlinked for seconds).
 CONNECT_RETRY_INIT_MS = 250
 CONNECT_RETRY_MAX_MS = 1000
+#: Zenoh link protocols whose address is HOST:PORT.
+HOST_PORT_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+
+
+def check_endpoint(endpoint: str, what: str, listen: bool) -> None:
+    """Raise ValueError naming ``what`` (e.g. "listen endpoint") unless ``endpoint`` is a Zenoh endpoint,
+    ``PROTOCOL/ADDRESS[?METADATA][#CONFIG]``, whose address is HOST:PORT for the IP protocols (port 0, the
+    OS's choice, only where it listens). Zenoh's own error for a bad one is a Rust parser's traceback, and
+    a bad connect endpoint is not an error at all: it is retried for ever."""
+    proto, sep, rest = endpoint.partition("/")
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    if not sep or not proto or not address:
+        raise ValueError(f"zenoh {what} {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+    if proto not in HOST_PORT_PROTOCOLS:
+        return  # unixsock-stream/PATH, serial/DEVICE, ...: Zenoh checks those
+    host, colon, port = address.rpartition(":")
+    low = 0 if listen else 1
+    if not colon or not host or not port.isdigit() or not low <= int(port) <= 65535:
+        raise ValueError(f"zenoh {what} {endpoint!r}: expected {proto}/HOST:PORT with a port {low}..65535")
 
 
 @dataclass(frozen=True)
@@ -68,9 +87,19 @@ class ZenohConfig:
     """Peers tell each other of the peers they know and connect to those (Zenoh's gossip scouting). Off:
     a peer links only to the endpoints it is given (and to those that connect to it)."""
 
-    def build(self) -> zenoh.Config:
+    def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
             raise ValueError(f"zenoh mode must be peer, client or router, got {self.mode!r}")
+        for e in self.listen:
+            check_endpoint(e, "listen endpoint", listen=True)
+        for e in self.connect:
+            check_endpoint(e, "connect endpoint", listen=False)
+
+    def build(self) -> zenoh.Config:
+        """The Zenoh configuration (and, for the session about to open: an empty ``ZENOH_RUNTIME`` is
+        dropped from the environment, as Zenoh panics on one)."""
+        if "ZENOH_RUNTIME" in os.environ and not os.environ["ZENOH_RUNTIME"].strip():
+            del os.environ["ZENOH_RUNTIME"]
         c = zenoh.Config()
         c.insert_json5("mode", json.dumps(self.mode))
         c.insert_json5("scouting/multicast/enabled", "false")
@@ -116,11 +145,21 @@ RUNTIME_ONE_THREAD = (
 )
 
 
+#: The agent's layout (``heliform agent`` sets it unless ``ZENOH_RUNTIME`` is set): Zenoh's receive
+#: runtime on one worker instead of two, the rest as Zenoh has it. A record's arrival then always wakes
+#: the same thread (warm) and the callbacks it runs are the 10 Hz slow copies, status and clock queries:
+#: the 100 Hz streams are rings. SITL fleets of 8 (`bench_fleet.py --sizes 8 16`, 4 alternating rounds):
+#: transport latency p99 1.51-2.49 ms (median 2.14) against 2.35-4.45 (3.31), the agent 5.7 against
+#: 6.2 % of a core; 16 alike (docs/scale.md).
+RUNTIME_AGENT = "(rx: (worker_threads: 1))"
+
+
 def configure_runtime(spec: str = RUNTIME_ONE_THREAD) -> None:
     """Set Zenoh's runtime layout for this process unless ``ZENOH_RUNTIME`` is set already (the user's
-    wins). Zenoh reads the variable when it first starts a runtime, so call this before the first
-    session opens."""
-    os.environ.setdefault("ZENOH_RUNTIME", spec)
+    wins; set but empty counts as unset: Zenoh panics on an empty one). Zenoh reads the variable when it
+    first starts a runtime, so call this before the first session opens."""
+    if not os.environ.get("ZENOH_RUNTIME", "").strip():
+        os.environ["ZENOH_RUNTIME"] = spec
 
 
 def read_credentials(path: str) -> tuple[str, str]:
@@ -213,7 +252,11 @@ class NeighbourLink:
         self.clock_replies: deque[tuple[bytes, int, int]] = deque(maxlen=256)
         """(payload, local receive time [ns], sysid in the key) of replies to our clock queries."""
         self.liveliness: deque[tuple[int, bool]] = deque(maxlen=1024)
-        self.session = zenoh.open(cfg.build())
+        try:
+            self.session = zenoh.open(cfg.build())
+        except zenoh.ZError as exc:  # e.g. a listen address in use: the agent's CLI names it and exits
+            where = ", ".join(cfg.listen) or "no endpoint"
+            raise OSError(f"zenoh: cannot open a session listening on {where}: {exc}") from exc
         self._pub = self.session.declare_publisher(state_key(fleet, sysid), express=EXPRESS)
         # Express too: the slow copies are where a follower reading rings measures the transport latency.
         self._slow_pub = self.session.declare_publisher(slow_state_key(fleet, sysid), express=EXPRESS)

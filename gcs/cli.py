@@ -35,6 +35,14 @@ from pathlib import Path
 from typing import Any
 
 from heliform_core import fleet_commands as fc
+from heliform_core.cliargs import (
+    non_negative_s,
+    port_number,
+    positive_hz,
+    positive_int,
+    positive_s,
+    sysid,
+)
 from heliform_core.mission_item import MissionItem
 
 from .fleet import FleetClient, FleetError
@@ -46,21 +54,38 @@ class UsageError(Exception):
     """Exit status 2 with this message."""
 
 
+def zenoh_connect_endpoint(text: str) -> str:
+    """An argparse type: a Zenoh endpoint to connect to (``agent.zenoh_link.check_endpoint``)."""
+    from agent.zenoh_link import check_endpoint
+
+    try:
+        check_endpoint(text, "connect endpoint", listen=False)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--port", type=int, default=14550, help="UDP port the vehicles send to (default 14550)")
+    p.add_argument(
+        "--port", type=port_number, default=14550, help="UDP port the vehicles send to (default 14550)"
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
 
 
 def _targets(p: argparse.ArgumentParser) -> None:
     _common(p)
-    p.add_argument("--sysids", type=int, nargs="+", help="these vehicles only (default: every vehicle heard)")
+    p.add_argument(
+        "--sysids", type=sysid, nargs="+", help="these vehicles only (default: every vehicle heard)"
+    )
     p.add_argument(
         "--listen-s",
-        type=float,
+        type=positive_s,
         default=2.0,
         help="seconds to listen for vehicles when --sysids is not given (default 2)",
     )
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for --sysids (default 10)")
+    p.add_argument(
+        "--timeout", type=positive_s, default=10.0, help="seconds to wait for --sysids (default 10)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,14 +98,17 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("status", help="live fleet table (or --json: one snapshot)")
     _common(st)
     st.add_argument("--json", action="store_true", help="print one JSON snapshot after --listen-s and exit")
-    st.add_argument("--listen-s", type=float, default=2.0, help="listen this long before a snapshot (2)")
-    st.add_argument("--interval", type=float, default=1.0, help="table refresh period [s] (default 1)")
-    st.add_argument("--count", type=int, help="stop after this many table refreshes (default: Ctrl-C)")
+    st.add_argument("--listen-s", type=positive_s, default=2.0, help="listen this long before a snapshot (2)")
+    st.add_argument("--interval", type=positive_s, default=1.0, help="table refresh period [s] (default 1)")
+    st.add_argument(
+        "--count", type=positive_int, help="stop after this many table refreshes (default: Ctrl-C)"
+    )
     st.add_argument("--fleet", default="sitl", help="Zenoh fleet name (default sitl)")
     st.add_argument(
         "--zenoh-connect",
         action="append",
         default=[],
+        type=zenoh_connect_endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint of an agent or router, e.g. tcp/127.0.0.1:7447 (repeatable); "
         "without one, formation role and errors show as unknown",
@@ -93,14 +121,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("start", help="start the mission on every agent at now + --lead-s")
     _targets(s)
-    s.add_argument("--lead-s", type=float, default=1.0, help="effective time = now + this [s] (default 1)")
+    s.add_argument(
+        "--lead-s", type=non_negative_s, default=1.0, help="effective time = now + this [s] (default 1)"
+    )
     _speed(s)
 
     f = sub.add_parser("formation", help="change formation on every agent at now + --lead-s")
     f.add_argument("name", help="formation name (as in the mission file)")
     _targets(f)
-    f.add_argument("--lead-s", type=float, default=1.0, help="effective time = now + this [s] (default 1)")
-    f.add_argument("--transition-s", type=float, help="transition duration [s] (default: the mission's)")
+    f.add_argument(
+        "--lead-s", type=non_negative_s, default=1.0, help="effective time = now + this [s] (default 1)"
+    )
+    f.add_argument(
+        "--transition-s", type=non_negative_s, help="transition duration [s] (default: the mission's)"
+    )
     f.add_argument("--mission", type=Path, help="take formation names from this file, not the vehicles")
     _speed(f)
 
@@ -110,14 +144,14 @@ def build_parser() -> argparse.ArgumentParser:
     lg = sub.add_parser("log", help="write everything received to a .tlog (mavlogdump.py reads it)")
     _common(lg)
     lg.add_argument("--out", type=Path, help="output file (default gcs-<time>.tlog)")
-    lg.add_argument("--duration", type=float, help="seconds to log (default: until Ctrl-C)")
+    lg.add_argument("--duration", type=positive_s, help="seconds to log (default: until Ctrl-C)")
 
     fw = sub.add_parser("forward", help="share the fleet port with more ground stations")
     _common(fw)
     fw.add_argument(
         "--to", action="append", required=True, metavar="URL", help="udpout:HOST:PORT (repeatable)"
     )
-    fw.add_argument("--duration", type=float, help="seconds to run (default: until Ctrl-C)")
+    fw.add_argument("--duration", type=positive_s, help="seconds to run (default: until Ctrl-C)")
 
     w = sub.add_parser(
         "web",
@@ -126,17 +160,20 @@ def build_parser() -> argparse.ArgumentParser:
         "chart, event log, formation/hold/land buttons) at http://HOST:PORT/. The URL printed at start "
         "carries the command token (#token=...); without it the page is read-only.",
     )
-    w.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080; 0: OS-assigned)")
+    w.add_argument("--port", type=port_number, default=8080, help="HTTP port (default 8080; 0: OS-assigned)")
     w.add_argument(
         "--host", default="127.0.0.1", help="HTTP address to bind (default 127.0.0.1: this machine only)"
     )
-    w.add_argument("--gcs-port", type=int, default=14550, help="UDP port the vehicles send to (14550)")
+    w.add_argument(
+        "--gcs-port", type=port_number, default=14550, help="UDP port the vehicles send to (14550)"
+    )
     w.add_argument("--gcs-host", default="127.0.0.1", help="UDP address to bind (default 127.0.0.1)")
     w.add_argument("--fleet", default="sitl", help="Zenoh fleet name (default sitl)")
     w.add_argument(
         "--zenoh-connect",
         action="append",
         default=[],
+        type=zenoh_connect_endpoint,
         metavar="ENDPOINT",
         help="Zenoh endpoint of an agent or router (repeatable); without one, roles, formation errors, "
         "ghost slots and leader-loss events are unknown",
@@ -144,8 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"), help="default peer")
     w.add_argument("--token-file", type=Path, help="also write the command token to this file (mode 0600)")
     w.add_argument("--mission", type=Path, help="formation names from this file, not the vehicles' mission")
-    w.add_argument("--rate-hz", type=float, default=10.0, help="push rate of the live view (default 10)")
-    w.add_argument("--duration", type=float, help="seconds to serve (default: until Ctrl-C)")
+    w.add_argument(
+        "--rate-hz", type=positive_hz, default=10.0, help="push rate of the live view (default 10)"
+    )
+    w.add_argument("--duration", type=positive_s, help="seconds to serve (default: until Ctrl-C)")
     return p
 
 

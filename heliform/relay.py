@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from heliform_core.cliargs import positive_s
 from heliform_core.impair import Impairment, ImpairmentError, ImpairmentScheduler
 
 log = logging.getLogger("heliform.relay")
@@ -452,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     a("--seed", type=int, help="random seed (default: fresh entropy)")
     a("--ready-file", type=Path, help="write the bound addresses as JSON here once listening")
     a("--stats-file", type=Path, help="write the counters as JSON here on exit")
-    a("--duration", type=float, help="exit after this many seconds")
+    a("--duration", type=positive_s, help="exit after this many seconds")
     a("-v", "--verbose", action="store_true")
     return p
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from heliform_core import paper
+from heliform_core.cliargs import positive_int, positive_s
 from heliform_core.io import LALPHA_FRAMES
 from heliform_core.mesh import FormationError
 from heliform_core.scenario import Scenario, SimResult, run, settling_time, summary
@@ -36,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--mass-scale", type=float, default=1.0, help="plant mass/inertia scale (controller nominal)"
     )
-    p.add_argument("--duration", type=float, default=None, help="seconds (default: 30, cube 35)")
+    p.add_argument("--duration", type=positive_s, default=None, help="seconds (default: 30, cube 35)")
     p.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz] (default 1000)")
     p.add_argument(
         "--gains",
@@ -44,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="paper",
         help="paper: k=100, delta=0.1/pi/40 (needs >= 640 Hz); rate: k scaled so Tc k/delta = 0.5 at --rate",
     )
-    p.add_argument("--substeps", type=int, default=1, help="RK4 physics steps per control period")
+    p.add_argument("--substeps", type=positive_int, default=1, help="RK4 physics steps per control period")
     p.add_argument("--transition", type=float, default=8.0, help="cube: formation-change duration [s]")
     p.add_argument(
         "--lalpha-frame",

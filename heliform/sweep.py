@@ -19,6 +19,7 @@ import numpy as np
 
 from heliform_core import sweep as core
 from heliform_core.batchsim import STATUS_NAMES
+from heliform_core.cliargs import positive_hz, positive_s
 from heliform_core.smc import GainBoundError
 
 log = logging.getLogger("heliform.sweep")
@@ -40,9 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=400, help="number of samples (default 400)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument(
-        "--rate", type=float, default=100.0, help="control rate [Hz] (default 100; gains follow it)"
+        "--rate", type=positive_hz, default=100.0, help="control rate [Hz] (default 100; gains follow it)"
     )
-    p.add_argument("--duration", type=float, default=None, help="seconds per sample (default 30, cube 35)")
+    p.add_argument(
+        "--duration", type=positive_s, default=None, help="seconds per sample (default 30, cube 35)"
+    )
     p.add_argument("--wind-max", type=float, default=25.0, help="largest wind speed [m/s] (default 25)")
     p.add_argument(
         "--mass",
@@ -141,6 +144,7 @@ def plot(res: core.SweepResult, out: Path) -> Path:
         ax.set_title(f"delay {d * 1e3:.0f} ms")
         ax.set_xlabel("mass/inertia scale")
         ax.set_ylabel("wind speed [m/s]")
+    assert im is not None  # (at least one delay panel)
     fig.colorbar(im, ax=axes[0].tolist(), label="fraction converged")
     fig.suptitle(
         f"{res.config.scenario}: convergence (|e| < {res.config.tol_m * 100:g} cm / "

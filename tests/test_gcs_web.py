@@ -58,7 +58,9 @@ def test_cli_prints_the_url_with_the_token_and_writes_the_token_file(
     assert m, out
     assert token_file.read_text().strip() == m.group(2)
     assert token_file.stat().st_mode & 0o077 == 0
-    assert cli.main(["web", "--rate-hz", "0"]) == 2
+    with pytest.raises(SystemExit) as bad:  # refused by the argument parser, before anything binds
+        cli.main(["web", "--rate-hz", "0"])
+    assert bad.value.code == 2 and "argument --rate-hz: must be a positive rate" in capsys.readouterr().err
 
 
 async def _start_web(f: Any, token: str) -> tuple[Any, list[str]]:

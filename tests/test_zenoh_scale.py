@@ -16,7 +16,7 @@ from conftest import free_port as _port
 from conftest import neighbour_record as _rec
 from conftest import wait_until as _wait
 
-from agent.zenoh_link import RUNTIME_ONE_THREAD, NeighbourLink, ZenohConfig
+from agent.zenoh_link import RUNTIME_AGENT, RUNTIME_ONE_THREAD, NeighbourLink, ZenohConfig
 from gcs.agents import zenoh_connects, zenoh_peers
 from gcs.fleet_bench import mission_text
 from gcs.fleet_run import FleetRun
@@ -190,21 +190,27 @@ b.close(); a.close()
 """
 
 
-@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc")
-@pytest.mark.parametrize("user_env", [None, "(app: (worker_threads: 2))"])
-def test_configure_runtime_folds_zenoh_onto_one_thread_unless_the_user_chose(user_env: str | None) -> None:
+def _run_probe(script: str, user_env: str | None) -> subprocess.CompletedProcess[str]:
+    """Run ``script`` in a fresh interpreter with ``ZENOH_RUNTIME`` unset, or set to ``user_env``, and a
+    listen endpoint of its own as its argument."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("ZENOH_RUNTIME", None)
     if user_env is not None:
         env["ZENOH_RUNTIME"] = user_env
-    out = subprocess.run(
-        [sys.executable, "-c", _THREADS_PROBE, f"tcp/127.0.0.1:{_port()}"],
+    return subprocess.run(
+        [sys.executable, "-c", script, f"tcp/127.0.0.1:{_port()}"],
         env=env,
         capture_output=True,
         text=True,
         timeout=60,
-        check=True,
     )
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc")
+@pytest.mark.parametrize("user_env", [None, "(app: (worker_threads: 2))"])
+def test_configure_runtime_folds_zenoh_onto_one_thread_unless_the_user_chose(user_env: str | None) -> None:
+    out = _run_probe(_THREADS_PROBE, user_env)
+    assert out.returncode == 0, out.stderr[-2000:]
     doc = json.loads(out.stdout.strip().splitlines()[-1])
     assert doc["heard"]
     zenoh_threads = [n for n in doc["threads"] if n.split("-")[0] in ("app", "acc", "rx", "tx", "net")]
@@ -217,3 +223,33 @@ def test_configure_runtime_folds_zenoh_onto_one_thread_unless_the_user_chose(use
     else:
         assert doc["env"] == user_env  # the user's layout wins
         assert "rx-0" in zenoh_threads and "app-1" in zenoh_threads
+
+
+_AGENT_RUNTIME_PROBE = """
+import os, sys
+from agent.cli import main
+code = main(["--sysid", "9", "--zenoh-listen", sys.argv[1], "--clock-sync", "off", "--duration", "0.3"])
+print(repr(os.environ.get("ZENOH_RUNTIME")), code)
+"""
+
+
+@pytest.mark.parametrize(
+    ("user_env", "expected"),
+    [(None, RUNTIME_AGENT), ("", RUNTIME_AGENT), ("(app: (worker_threads: 2))", None)],
+)
+def test_the_agent_runs_zenoh_with_one_receive_worker_unless_the_user_chose(
+    user_env: str | None, expected: str | None
+) -> None:
+    out = _run_probe(_AGENT_RUNTIME_PROBE, user_env)  # ("": an empty one made Zenoh panic at the open)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == f"{expected or user_env!r} 0"
+
+
+def test_an_empty_zenoh_runtime_is_dropped_before_a_session_opens(monkeypatch: pytest.MonkeyPatch) -> None:
+    # (the GCS's status feed and `heliform router` open sessions too; Zenoh panics on an empty layout)
+    monkeypatch.setenv("ZENOH_RUNTIME", " ")
+    ZenohConfig(listen=(f"tcp/127.0.0.1:{_port()}",)).build()
+    assert "ZENOH_RUNTIME" not in os.environ
+    monkeypatch.setenv("ZENOH_RUNTIME", RUNTIME_AGENT)
+    ZenohConfig().build()
+    assert os.environ["ZENOH_RUNTIME"] == RUNTIME_AGENT  # a layout is the user's: left alone
