@@ -26,6 +26,7 @@ import asyncio
 import json
 import logging
 import math
+import os
 import shutil
 import statistics
 import tempfile
@@ -36,6 +37,7 @@ from typing import Any
 from pymavlink import mavutil
 
 from gcs.agents import is_angle, zenoh_peers
+from gcs.capacity import fleet_cores
 from gcs.fleet_run import ProcessExit, fleet_up
 from mission.load import loads
 
@@ -117,18 +119,22 @@ def pct(xs: list[float], q: float) -> float:
 
 
 def run_size(
-    n: int, flight_s: float, run_dir: Path, fork_server: bool = False
+    n: int, flight_s: float, run_dir: Path, fork_server: bool = False, speed: float = 1.0
 ) -> tuple[dict[str, float], dict[str, Any]]:
-    """Fly an ``n``-helicopter fleet for ``flight_s`` in ``run_dir`` and measure it: the size's row and
-    the flight's summary (``summary.json``). ``fork_server``: as ``fleet up --fork-server``."""
+    """Fly an ``n``-helicopter fleet for ``flight_s`` simulated seconds at ``speed`` in ``run_dir`` and
+    measure it: the size's row and the flight's summary (``summary.json``). ``fork_server``: as ``fleet up
+    --fork-server``. The row's real-time factor is relative to ``speed`` (1: the vehicles kept it)."""
     mission = loads(mission_text(n, flight_s))
-    doc = asyncio.run(fleet_up(mission, run_dir, flight_s, status=False, fork_server=fork_server))
-    rtf = realtime_factors(run_dir / "gcs.tlog")
+    doc = asyncio.run(
+        fleet_up(mission, run_dir, flight_s, speed=speed, status=False, fork_server=fork_server)
+    )
+    rtf = [f / speed for f in realtime_factors(run_dir / "gcs.tlog")]
     agents = [json.loads((run_dir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
     vs = doc["vehicles"].values()
     errs = [abs(e) for v in vs for k, e in v["final_error"].items() if not is_angle(k)]
     row = {
         "helicopters": n,
+        "speed": speed,
         "realtime_factor_min": min(rtf),
         "deadline_miss_pct": 100 * max(a["deadline_miss_fraction"] for a in agents),
         # The same from the mission start on (the start-up's mission download and kernel loading left out).
@@ -138,7 +144,8 @@ def run_size(
         "latency_p50_ms": statistics.median(a["neighbour_latency_p50_ms"] for a in agents[1:]),
         "latency_p99_ms": max(a["neighbour_latency_p99_ms"] for a in agents[1:]),
         # During the flight only: start-up (imports, compiled kernels, the mission download) is ~1 s of
-        # CPU per process, a sizeable share of a short flight that a long one would not pay.
+        # CPU per process, a sizeable share of a short flight that a long one would not pay. (Shares of
+        # a core per wall second, whatever the speed.)
         "vehicle_cpu_pct": statistics.mean(_flight_cpu_pct(v, "vehicle", flight_s) for v in vs),
         "agent_cpu_pct": statistics.mean(_flight_cpu_pct(v, "agent", flight_s) for v in vs),
         "vehicle_rss_mb": statistics.mean(v["processes"]["vehicle"].get("rss_mb", 0) for v in vs),
@@ -146,6 +153,9 @@ def run_size(
         "max_final_error_m": max(errs) if errs else 0.0,
         # The load watch's peak over 5 s windows of the flight: all the machine's cores busy, in %.
         "machine_busy_pct": 100 * float(doc.get("machine_busy_share_peak") or math.nan),
+        # What fleet up's pre-flight estimate (gcs.capacity) expects of the fleet's processes alone, in % of
+        # all cores: set beside the measured peak, how far this machine is from the reference one.
+        "estimated_busy_pct": 100 * fleet_cores(n, speed) / (os.cpu_count() or 1),
         # Of all cores, the most the hypervisor took from this VM in one window (a shared host's noise).
         "machine_steal_pct": 100 * float(doc.get("machine_steal_share_peak") or 0.0),
         # Zenoh links per agent as fleet up lays them out (its mesh only; N - 1 for a full mesh).
@@ -212,13 +222,18 @@ def is_realtime(row: dict[str, float]) -> bool:
     return row["realtime_factor_min"] >= 0.99 and row["deadline_miss_pct"] < 1.0
 
 
+def _largest(rows: list[dict[str, float]]) -> str:
+    speed = rows[0].get("speed", 1.0) if rows else 1.0
+    return "largest real-time fleet" if speed == 1.0 else f"largest fleet keeping up with speed {speed:g}"
+
+
 def table(rows: list[dict[str, float]]) -> str:
     cols = list(rows[0])
     lines = ["  ".join(f"{c:>18}" for c in cols)]
     lines += ["  ".join(f"{r[c]:>18.3g}" for c in cols) for r in rows]
     ok = [int(r["helicopters"]) for r in rows if is_realtime(r)]
     lines.append(
-        f"largest real-time fleet: {max(ok) if ok else 0} helicopters (CPU % of one core per process "
+        f"{_largest(rows)}: {max(ok) if ok else 0} helicopters (CPU % of one core per process "
         "during the flight)"
     )
     return "\n".join(lines)
@@ -253,9 +268,10 @@ def bench(
     keep_runs: Path | None = None,
     repeat: int = 1,
     fork_server: bool = False,
+    speed: float = 1.0,
 ) -> dict[str, Any]:
-    """Fly each size ``repeat`` times in turn (stopping after the first size whose median run is not real
-    time); see the module docstring for which run directories are kept and where."""
+    """Fly each size ``repeat`` times in turn at ``speed`` (stopping after the first size whose median run
+    does not keep up with it); see the module docstring for which run directories are kept and where."""
     if repeat < 1:
         raise ValueError(f"repeat must be at least 1, got {repeat}")
     rows: list[dict[str, float]] = []
@@ -274,7 +290,7 @@ def bench(
             run_dir = Path(tempfile.mkdtemp(prefix=f"bench-fleet-{label}-"))
         why: list[str] = []
         try:
-            row, summary = run_size(n, flight_s, run_dir, fork_server=fork_server)
+            row, summary = run_size(n, flight_s, run_dir, fork_server=fork_server, speed=speed)
             why = failures(row, summary)
         except BaseException as exc:
             why = [f"flight did not finish: {exc!r}"]
@@ -303,7 +319,7 @@ def bench(
         if not is_realtime(row):
             break  # larger fleets will not do better on the same machine
     ok = [int(r["helicopters"]) for r in rows if is_realtime(r)]
-    doc: dict[str, Any] = {"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0}
+    doc: dict[str, Any] = {"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0, "speed": speed}
     if repeat > 1:
         doc["repeats"] = repeats
     doc.update(failed=failed, kept_runs=kept)

@@ -12,6 +12,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from heliform_core.cliargs import port_number, positive_s
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="heliform fleet", description=__doc__)
@@ -20,25 +22,25 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("mission", type=Path, help="formation mission file (YAML)")
     up.add_argument(
         "--duration",
-        type=float,
+        type=positive_s,
         help="simulated seconds of flight after the start (default: the mission's simulation duration, "
         "else 30)",
     )
     up.add_argument(
         "--speed",
-        type=float,
-        default=1.0,
-        metavar="X",
+        default="1",
+        metavar="X|auto",
         help="simulated seconds per wall second for every vehicle and agent (default 1; e.g. 0.25 to fly "
-        "a fleet too big for real time on this machine): --duration, the mission's times and --impair "
-        "are simulated time",
+        "a fleet too big for real time on this machine; auto: the highest speed <= 1 this machine's cores "
+        "carry the fleet at, by the estimate of gcs.capacity): --duration, the mission's times and "
+        "--impair are simulated time",
     )
     up.add_argument("--run-dir", type=Path, help="run directory (default runs/fleet-<time>)")
     up.add_argument("--json", type=Path, help="copy summary.json here")
     up.add_argument("--quiet", action="store_true", help="no live status table")
     up.add_argument(
         "--gcs-port",
-        type=int,
+        type=port_number,
         default=0,
         help="UDP port of the fleet's ground-station link (default 0: OS-assigned; see fleet.json gcs.url)",
     )
@@ -78,8 +80,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_clock_arguments(up)
     b = sub.add_parser("bench", help="fleets of growing size: real-time factor, misses, latencies, CPU, RSS")
     b.add_argument("--max", type=int, default=32, help="largest fleet to try (sizes 4, 8, 16, ... up to it)")
-    b.add_argument("--flight-s", type=float, default=15.0, help="seconds of flight per size (default 15)")
+    b.add_argument(
+        "--flight-s", type=positive_s, default=15.0, help="seconds of flight per size (default 15)"
+    )
     b.add_argument("--json", type=Path, help="write the figures (with max_realtime_fleet) here")
+    b.add_argument(
+        "--speed",
+        default="1",
+        metavar="X",
+        help="fly every size at X simulated seconds per wall second (default 1): the verdict is then whether "
+        "a size keeps up with X (factor >= 0.99 of it, misses < 1 %%), e.g. to check fleet up --speed auto",
+    )
     b.add_argument(
         "--repeat",
         type=int,
@@ -113,8 +124,15 @@ def _bench(args: argparse.Namespace) -> int:
     if args.repeat < 1:
         print("heliform fleet bench: --repeat must be at least 1", file=sys.stderr)
         return 2
+    from heliform_core.simtime import SpeedError, check_speed
+
+    try:
+        speed = check_speed(args.speed, "--speed")
+    except SpeedError as exc:
+        print(f"heliform fleet bench: {exc}", file=sys.stderr)
+        return 2
     sizes = [n for n in (4, 8, 16, 32, 64, 128, 254) if n <= args.max] or [args.max]
-    doc = bench(sizes, args.flight_s, args.keep_runs, args.repeat, fork_server=args.fork_server)
+    doc = bench(sizes, args.flight_s, args.keep_runs, args.repeat, fork_server=args.fork_server, speed=speed)
     print(table(doc["sizes"]))
     print("\n".join(kept_lines(doc)))
     if args.json:
@@ -156,11 +174,34 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from heliform_core.simtime import SpeedError, check_speed
 
-    try:
-        check_speed(args.speed, "--speed")
-    except SpeedError as exc:
-        print(f"heliform fleet: {exc}", file=sys.stderr)
-        return 2
+    from .capacity import advice as capacity_advice
+    from .capacity import fitting_speed, fleet_cores, usable_cores
+
+    cores, n = usable_cores(), len(mission.fleet)
+    if args.speed == "auto":
+        fit = fitting_speed(n, cores)
+        if fit is None:
+            print(
+                f"heliform fleet: --speed auto: {n} helicopters do not fit this machine's {cores} cores at "
+                f"any speed (each costs ~{fleet_cores(1, 0.0) * 100:.1f} % of a core standing still): fly "
+                "fewer or use more cores",
+                file=sys.stderr,
+            )
+            return 2
+        speed = fit
+        print(
+            f"--speed auto: {speed:g} ({n} helicopters, {cores} cores: about {fleet_cores(n, speed):.1f} "
+            "cores by the estimate)",
+            file=sys.stderr,
+        )
+    else:
+        try:
+            speed = check_speed(args.speed, "--speed")
+        except SpeedError as exc:
+            print(f"heliform fleet: {exc}", file=sys.stderr)
+            return 2
+        if warning := capacity_advice(n, cores, speed):
+            print(f"warning: {warning}", file=sys.stderr)
     for a in advice:
         print(f"warning: {a}", file=sys.stderr)
     sim = mission.simulation
@@ -198,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
                     mission,
                     run_dir,
                     duration,
-                    args.speed,
+                    speed,
                     status=not args.quiet,
                     gcs_port=args.gcs_port,
                     forward=args.forward,
@@ -216,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
                     duration,
                     impaired[0],
                     args.impair_seed,
-                    args.speed,
+                    speed,
                     status=not args.quiet,
                     gcs_port=args.gcs_port,
                     forward=args.forward,

@@ -14,6 +14,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .capacity import fitting_speed
+
 
 @dataclass(frozen=True)
 class OverloadConfig:
@@ -43,9 +45,17 @@ class Sample:
 class OverloadWatch:
     """Feed it a :class:`Sample` per window; it answers a warning once, after ``windows`` saturated ones."""
 
-    def __init__(self, cores: int, speed: float = 1.0, cfg: OverloadConfig = OverloadConfig()) -> None:
+    def __init__(
+        self,
+        cores: int,
+        speed: float = 1.0,
+        cfg: OverloadConfig = OverloadConfig(),
+        helicopters: int | None = None,
+    ) -> None:
         self.cores = max(1, cores)
         self.speed = speed
+        self.helicopters = helicopters
+        """The fleet's size, if known: the warning then names the speed ``gcs.capacity`` estimates to fit."""
         self.cfg = cfg
         self._last: Sample | None = None
         self._run = 0
@@ -73,11 +83,15 @@ class OverloadWatch:
             return None
         self.warned = True
         stolen = f", {steal:.0%} taken by the hypervisor (steal)" if steal >= 0.05 else ""
+        slower = self.speed / 2
+        if self.helicopters:
+            fit = fitting_speed(self.helicopters, self.cores)
+            slower = fit if fit is not None and fit < self.speed else slower
         return (
             f"this machine is saturated: {busy:.0%} of its {self.cores} cores busy over the last "
             f"{self.cfg.window_s * self.cfg.windows:g} s, {fleet:.0%} by this fleet's processes{stolen}; "
             f"the agents miss control deadlines and the formation may break up — fly it slower "
-            f"(--speed {self.speed / 2:g}) or on more cores"
+            f"(--speed {slower:g}) or on more cores"
         )
 
 

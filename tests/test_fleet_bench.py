@@ -4,7 +4,10 @@ directory `--keep-runs` keeps."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+
+import pytest
 
 from gcs.fleet_cli import main
 
@@ -12,7 +15,21 @@ from gcs.fleet_cli import main
 def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     keep = tmp_path / "runs"
-    assert main(["bench", "--max", "2", "--flight-s", "8", "--json", str(out), "--keep-runs", str(keep)]) == 0
+    # At twice real time (the verdict is then relative to it, and the flight takes half the wall time).
+    argv = [
+        "bench",
+        "--max",
+        "2",
+        "--flight-s",
+        "8",
+        "--speed",
+        "2",
+        "--json",
+        str(out),
+        "--keep-runs",
+        str(keep),
+    ]
+    assert main(argv) == 0
     doc = json.loads(out.read_text())
     run_dir = keep / "fleet-2"
     assert doc["kept_runs"] == {"2": str(run_dir)}
@@ -21,7 +38,7 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     assert json.loads((run_dir / "summary.json").read_text())["vehicles"]["2"]["final_error"]
     assert doc["max_realtime_fleet"] in (0, 2)
     (row,) = doc["sizes"]
-    assert row["helicopters"] == 2
+    assert row["helicopters"] == 2 and row["speed"] == doc["speed"] == 2.0
     for key in (
         "realtime_factor_min",
         "deadline_miss_pct",
@@ -51,3 +68,4 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     summary = json.loads((run_dir / "summary.json").read_text())
     assert 0 < row["machine_busy_pct"] == 100 * summary["machine_busy_share_peak"] <= 100.5
     assert 0 <= row["machine_steal_pct"] == 100 * summary["machine_steal_share_peak"] <= 100.5
+    assert row["estimated_busy_pct"] == pytest.approx(100 * 2 * (0.024 + 0.061 * 2) / (os.cpu_count() or 1))

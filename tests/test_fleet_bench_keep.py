@@ -54,7 +54,7 @@ class FakeFlights:
         self.fork_server: dict[int, bool] = {}
 
     def __call__(
-        self, n: int, flight_s: float, run_dir: Path, fork_server: bool = False
+        self, n: int, flight_s: float, run_dir: Path, fork_server: bool = False, speed: float = 1.0
     ) -> tuple[dict[str, float], dict[str, Any]]:
         assert run_dir.is_dir() and not any(run_dir.iterdir()), "each flight gets an empty run directory"
         self.run_dirs[n] = run_dir
@@ -159,7 +159,7 @@ def test_a_repeated_size_is_judged_by_its_median_run(tmp_path: Path, monkeypatch
     flown: list[tuple[int, str]] = []
 
     def fake(
-        n: int, flight_s: float, run_dir: Path, fork_server: bool = False
+        n: int, flight_s: float, run_dir: Path, fork_server: bool = False, speed: float = 1.0
     ) -> tuple[dict[str, float], dict[str, Any]]:
         flown.append((n, run_dir.name))
         (run_dir / "summary.json").write_text("{}")

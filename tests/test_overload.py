@@ -30,6 +30,12 @@ def _feed(watch: OverloadWatch, shares: list[float], fleet_of_busy: float = 0.8)
     return out
 
 
+def test_the_warning_names_the_speed_the_capacity_estimate_fits() -> None:
+    watch = OverloadWatch(2, speed=1.0, helicopters=32)
+    out = _feed(watch, [0.98, 0.98, 0.98])
+    assert "--speed 0.3" in out[2]  # gcs.capacity.fitting_speed(32, 2)
+
+
 def test_it_warns_once_after_two_saturated_windows_in_a_row() -> None:
     watch = OverloadWatch(2, speed=1.0)
     out = _feed(watch, [0.99, 0.5, 0.97, 0.98, 0.99, 1.0])
