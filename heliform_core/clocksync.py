@@ -474,26 +474,43 @@ class FleetClock:
         return 0 if off is None else self.fleet_offset_ns - off
 
     def update(self, now_ns: int, candidates: Sequence[int], reference: bool) -> None:
-        """Choose the clock parent — the first candidate whose own fleet clock is synced and whose offset
-        we have measured (synced) — and follow it. ``reference``: this agent *is* the fleet's clock.
-        With no usable candidate the fleet offset is held (holdover) and ``synced`` drops."""
+        """Choose the clock parent and follow it. ``reference``: this agent *is* the fleet's clock.
+
+        A candidate is usable when its own fleet clock is synced and we have measured its offset; its
+        bound is its own plus ours to it. The parent is the usable candidate with the smallest bound
+        (the first in ``candidates`` among equals), and a held parent is kept until another's bound is
+        under half of its own: every change of parent steps the fleet clock by up to both bounds, and a
+        leader back from a restart is synced again long before it is as certain as the ancestor its
+        follower fell back on. (Which clock is the parent does not touch delay compensation: a
+        neighbour's stamps are put on our fleet clock from our own measurement of its clock,
+        :meth:`correction_ns`; it sets how well our fleet clock agrees with the reference's, i.e. the
+        mission's instants.) With no usable candidate the fleet offset is held (holdover) and
+        ``synced`` drops."""
         self.reference = reference
         if reference:
             self.fleet_offset_ns, self.uncertainty_ns, self.synced = 0, 0.0, True
             self.parent, self.stratum = None, 0
             return
+        usable: dict[int, tuple[int, float, int]] = {}  # sysid -> (its fleet offset, bound, its stratum)
         for c in candidates:
             p = self.peers.get(c)
-            if p is None or not p.synced:
+            if p is None or not p.synced or c in usable:
                 continue
             est = p.filt.estimate(now_ns)
-            if not est.synced:
-                continue
-            self.fleet_offset_ns = est.offset_ns + p.fleet_offset_ns
-            self.uncertainty_ns = est.uncertainty_ns + p.uncertainty_ns
+            if est.synced:
+                usable[c] = (
+                    est.offset_ns + p.fleet_offset_ns,
+                    est.uncertainty_ns + p.uncertainty_ns,
+                    p.stratum,
+                )
+        if usable:
+            best = min(usable, key=lambda c: usable[c][1])  # (min keeps the first of equals)
+            held = self.parent if self.parent in usable else None
+            c = held if held is not None and usable[best][1] >= 0.5 * usable[held][1] else best
+            self.fleet_offset_ns, self.uncertainty_ns, stratum = usable[c]
             self.synced = True
             self.parent = c
-            self.stratum = min(p.stratum + 1, STRATUM_UNSYNCED - 1)
+            self.stratum = min(stratum + 1, STRATUM_UNSYNCED - 1)
             return
         self.synced = False
         if self.parent is not None:  # holdover: the last fleet offset, its bound growing

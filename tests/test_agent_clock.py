@@ -101,7 +101,9 @@ def test_followers_agree_on_the_leads_clock(agents: Agents) -> None:
     _run_until(agents, lambda: time.monotonic() > t_end, 10.0, "2 s more")
     c1, c2, c3 = (agents[s][1] for s in (1, 2, 3))
     assert c1.fleet.reference and c1.fleet.fleet_offset_ns == 0
-    assert c2.fleet.parent == 1 and c3.fleet.parent == 2 and c3.fleet.stratum == 2
+    # 2's only candidate is the lead; 3 follows the more certain of 2 and the lead (itself an ancestor).
+    assert c2.fleet.parent == 1 and c2.fleet.stratum == 1
+    assert c3.fleet.parent in (1, 2) and c3.fleet.stratum == c3.fleet.parent
     # Fleet offset = the lead's clock minus one's own: -50 ms for 2, +50 ms for 3.
     assert abs(c2.fleet.fleet_offset_ns + 50 * MS) < 2 * MS, c2.status()
     assert abs(c3.fleet.fleet_offset_ns - 50 * MS) < 2 * MS, c3.status()

@@ -291,13 +291,15 @@ def test_an_l_l_follower_converts_its_second_leaders_stamps() -> None:
     fleet = FakeFleet({1: 0, 2: 30, 3: -20}, {2: [1], 3: [2, 1]})
     fleet.run(5.0)
     c3 = fleet.clocks[3]
-    assert c3.parent == 2
+    # The reference itself is the more certain parent: 2's bound adds its own to 1's.
+    assert c3.parent == 1 and c3.stratum == 1
     local = fleet.hosts[3].read(fleet.true_ns)
-    assert c3.correction_ns(2, local) == 0  # the parent's stamps are on our fleet clock already
-    # A stamp 1's fleet clock reads at this true instant, corrected, is our fleet clock's reading.
-    stamp1 = fleet.hosts[1].read(fleet.true_ns) + fleet.clocks[1].fleet_offset_ns
+    assert c3.correction_ns(1, local) == 0  # the parent's stamps are on our fleet clock already
+    # A stamp either leader's fleet clock reads at this true instant, corrected, is our fleet clock's.
     mine = local + c3.fleet_offset_ns
-    assert abs(stamp1 + c3.correction_ns(1, local) - mine) < 3 * MS
+    for lead in (1, 2):
+        stamp = fleet.hosts[lead].read(fleet.true_ns) + fleet.clocks[lead].fleet_offset_ns
+        assert abs(stamp + c3.correction_ns(lead, local) - mine) < 3 * MS, lead
 
 
 def test_a_silent_parent_is_replaced_by_an_ancestor_and_the_offset_held_meanwhile() -> None:
@@ -310,6 +312,41 @@ def test_a_silent_parent_is_replaced_by_an_ancestor_and_the_offset_held_meanwhil
     fleet.leaders[3] = [1]  # the follower now flies around its lost leader (its leader's leader)
     fleet.run(2.0, silent={2})
     assert c3.synced and c3.parent == 1 and abs(fleet.fleet_error_ns(3)) < 3 * MS
+
+
+def _peer_measured(fc: FleetClock, peer: int, t_ns: int, delay_ns: int, its_bound_ns: int) -> None:
+    """Give ``fc`` three exchanges with ``peer`` (round trip ``delay_ns``) and the peer's own bound."""
+    for k in range(3):
+        t1 = t_ns - (3 - k) * 100 * MS
+        fc.peers[peer].filt.add(ClockSample(t1, t1 + delay_ns // 2, t1 + delay_ns // 2, t1 + delay_ns))
+    p = fc.peers[peer]
+    p.synced, p.uncertainty_ns, p.stratum = True, its_bound_ns, 1 if its_bound_ns else 0
+
+
+def test_the_parent_is_the_most_certain_candidate_and_is_held_until_another_is_twice_as_certain() -> None:
+    t = 10**12
+    fc = FleetClock(3, ClockSyncConfig(max_drift=0.0))
+    fc.track([2, 1], fast=[2, 1])
+    _peer_measured(fc, 1, t, 2 * MS, 0)  # the reference: +-1 ms
+    _peer_measured(fc, 2, t, MS // 5, 2 * MS)  # a leader +-2 ms off the reference, close to us
+    fc.update(t, [2, 1], reference=False)
+    assert fc.synced and fc.parent == 1 and fc.uncertainty_ns == pytest.approx(1 * MS)
+    # The leader back from a restart (the chaos flight's case) or settling: slightly more certain than
+    # the parent is not enough to step the fleet clock over to it ...
+    fc.peers[2].uncertainty_ns = int(0.7 * MS)
+    fc.update(t, [2, 1], reference=False)
+    assert fc.parent == 1
+    # ... under half the parent's bound is.
+    fc.peers[2].uncertainty_ns = int(0.3 * MS)
+    fc.update(t, [2, 1], reference=False)
+    assert fc.parent == 2 and fc.stratum == 2 and fc.uncertainty_ns == pytest.approx(0.4 * MS)
+    # Equal bounds on a fresh choice: the first candidate.
+    fresh = FleetClock(4, ClockSyncConfig(max_drift=0.0))
+    fresh.track([2, 1])
+    _peer_measured(fresh, 1, t, 2 * MS, 0)
+    _peer_measured(fresh, 2, t, MS, MS // 2)
+    fresh.update(t, [2, 1], reference=False)
+    assert fresh.parent == 2
 
 
 def test_only_answers_to_own_queries_count() -> None:

@@ -32,7 +32,9 @@ def test_line4_with_offset_clocks_flies_as_tight_as_with_one_clock(tmp_path: Pat
         want = -OFFSETS_MS.get(int(hid), 0.0)
         assert abs(clock["fleet_offset_ms"] - want) < 2.0, (hid, clock)
         assert clock["uncertainty_ms"] < 5.0, (hid, clock)
-    assert [doc["vehicles"][h]["clock"]["parent"] for h in "1234"] == [None, 1, 2, 3]
+    # Each follows the most certain of its leader and further ancestors (the lead among them): 2 the lead.
+    parents = [doc["vehicles"][h]["clock"]["parent"] for h in "1234"]
+    assert parents[:2] == [None, 1] and parents[2] in (1, 2) and parents[3] in (1, 2, 3), parents
     # The agents' own formation errors: the thresholds of the ordinary line-4 test.
     for hid, v in doc["vehicles"].items():
         if v["scheme"] == "leader":
