@@ -11,7 +11,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from heliform_core.cliargs import positive_s
+from heliform_core.cliargs import positive_s, speed
 
 from .zenoh_link import RUNTIME_AGENT, ZenohConfig, configure_runtime
 
@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--speed",
-        type=float,
+        type=speed,
         default=1.0,
         metavar="X",
         help="simulated seconds per wall second, as the fleet's vehicles run (default 1): fleet time, "
@@ -97,13 +97,6 @@ def main(argv: list[str] | None = None) -> int:
             f"heliform agent: --clock-offset-ms must be within ±1 h, got {args.clock_offset_ms}",
             file=sys.stderr,
         )
-        return 2
-    from heliform_core.simtime import SpeedError, check_speed
-
-    try:
-        check_speed(args.speed, "--speed")
-    except SpeedError as exc:
-        print(f"heliform agent: {exc}", file=sys.stderr)
         return 2
     from .plan import plan_from_items
     from .runner import Agent, AgentConfig

@@ -41,6 +41,7 @@ from heliform_core.cliargs import (
     positive_hz,
     positive_int,
     positive_s,
+    speed,
     sysid,
 )
 from heliform_core.mission_item import MissionItem
@@ -306,7 +307,7 @@ async def cmd_upload(args: argparse.Namespace) -> int:
 def _speed(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--speed",
-        type=float,
+        type=speed,
         default=1.0,
         metavar="X",
         help="the fleet's --speed (default 1): the instant is sent as simulated fleet time",
@@ -315,12 +316,9 @@ def _speed(p: argparse.ArgumentParser) -> None:
 
 def _fleet_ns(args: argparse.Namespace, wall_ns: int) -> int:
     """The fleet-time instant [ns] at wall instant ``wall_ns`` for a fleet at ``--speed``."""
-    from heliform_core.simtime import SimTime, SpeedError
+    from heliform_core.simtime import SimTime
 
-    try:
-        return SimTime(args.speed).from_wall_ns(wall_ns)
-    except SpeedError as exc:
-        raise UsageError(f"--speed: {exc}") from None
+    return SimTime(args.speed).from_wall_ns(wall_ns)
 
 
 async def cmd_start(args: argparse.Namespace) -> int:

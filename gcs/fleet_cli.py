@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from heliform_core.cliargs import port_number, positive_s
+from heliform_core.cliargs import port_number, positive_int, positive_s, speed, speed_or_auto
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,7 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     up.add_argument(
         "--speed",
-        default="1",
+        type=speed_or_auto,
+        default=1.0,
         metavar="X|auto",
         help="simulated seconds per wall second for every vehicle and agent (default 1; e.g. 0.25 to fly "
         "a fleet too big for real time on this machine; auto: the highest speed <= 1 this machine's cores "
@@ -79,21 +80,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_clock_arguments(up)
     b = sub.add_parser("bench", help="fleets of growing size: real-time factor, misses, latencies, CPU, RSS")
-    b.add_argument("--max", type=int, default=32, help="largest fleet to try (sizes 4, 8, 16, ... up to it)")
+    b.add_argument(
+        "--max", type=positive_int, default=32, help="largest fleet to try (sizes 4, 8, 16, ... up to it)"
+    )
     b.add_argument(
         "--flight-s", type=positive_s, default=15.0, help="seconds of flight per size (default 15)"
     )
     b.add_argument("--json", type=Path, help="write the figures (with max_realtime_fleet) here")
     b.add_argument(
         "--speed",
-        default="1",
+        type=speed,
+        default=1.0,
         metavar="X",
         help="fly every size at X simulated seconds per wall second (default 1): the verdict is then whether "
         "a size keeps up with X (factor >= 0.99 of it, misses < 1 %%), e.g. to check fleet up --speed auto",
     )
     b.add_argument(
         "--repeat",
-        type=int,
+        type=positive_int,
         default=1,
         metavar="K",
         help="fly each size K times; its row is the median run (default 1)",
@@ -118,19 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _bench(args: argparse.Namespace) -> int:
     from .fleet_bench import bench, kept_lines, table
 
-    if args.max < 1:
-        print("heliform fleet bench: --max must be at least 1", file=sys.stderr)
-        return 2
-    if args.repeat < 1:
-        print("heliform fleet bench: --repeat must be at least 1", file=sys.stderr)
-        return 2
-    from heliform_core.simtime import SpeedError, check_speed
-
-    try:
-        speed = check_speed(args.speed, "--speed")
-    except SpeedError as exc:
-        print(f"heliform fleet bench: {exc}", file=sys.stderr)
-        return 2
+    speed = args.speed
     sizes = [n for n in (4, 8, 16, 32, 64, 128, 254) if n <= args.max] or [args.max]
     doc = bench(sizes, args.flight_s, args.keep_runs, args.repeat, fork_server=args.fork_server, speed=speed)
     print(table(doc["sizes"]))
@@ -172,8 +164,6 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         print(f"heliform fleet: {exc}", file=sys.stderr)
         return 2
-    from heliform_core.simtime import SpeedError, check_speed
-
     from .capacity import advice as capacity_advice
     from .capacity import fitting_speed, fleet_cores, usable_cores
 
@@ -195,11 +185,7 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
     else:
-        try:
-            speed = check_speed(args.speed, "--speed")
-        except SpeedError as exc:
-            print(f"heliform fleet: {exc}", file=sys.stderr)
-            return 2
+        speed = args.speed
         if warning := capacity_advice(n, cores, speed):
             print(f"warning: {warning}", file=sys.stderr)
     for a in advice:

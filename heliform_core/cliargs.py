@@ -69,3 +69,19 @@ def sysid(text: str) -> int:
     if not 1 <= value <= 254:
         raise argparse.ArgumentTypeError(f"must be a system id 1..254, got {value}")
     return value
+
+
+def speed(text: str) -> float:
+    """An argparse type: a speed factor, simulated seconds per wall second
+    (:func:`heliform_core.simtime.check_speed`'s range)."""
+    from .simtime import SpeedError, check_speed
+
+    try:
+        return check_speed(text, "speed")
+    except SpeedError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def speed_or_auto(text: str) -> float | str:
+    """An argparse type: a :func:`speed`, or ``auto`` (the caller picks one)."""
+    return "auto" if text == "auto" else speed(text)

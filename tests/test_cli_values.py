@@ -24,18 +24,29 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.mark.parametrize("bad", ["0", "-1", "nan", "inf", "1e6"])
 def test_fleet_up_refuses_a_bad_speed(bad: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code = fleet_main(
-        ["up", str(ROOT / "examples" / "line-4.yaml"), "--speed", bad, "--run-dir", str(tmp_path)]
-    )
-    assert code == 2
-    assert "--speed" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        fleet_main(["up", str(ROOT / "examples" / "line-4.yaml"), "--speed", bad, "--run-dir", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "argument --speed: speed must be" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())  # nothing was started
 
 
 @pytest.mark.parametrize("bad", ["0", "-0.5", "nan"])
 def test_agent_refuses_a_bad_speed(bad: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert agent_main(["--sysid", "1", "--speed", bad]) == 2
-    assert "--speed" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        agent_main(["--sysid", "1", "--speed", bad])
+    assert exc.value.code == 2
+    assert "argument --speed: speed must be" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--speed", "0"], ["--speed", "auto"], ["--max", "0"], ["--repeat", "0"]])
+def test_fleet_bench_refuses_a_bad_speed_size_or_count(
+    argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exc:  # (auto is fleet up's: a bench flies the speed it is given)
+        fleet_main(["bench", *argv])
+    assert exc.value.code == 2
+    assert f"argument {argv[0]}:" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
@@ -125,6 +136,8 @@ def test_a_router_whose_port_is_taken_says_so_and_exits() -> None:
         ["log", "--duration", "-1"],
         ["web", "--port", "-5"],
         ["start", "--lead-s", "-1"],
+        ["start", "--speed", "0"],
+        ["formation", "trail", "--speed", "1e9"],
         ["formation", "trail", "--transition-s", "nan"],
         ["upload", "x.yaml", "--sysids", "0"],
         ["status", "--count", "0"],
@@ -150,6 +163,7 @@ def test_argument_types_accept_the_edges_and_refuse_past_them() -> None:
     assert cliargs.sysid("1") == 1 and cliargs.sysid("254") == 254
     assert cliargs.non_negative_s("0") == 0.0 and cliargs.positive_s("1e-3") == 1e-3
     assert cliargs.positive_hz("100") == 100.0 and cliargs.positive_int("1") == 1
+    assert cliargs.speed("0.25") == 0.25 and cliargs.speed_or_auto("auto") == "auto"
     for kind, bad in [
         (cliargs.port_number, "65536"),
         (cliargs.sysid, "255"),
@@ -158,6 +172,8 @@ def test_argument_types_accept_the_edges_and_refuse_past_them() -> None:
         (cliargs.non_negative_s, "-1e-9"),
         (cliargs.positive_hz, "-1"),
         (cliargs.positive_int, "1.5"),
+        (cliargs.speed, "nan"),
+        (cliargs.speed_or_auto, "Auto"),
     ]:
         with pytest.raises(argparse.ArgumentTypeError, match=re.escape(bad)):
             kind(bad)
