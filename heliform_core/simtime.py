@@ -34,7 +34,7 @@ class SpeedError(ValueError):
     """A speed factor that is not a finite number in [MIN_SPEED, MAX_SPEED]."""
 
 
-def check_speed(speed: float, what: str = "speed") -> float:
+def check_speed(speed: float | str, what: str = "speed") -> float:
     """``speed`` as a float, or :class:`SpeedError` naming ``what``."""
     try:
         v = float(speed)
