@@ -582,9 +582,9 @@ class Agent:
                     payload, rx_ns = link.probes.popleft()
                     stamped = stamp_of(payload)
                     if stamped is not None:
-                        sysid, stamp = stamped
+                        sysid, stamp, put_lag = stamped
                         streams.probed(sysid, rx_ns)
-                        stamp += clock.corrections.get(sysid, 0)
+                        stamp += clock.corrections.get(sysid, 0) + put_lag  # (when it was put)
                         self.stats.latency_s.append((clock.to_fleet(rx_ns) - stamp) * 1e-9)
                 for lead in streams.due(now_ns, table.arrived_at_ns):
                     log.warning(
@@ -597,7 +597,8 @@ class Agent:
             payload, rx_ns, key_sysid = link.inbox.popleft()
             rec = table.receive(payload, rx_ns, expect_sysid=key_sysid)
             if rec is not None:
-                stamp = rec.stamp_ns + clock.corrections.get(rec.sysid, 0)
+                put_lag = stamped[2] if (stamped := stamp_of(payload)) is not None else 0
+                stamp = rec.stamp_ns + clock.corrections.get(rec.sysid, 0) + put_lag
                 self.stats.latency_s.append((clock.to_fleet(rx_ns) - stamp) * 1e-9)
         while self.link.status_inbox:
             key, raw = self.link.status_inbox.popleft()
@@ -702,7 +703,11 @@ class Agent:
         rec = step.record
         if self.vehicle_mode != MODE_OFFBOARD:
             rec = record_for_followers(rec, self.vehicle_mode)
-        self.link.publish(encode(rec))
+        link = self.link
+        if link.slow_due:  # a transport-latency probe: it says how long after its stamp it left
+            link.publish(encode(rec), clock.now_ns() - rec.stamp_ns)
+        else:
+            link.publish(encode(rec))
         self.stats.commands += 1
         if self.cfg.auto_offboard and self.stats.commands > 20:
             mode = self.vehicle_mode

@@ -44,6 +44,8 @@ from typing import Any
 
 import zenoh
 
+from heliform_core.neighbour import with_put_lag
+
 #: A peer's connect endpoint that is not up is tried again after this long, doubling up to the max [ms]
 #: (Zenoh's defaults, 1 s and 4 s, would leave a fleet's late agent unlinked for seconds).
 CONNECT_RETRY_INIT_MS = 250
@@ -377,11 +379,18 @@ class NeighbourLink:
             return
         self.liveliness.append((sysid, str(sample.kind).endswith("PUT")))
 
-    def publish(self, payload: bytes) -> None:
+    @property
+    def slow_due(self) -> bool:
+        """Whether the next :meth:`publish` also puts the slow copy (then give it the put lag)."""
+        return (self._published + 1) % SLOW_EVERY == 0
+
+    def publish(self, payload: bytes, put_lag_ns: int = 0) -> None:
+        """Put one record; every :data:`SLOW_EVERY`-th also on the slow stream, carrying ``put_lag_ns``
+        (from the record's stamp to now, :func:`heliform_core.neighbour.with_put_lag`)."""
         self._pub.put(payload)
         self._published += 1
         if self._published % SLOW_EVERY == 0:
-            self._slow_pub.put(payload)
+            self._slow_pub.put(with_put_lag(payload, put_lag_ns) if put_lag_ns else payload)
 
     def publish_status(self, doc: dict[str, Any]) -> None:
         self._status.put(json.dumps(doc).encode())

@@ -9,7 +9,8 @@ offset type    field
 2      u8      version (1)
 3      u8      flags (bit 0: the sender is in failsafe; others 0)
 4      u16     sysid of the sender (MAVLink system id)
-6      u16     reserved (0)
+6      u16     put lag [µs]: from the stamp to the sender's put, saturated at 65535; 0: not given.
+               Set on the 10 Hz slow copies only, the transport-latency probes (:func:`stamp_of`)
 8      u32     sequence number (increments per record, wraps)
 12     i64     fleet timestamp [ns]: sender's clock at the instant the state describes
 20     18 f64  control-point position [m; {0}], velocity [m/s; {0}], acceleration [m/s^2; {0}],
@@ -99,15 +100,28 @@ def decode(payload: bytes | bytearray | memoryview) -> NeighbourState:
 _HEAD = struct.Struct("<2sBBHHIq")
 
 
-def stamp_of(payload: bytes) -> tuple[int, int] | None:
-    """(sysid, fleet timestamp [ns]) of a record payload without decoding its state (None if it is not
-    a record of this version): for statistics on copies of records that are decoded elsewhere."""
+_PUT_LAG = struct.Struct("<H")
+_PUT_LAG_MAX_US = 0xFFFF
+
+
+def with_put_lag(payload: bytes, lag_ns: int) -> bytes:
+    """A copy of an encoded record carrying ``lag_ns`` (stamp to put) in its put-lag field: the sender's
+    own compute between the state's instant and the put, which a receiver takes off its measured age to
+    get the transport's share (publish to receive)."""
+    lag_us = min(max(lag_ns // 1000, 0), _PUT_LAG_MAX_US)
+    return payload[:6] + _PUT_LAG.pack(lag_us) + payload[8:]
+
+
+def stamp_of(payload: bytes) -> tuple[int, int, int] | None:
+    """(sysid, fleet timestamp [ns], put lag [ns]; 0 if not given) of a record payload without decoding
+    its state (None if it is not a record of this version): for statistics on copies of records that
+    are decoded elsewhere."""
     if len(payload) != RECORD_SIZE:
         return None
-    magic, version, _flags, sysid, _res, _seq, stamp_ns = _HEAD.unpack_from(payload)
+    magic, version, _flags, sysid, lag_us, _seq, stamp_ns = _HEAD.unpack_from(payload)
     if magic != MAGIC or version != VERSION:
         return None
-    return sysid, stamp_ns
+    return sysid, stamp_ns, lag_us * 1000
 
 
 def _seq_newer(a: int, b: int) -> bool:

@@ -62,6 +62,9 @@ def test_peers_exchange_records_and_see_liveliness(peers: tuple[NeighbourLink, N
     _wait(lambda: (1, True) in b.liveliness, 5.0, "liveliness of 1")
 
 
+_PUT_LAG_NS = 263_000
+
+
 class _Bursts:
     """Publishes helicopter 1's records from ``pub``, SLOW_EVERY per poll, and collects the sequence
     numbers ``drain`` reads on the other side."""
@@ -77,7 +80,8 @@ class _Bursts:
         def cond() -> bool:
             for _ in range(SLOW_EVERY):
                 self.seq += 1
-                self.pub.publish(_rec(1, self.seq))
+                # (as the agent does: the slow copy, and only it, says how long after its stamp it left)
+                self.pub.publish(_rec(1, self.seq), _PUT_LAG_NS if self.pub.slow_due else 0)
             self.seqs += self.drain()
             return len(self.seqs) >= n and also()
 
@@ -426,7 +430,7 @@ def test_ring_streams_give_every_record_in_order_and_probes_their_slow_copies(
     payload, rx_ns = b.probes.popleft()
     probe = decode(payload)
     assert probe.seq % SLOW_EVERY == 0 and rx_ns >= probe.stamp_ns  # a stamped slow copy
-    assert stamp_of(payload) == (1, probe.stamp_ns) and stamp_of(b"HF") is None
+    assert stamp_of(payload) == (1, probe.stamp_ns, _PUT_LAG_NS) and stamp_of(b"HF") is None
     b.follow([], watched=[1])  # no longer followed: the ring and its probe go, the slow stream stays
     assert not b.rings and b.following == (set(), {1})
 

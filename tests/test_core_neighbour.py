@@ -19,6 +19,8 @@ from heliform_core.neighbour import (
     decode,
     encode,
     extrapolate,
+    stamp_of,
+    with_put_lag,
 )
 from heliform_core.params import NOMINAL
 from heliform_core.trim import trim
@@ -45,6 +47,16 @@ def test_round_trip(sysid: int, seq: int, stamp: int, state: list[float], flags:
     data = encode(rec)
     assert len(data) == RECORD_SIZE == 164
     assert decode(data) == rec
+
+
+def test_the_put_lag_rides_in_the_reserved_field_and_leaves_the_record_as_it_was() -> None:
+    data = encode(_rec(stamp_ns=5_000_000))
+    assert stamp_of(data) == (3, 5_000_000, 0)  # not given
+    probe = with_put_lag(data, 263_999)  # whole microseconds
+    assert stamp_of(probe) == (3, 5_000_000, 263_000) and len(probe) == RECORD_SIZE
+    assert decode(probe) == decode(data)  # a v1 decoder reads the same state
+    assert stamp_of(with_put_lag(data, 10**9)) == (3, 5_000_000, 65_535_000)  # saturated, not wrapped
+    assert stamp_of(with_put_lag(data, -5)) == (3, 5_000_000, 0)
 
 
 @settings(max_examples=200)
