@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from heliform.warmup import ensure_warm
+from heliform.warmup import ensure_warm, mission_file
 from heliform_core import fleet_commands as fc
 from heliform_core import signing
 from heliform_core.simtime import SimTime
@@ -550,7 +550,10 @@ class FleetRun:
         """The fork server :attr:`use_fork_server` asks for, or None (with a warning) when it cannot start:
         the fleet then starts each process afresh."""
         try:
-            return ForkServer.open(self.run_dir / "forkserver.log")
+            # With the fleet's own mission: kernels it reaches that the default does not are then loaded
+            # from what the warm-up compiled, not compiled here (and held by every forked process).
+            mission = mission_file(self.run_dir, self.mission)
+            return ForkServer.open(self.run_dir / "forkserver.log", missions=[mission])
         except (ForkServerError, OSError, AttributeError) as exc:  # AttributeError: no prctl (not Linux)
             log.warning("no fork server (%s): every vehicle and agent is started afresh", exc)
             return None

@@ -38,6 +38,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -127,15 +128,25 @@ class ForkServer:
         self._rx = sock.makefile("r", encoding="utf-8")
 
     @classmethod
-    def open(cls, log_path: Path, timeout_s: float = READY_TIMEOUT_S) -> ForkServer:
-        """Start ``python -m gcs.forkserver`` and wait until it has warmed up."""
+    def open(
+        cls, log_path: Path, timeout_s: float = READY_TIMEOUT_S, missions: Sequence[Path] = ()
+    ) -> ForkServer:
+        """Start ``python -m gcs.forkserver`` and wait until it has warmed up (on the kernels of the
+        default mission and of ``missions``)."""
         _set_subreaper(True)
         ours, theirs = socket.socketpair()
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
         try:
             with log_path.open("wb") as out:
                 proc = subprocess.Popen(
-                    [sys.executable, "-m", "gcs.forkserver", "--fd", str(theirs.fileno())],
+                    [
+                        sys.executable,
+                        "-m",
+                        "gcs.forkserver",
+                        "--fd",
+                        str(theirs.fileno()),
+                        *(a for m in missions for a in ("--mission", str(m))),
+                    ],
                     pass_fds=[theirs.fileno()],
                     stdin=subprocess.DEVNULL,
                     stdout=out,
@@ -195,17 +206,17 @@ class ForkServer:
 
 
 # --- the server ----------------------------------------------------------------------------------
-def _warm() -> None:
-    """Import and load what every vehicle and agent uses (the kernels of :mod:`heliform.warmup`)."""
+def _warm(missions: Sequence[Path] = ()) -> None:
+    """Import and load what every vehicle and agent uses: the kernels of :mod:`heliform.warmup` for its
+    default mission and ``missions`` (the fleet's), as the warm-up before compiled them."""
     import agent.cli  # noqa: F401
     import agent.runner  # noqa: F401
     import agent.zenoh_link  # noqa: F401
     import vehicle_sim.cli  # noqa: F401
     import vehicle_sim.runner  # noqa: F401
     from heliform import warmup
-    from mission.load import load_file
 
-    warmup.load_kernels(load_file(warmup.DEFAULT_MISSION))
+    warmup.load_missions_kernels(missions)
 
 
 def _child(module: str, argv: list[str], log_path: str, server: socket.socket) -> None:
@@ -265,9 +276,9 @@ def _fork(module: str, argv: list[str], log_path: str, server: socket.socket) ->
     return int(data)
 
 
-def serve(fd: int) -> int:
+def serve(fd: int, missions: Sequence[Path] = ()) -> int:
     sock = socket.socket(fileno=fd)
-    _warm()
+    _warm(missions)
     sock.sendall(b'{"ready": true}\n')
     with sock, sock.makefile("r", encoding="utf-8") as rx:
         for line in rx:
@@ -286,7 +297,15 @@ def serve(fd: int) -> int:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m gcs.forkserver", description=__doc__.split("\n")[0])
     p.add_argument("--fd", type=int, required=True, help="the socket to the ground station")
-    return serve(p.parse_args(argv).fd)
+    p.add_argument(
+        "--mission",
+        type=Path,
+        action="append",
+        default=[],
+        help="load the kernels of this mission too (repeatable; the default mission's always)",
+    )
+    args = p.parse_args(argv)
+    return serve(args.fd, args.mission)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -117,16 +118,35 @@ def load_kernels(mission: Mission) -> None:
     _vehicle_loop(0.3)
 
 
-def warm_up(mission_path: Path = DEFAULT_MISSION) -> float:
-    """Compile (or load) the kernels a fleet flying ``mission_path`` uses and write the stamp.
+def warm_missions(extra: Sequence[Path] = ()) -> list[Path]:
+    """The missions a warm-up flies: :data:`DEFAULT_MISSION` (what "warm" promises any fleet) and
+    ``extra``, each once. A fleet's own mission can reach kernels the default does not (another scheme
+    mix, other types); compiled where they were missing, they would be compiled again in the fork server
+    (~25 s, and ~110 MiB more resident in it and in every process forked from it)."""
+    out: list[Path] = []
+    for path in (DEFAULT_MISSION, *extra):
+        if all(path.resolve() != p.resolve() for p in out):
+            out.append(path)
+    return out
+
+
+def load_missions_kernels(extra: Sequence[Path] = ()) -> None:
+    """:func:`load_kernels` for every mission of :func:`warm_missions`."""
+    from mission.load import load_file
+
+    for path in warm_missions(extra):
+        load_kernels(load_file(path))
+
+
+def warm_up(missions: Sequence[Path] = ()) -> float:
+    """Compile (or load) the kernels of fleets flying :data:`DEFAULT_MISSION` and ``missions`` and write
+    the stamp.
 
     Returns the wall time it took [s].
     """
-    from mission.load import load_file
-
     t0 = time.perf_counter()
     digest = sources_digest()
-    load_kernels(load_file(mission_path))
+    load_missions_kernels(missions)
     stamp = stamp_path(digest)
     try:
         stamp.parent.mkdir(parents=True, exist_ok=True)
@@ -138,6 +158,17 @@ def warm_up(mission_path: Path = DEFAULT_MISSION) -> float:
     return time.perf_counter() - t0
 
 
+def mission_file(run_dir: Path, mission: Mission | None) -> Path:
+    """``mission`` as a file a warm-up can fly (``run_dir/warm-up.yaml``), or :data:`DEFAULT_MISSION`."""
+    if mission is None:
+        return DEFAULT_MISSION
+    from mission.dump import dump
+
+    path = run_dir / "warm-up.yaml"
+    path.write_text(dump(mission), encoding="utf-8")
+    return path
+
+
 def ensure_warm(run_dir: Path, mission: Mission | None = None) -> bool:
     """Run ``heliform warm-up`` on ``mission`` in a child process unless :func:`is_warm`; True if it ran.
 
@@ -146,12 +177,7 @@ def ensure_warm(run_dir: Path, mission: Mission | None = None) -> bool:
     """
     if is_warm():
         return False
-    from mission.dump import dump
-
-    path = DEFAULT_MISSION
-    if mission is not None:
-        path = run_dir / "warm-up.yaml"
-        path.write_text(dump(mission), encoding="utf-8")
+    path = mission_file(run_dir, mission)
     log_path = run_dir / "warm-up.log"
     log.warning("compiling the numerical kernels once for these sources (under a minute): %s", log_path)
     with open(log_path, "ab") as out:
@@ -174,7 +200,13 @@ def main(argv: list[str] | None = None) -> int:
         description="compile the numerical kernels into numba's on-disk cache (heliform fleet up does this "
         "by itself when the sources changed)",
     )
-    p.add_argument("mission", nargs="?", type=Path, default=DEFAULT_MISSION, help="mission to fly briefly")
+    p.add_argument(
+        "mission",
+        nargs="*",
+        type=Path,
+        help="missions to fly briefly, besides examples/paper-cube.yaml (always flown: the stamp says warm "
+        "for any fleet)",
+    )
     p.add_argument("--check", action="store_true", help="say whether the cache is warm (exit 0) or cold (1)")
     args = p.parse_args(argv)
     if args.check:

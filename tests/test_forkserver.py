@@ -20,11 +20,20 @@ from gcs.forkserver import ForkedProcess, ForkServer, ForkServerError
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ForkServer]:
-    s = ForkServer.open(tmp_path_factory.mktemp("forkserver") / "forkserver.log")
+    # With a fleet's own mission, as fleet up opens it (its kernels besides the default mission's).
+    line4 = Path(__file__).resolve().parents[1] / "examples" / "line-4.yaml"
+    s = ForkServer.open(tmp_path_factory.mktemp("forkserver") / "forkserver.log", missions=[line4])
     try:
         yield s
     finally:
         s.close()
+
+
+def test_a_fork_server_that_cannot_load_its_mission_is_not_ready_and_says_where_to_look(tmp_path: Path) -> None:
+    log = tmp_path / "forkserver.log"
+    with pytest.raises(ForkServerError, match="did not get ready") as exc:
+        ForkServer.open(log, missions=[tmp_path / "gone.yaml"])
+    assert str(log) in str(exc.value) and "gone.yaml" in log.read_text()
 
 
 def test_a_forked_agent_runs_main_with_its_log_and_exit_status(server: ForkServer, tmp_path: Path) -> None:
@@ -101,16 +110,12 @@ def test_a_fleet_whose_fork_server_cannot_start_starts_its_processes_afresh(
     from gcs import fleet_run
     from mission.load import load_file
 
-    def broken(_log: Path, timeout_s: float = 0.0) -> ForkServer:
-        raise ForkServerError("fork server exited (status 1)")
-
-    monkeypatch.setattr(fleet_run.ForkServer, "open", staticmethod(broken))
+    # A real fork server that fails its warm-up: the fleet's mission file is not there.
+    monkeypatch.setattr(fleet_run, "mission_file", lambda run_dir, _m: run_dir / "gone.yaml")
     run = fleet_run.FleetRun(load_file(Path(__file__).parent / "data" / "gcs-pair.yaml"), tmp_path)
     run.use_fork_server = True
     assert run.open_fork_server() is None
-    assert (
-        "no fork server (fork server exited (status 1)): every vehicle and agent is started afresh"
-        in caplog.text
-    )
+    assert "no fork server (fork server did not get ready" in caplog.text
+    assert "every vehicle and agent is started afresh" in caplog.text
     p = run._spawn(["-m", "agent", "--help"], tmp_path / "agent.log")
     assert isinstance(p, subprocess.Popen) and p.wait(timeout=30) == 0

@@ -55,6 +55,17 @@ def test_check_says_cold_for_an_empty_cache(tmp_path: Path) -> None:
     assert (done.returncode, done.stdout.strip()) == (1, "cold")
 
 
+def test_a_warm_up_flies_the_default_mission_first_and_each_mission_once(tmp_path: Path) -> None:
+    line4 = REPO / "examples" / "line-4.yaml"
+    again = REPO / "examples" / ".." / "examples" / "line-4.yaml"
+    assert warmup.warm_missions() == [warmup.DEFAULT_MISSION]
+    assert warmup.warm_missions([line4, again, warmup.DEFAULT_MISSION]) == [warmup.DEFAULT_MISSION, line4]
+    # fleet up hands its mission over as a file in the run directory (the warm-up and the fork server).
+    path = warmup.mission_file(tmp_path, load_file(line4))
+    assert path == tmp_path / "warm-up.yaml" and load_file(path).fleet == load_file(line4).fleet
+    assert warmup.mission_file(tmp_path, None) == warmup.DEFAULT_MISSION
+
+
 def test_a_bad_mission_file_is_named(tmp_path: Path) -> None:
     bad = tmp_path / "broken.yaml"
     bad.write_text("fleet: [\n")
