@@ -29,7 +29,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ForkServer]:
         s.close()
 
 
-def test_a_fork_server_that_cannot_load_its_mission_is_not_ready_and_says_where_to_look(tmp_path: Path) -> None:
+def test_a_fork_server_that_cannot_load_its_mission_says_where_to_look(tmp_path: Path) -> None:
     log = tmp_path / "forkserver.log"
     with pytest.raises(ForkServerError, match="did not get ready") as exc:
         ForkServer.open(log, missions=[tmp_path / "gone.yaml"])
