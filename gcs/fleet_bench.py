@@ -148,6 +148,8 @@ def run_size(
         # a core per wall second, whatever the speed.)
         "vehicle_cpu_pct": statistics.mean(_flight_cpu_pct(v, "vehicle", flight_s) for v in vs),
         "agent_cpu_pct": statistics.mean(_flight_cpu_pct(v, "agent", flight_s) for v in vs),
+        # The ground station's process (its MAVLink link to every vehicle, the agents' status, the tlog).
+        "gcs_cpu_pct": float(doc.get("gcs_cpu_pct_flight") or math.nan),
         "vehicle_rss_mb": statistics.mean(v["processes"]["vehicle"].get("rss_mb", 0) for v in vs),
         "agent_rss_mb": statistics.mean(a["rss_mb"] for a in agents),
         "max_final_error_m": max(errs) if errs else 0.0,

@@ -193,6 +193,10 @@ class FleetRun:
         self.started_at_ns: int | None = None
         self.duration_s = math.inf
         self.cpu_at_start: dict[int, float] = {}
+        self.gcs_cpu_at_start: float | None = None
+        """This process's CPU [s] (every thread: the GCS link, the status feed, the tlog) at the start."""
+        self.gcs_cpu_pct: float | None = None
+        """This process's share of one core during the flight [%], set by :meth:`stop_all`."""
         self.cpu_t0: float | None = None
         self.forwarder: Forwarder | None = None
         self.forward_urls: list[str] = []
@@ -478,6 +482,8 @@ class FleetRun:
         """SIGINT agents then vehicles (so they write their figures), kill what does not exit."""
         figures: dict[int, dict[str, dict[str, float]]] = {}
         flight_s = time.monotonic() - self.cpu_t0 if self.cpu_t0 is not None else math.nan
+        if self.gcs_cpu_at_start is not None and self.gcs_cpu_pct is None:
+            self.gcs_cpu_pct = 100.0 * (time.process_time() - self.gcs_cpu_at_start) / flight_s
         for m in self.members.values():
             figures[m.sysid] = {}
             for kind, p in (("vehicle", m.vehicle), ("agent", m.agent)):
@@ -655,6 +661,7 @@ class FleetRun:
                 )
         self.started_at_ns = start.at_ns
         self.cpu_at_start = self._cpu_snapshot()
+        self.gcs_cpu_at_start = time.process_time()
         self.cpu_t0 = time.monotonic()
         self._watch_sim_clocks()
         if self.mission.simulation is not None and self.mission.simulation.wind:
@@ -876,6 +883,8 @@ class FleetRun:
             "fleet_cpu_share_peak": round(self.overload.peak_fleet_share, 3),
             "machine_steal_share_peak": round(self.overload.peak_steal_share, 3),
             "machine_saturated": self.overload.warned,
+            # The ground station (this process, all its threads) during the flight, % of one core.
+            "gcs_cpu_pct_flight": self.gcs_cpu_pct,
             "min_separation_m": self.min_separation_m,
             "process_exits": [e.doc() for e in self.exits],
             "clocks": self.clocks.doc(),
