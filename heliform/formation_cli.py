@@ -1,15 +1,14 @@
 """``heliform formation show``: a formation's desired shape as a picture and a table.
 
 Sources: ``--paper grid|cube`` (the Sec. 5.3 formations), ``--file F`` (a JSON/YAML formation
-description, see :mod:`heliform_core.formation_doc`), ``--mission F --formation NAME`` (mission files;
-not supported until the mission package exists). Mesh-rule violations print one line naming the
-helicopter and the rule and exit with status 2.
+description, see :mod:`heliform_core.formation_doc`), ``--mission F [--formation NAME]`` (a formation of
+a mission file, by default its initial one). Mesh-rule violations print one line naming the helicopter
+and the rule and exit with status 2.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import logging
 import math
@@ -41,8 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     src = show.add_mutually_exclusive_group(required=True)
     src.add_argument("--paper", choices=("grid", "cube"), help="the paper's Sec. 5.3 planar grid or cube")
     src.add_argument("--file", type=Path, help="a JSON or YAML formation description (see README)")
-    src.add_argument("--mission", type=Path, help="a mission file (with --formation NAME)")
-    show.add_argument("--formation", help="name of the formation inside --mission")
+    src.add_argument("--mission", type=Path, help="a mission file (its initial formation or --formation)")
+    show.add_argument("--formation", help="name of the formation inside --mission (default: its initial one)")
     show.add_argument("--out", type=Path, help="write the picture to this PNG file")
     show.add_argument("--yaw", type=float, default=0.0, help="virtual-leader heading [deg] (default 0)")
     return p
@@ -50,17 +49,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def load_formation(args: argparse.Namespace) -> Formation:
     """The formation the arguments name. Raises FormationDocError/ValueError with a one-line message."""
+    if args.formation is not None and not args.mission:
+        raise ValueError("--formation names a formation of --mission (give --mission FILE)")
     if args.paper:
         grid, cube = paper.cube_positions()
         return paper.formation_from_positions(args.paper, grid if args.paper == "grid" else cube)
     if args.mission:
-        if not args.formation:
-            raise ValueError("--mission needs --formation NAME")
-        if importlib.util.find_spec("mission") is None:
-            raise ValueError("mission files are not supported yet (use --file with a formation description)")
-        import mission  # noqa: F401
-
-        raise ValueError("mission files are not supported yet (use --file with a formation description)")
+        return mission_formation(args.mission, args.formation)
     path: Path = args.file
     try:
         text = path.read_text()
@@ -85,6 +80,22 @@ def load_formation(args: argparse.Namespace) -> Formation:
         raise FormationDocError(exc.key, f"{path}: {exc}") from None
 
 
+def mission_formation(path: Path, name: str | None) -> Formation:
+    """Formation ``name`` of the mission file at ``path`` (its initial formation when None), helicopters
+    named by sysid. Raises ValueError (a :class:`mission.model.MissionError` lists the file's problems)."""
+    from mission.load import load_file
+    from mission.scenario import to_formation
+
+    mission = load_file(path)
+    chosen = mission.initial_formation if name is None else name
+    try:
+        spec = mission.formation(chosen)
+    except KeyError:
+        names = ", ".join(f.name for f in mission.formations)
+        raise ValueError(f"{path}: no formation {chosen!r} (the mission has: {names})") from None
+    return to_formation(spec, mission.min_separation_m)
+
+
 def table(formation: Formation, shape: dict[str, np.ndarray]) -> str:
     lines = [
         f"formation {formation.name}: {len(formation.slots)} helicopters, "
@@ -102,10 +113,10 @@ def table(formation: Formation, shape: dict[str, np.ndarray]) -> str:
             par = f"l={a:.3g} alpha={math.degrees(b):.4g}° z={c:.3g} psi={psi:g}"
         else:
             par = f"l1={a:.3g} l2={b:.3g} beta={math.degrees(c):.4g}° psi={psi:g}"
-        p = shape[hid] + 0.0  # no "-0.00"
+        x, y, z = (round(float(v), 6) + 0.0 for v in shape[hid])  # no "-0.00" from a rounding residue
         lines.append(
             f"{hid:<6}{s.scheme:<9}{','.join(s.leaders) or '-':<9}{par:<36}"
-            f"{p[0]:>8.2f}{p[1]:>8.2f}{p[2]:>8.2f}{-p[2] + 0.0:>7.2f}"
+            f"{x:>8.2f}{y:>8.2f}{z:>8.2f}{-z + 0.0:>7.2f}"
         )
     return "\n".join(lines)
 

@@ -86,8 +86,28 @@ def test_mesh_rule_violation_names_helicopter_and_rule(tmp_path: Path, capsys) -
     assert "helicopter 3" in err and "beta" in err
 
 
-def test_mission_hook_and_unreadable_file(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
-    assert main(["show", "--mission", str(tmp_path / "m.yaml"), "--formation", "x"]) == 2
-    assert "mission files are not supported yet" in capsys.readouterr().err
+def test_a_mission_files_formations(capsys) -> None:  # type: ignore[no-untyped-def]
+    cube = Path(__file__).resolve().parents[1] / "examples" / "paper-cube.yaml"
+    assert main(["show", "--mission", str(cube)]) == 0  # its initial formation, the planar grid
+    rows = {ln.split()[0]: ln.split() for ln in capsys.readouterr().out.splitlines()[3:]}
+    assert rows["5"][-4:] == ["-10.00", "0.00", "0.00", "0.00"]
+    assert main(["show", "--mission", str(cube), "--formation", "cube"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("formation cube: 8 helicopters")
+    rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[3:]}
+    assert rows["5"][-4:] == ["-5.00", "0.00", "-5.00", "5.00"]  # 5 m above helicopter 4
+    assert main(["show", "--mission", str(cube), "--formation", "vee"]) == 2
+    assert "no formation 'vee' (the mission has: grid, cube)" in capsys.readouterr().err
+    assert main(["show", "--paper", "cube", "--formation", "cube"]) == 2
+    assert "--formation names a formation of --mission" in capsys.readouterr().err
+
+
+def test_unreadable_or_invalid_files(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    assert main(["show", "--mission", str(tmp_path / "m.yaml")]) == 2
+    assert "m.yaml" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("format_version: 1\nfleet: []\n", encoding="utf-8")
+    assert main(["show", "--mission", str(bad)]) == 2
+    assert "bad.yaml" in capsys.readouterr().err  # the mission check's findings, by file
     assert main(["show", "--file", str(tmp_path / "missing.json")]) == 2
     assert "missing.json" in capsys.readouterr().err
