@@ -259,3 +259,51 @@ def params_from_positions(
         beta = math.acos(max(-1.0, min(1.0, float(nr @ n3))))
         return (float(np.linalg.norm(l13)), float(np.linalg.norm(p - pb)), beta, psi)
     return (float(p[0]), float(p[1]), float(p[2]), psi)
+
+
+#: Step of the central differences of :func:`error_gains` [m] (the slot map is smooth at a valid shape).
+_GAIN_STEP_M = 1e-5
+
+
+def error_gains(formation: Formation) -> dict[str, tuple[float, str]]:
+    """How much each helicopter's slot moves when one helicopter of the mesh is off its own.
+
+    A follower's slot is placed on its leaders' *actual* positions, so a helicopter ``j`` off by ``e``
+    (wind, a transient, a late record) moves every slot downstream of it. Linearized at the formation's
+    shape: ``d slot_k = sum_j G_kj e_j`` (``G_kk`` = I); an l-α slot moves with its leader (its block is I;
+    a leader's yaw error, which also turns the slot, is left out), an l-l slot by the Jacobian of
+    :func:`ll_slot_position` in each leader (central differences), so down a chain of l-l followers the
+    blocks multiply: a follower at a distance from a short baseline swings as a lever. Returns per
+    helicopter ``(g, j)``: the largest ``||G_kj||_2`` over ``j`` (1 for a leader and along l-α chains)
+    and the ``j`` it comes from. Raises :class:`FormationError` as :func:`formation_shape` does.
+    """
+    shape = formation_shape(formation)
+    blocks: dict[str, dict[str, np.ndarray]] = {}
+    h = _GAIN_STEP_M
+    for hid in topological_order(formation):
+        s = formation.slot(hid)
+        own: dict[str, np.ndarray] = {hid: np.eye(3)}
+        if s.scheme == "l-alpha":
+            for j, g in blocks[s.leaders[0]].items():
+                own[j] = own.get(j, 0.0) + g
+        elif s.scheme == "l-l":
+            l1, l2, beta, _psi = s.params
+            ends = [shape[s.leaders[0]], shape[s.leaders[1]]]
+            for which, lead in enumerate(s.leaders):
+                jac = np.empty((3, 3))
+                for c in range(3):
+                    plus, minus = list(ends), list(ends)
+                    plus[which] = ends[which] + h * np.eye(3)[c]
+                    minus[which] = ends[which] - h * np.eye(3)[c]
+                    jac[:, c] = (
+                        ll_slot_position(plus[0], plus[1], l1, l2, beta)
+                        - ll_slot_position(minus[0], minus[1], l1, l2, beta)
+                    ) / (2.0 * h)
+                for j, g in blocks[lead].items():
+                    own[j] = own.get(j, 0.0) + jac @ g
+        blocks[hid] = own
+    out: dict[str, tuple[float, str]] = {}
+    for hid, own in blocks.items():
+        g, j = max((float(np.linalg.norm(m, 2)), j) for j, m in own.items())
+        out[hid] = (g, j)
+    return out

@@ -14,6 +14,7 @@ from heliform_core.mesh import (
     Formation,
     FormationError,
     Slot,
+    error_gains,
     formation_shape,
     params_from_positions,
     validate,
@@ -246,3 +247,46 @@ def test_random_slots_round_trip(l: float, alpha: float, z: float, l1: float, l2
             assert math.isclose(got[2], want[2], abs_tol=1e-9)
         else:
             np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_error_gain_of_an_l_l_lever_is_its_arm_over_its_baseline() -> None:
+    # Leaders a and b = a + w to the right; c stands r behind a. b off by d along x turns the baseline by
+    # d / w about a and moves c by r d / w sideways; b off along the baseline moves c along it by d: the
+    # block [[0, 0], [r / w, 1]] has norm sqrt(1 + (r / w)^2); a's is I minus b's (a shift of both is rigid).
+    r, w = 8.0, 2.0
+    for order in (("a", "b"), ("b", "a")):
+        dist = {"a": r, "b": math.hypot(r, w)}
+        f = Formation(
+            "lever",
+            (
+                Slot("a", "leader"),
+                Slot("b", "l-alpha", ("a",), (w, math.pi / 2, 0.0, 0.0)),
+                Slot("c", "l-l", order, (dist[order[0]], dist[order[1]], math.pi / 2, 0.0)),
+            ),
+            0.5,
+        )
+        gains = error_gains(f)
+        assert gains["a"] == (1.0, "a") and gains["b"] == (1.0, "b")
+        assert gains["c"][0] == pytest.approx(math.sqrt(1.0 + (r / w) ** 2), rel=1e-8)
+
+
+def test_error_gains_add_along_l_alpha_chains_and_multiply_down_l_l_ladders() -> None:
+    column = Formation(
+        "column",
+        (L, *(Slot(str(i), "l-alpha", (str(i - 1),), (5.0, math.pi, 0.0, 0.0)) for i in range(2, 6))),
+    )
+    assert all(g == pytest.approx(1.0) for g, _ in error_gains(column).values())
+    # A square ladder (5 m rows, 5 m apart): 3 on 2 and 1 is the lever above (sqrt 2), and every row
+    # back leans on the one before: the gains grow down the chain.
+    s2 = 5.0 * math.sqrt(2.0)
+    slots = [
+        L,
+        Slot("2", "l-alpha", ("1",), (5.0, math.pi / 2, 0.0, 0.0)),
+        Slot("3", "l-l", ("2", "1"), (5.0, s2, math.pi / 2, 0.0)),
+        Slot("4", "l-l", ("3", "2"), (5.0, s2, math.pi / 2, 0.0)),
+        Slot("5", "l-l", ("3", "4"), (s2, 5.0, math.pi / 2, 0.0)),
+        Slot("6", "l-l", ("4", "5"), (s2, 5.0, math.pi / 2, 0.0)),
+    ]
+    gains = error_gains(Formation("ladder", tuple(slots)))
+    assert gains["3"] == (pytest.approx(math.sqrt(2.0), rel=1e-8), "2")
+    assert [round(gains[h][0], 2) for h in "3456"] == [1.41, 1.41, 2.41, 2.41]

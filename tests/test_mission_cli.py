@@ -30,6 +30,23 @@ def test_check_example_prints_summary(capsys: pytest.CaptureFixture[str]) -> Non
     )
 
 
+def test_check_prints_the_error_gain_of_l_l_followers(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    from mission.columns import ladder, strip
+
+    for name, text in (("ladder.yaml", ladder(8)), ("strip.yaml", strip(6))):
+        (tmp_path / name).write_text(text, encoding="utf-8")
+    rc, out, _ = run(capsys, "check", str(tmp_path / "ladder.yaml"))
+    assert rc == 0
+    heli = {ln.split()[0]: ln for ln in out.splitlines() if ln.startswith("    ")}
+    assert "error gain" not in heli["2"]  # an l-α follower moves with its leader
+    assert heli["3"].endswith("start [-5.0, 5.0, -10.0] m  error gain 1.41 (from 2)")
+    assert heli["8"].endswith("start [-15.0, 0.0, -10.0] m  error gain 3.70 (from 3)")
+    rc, out, _ = run(capsys, "check", str(tmp_path / "strip.yaml"))
+    assert rc == 0 and "error gain 2.68" in out
+
+
 def test_simulate_line4_reports_each_change(capsys: pytest.CaptureFixture[str]) -> None:
     rc, out, _ = run(capsys, "check", str(ROOT / "examples" / "line-4.yaml"), "--simulate")
     assert rc == 0
