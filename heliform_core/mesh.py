@@ -284,8 +284,8 @@ def error_gains(formation: Formation) -> dict[str, tuple[float, str]]:
         s = formation.slot(hid)
         own: dict[str, np.ndarray] = {hid: np.eye(3)}
         if s.scheme == "l-alpha":
-            for j, g in blocks[s.leaders[0]].items():
-                own[j] = own.get(j, 0.0) + g
+            for j, m in blocks[s.leaders[0]].items():
+                own[j] = own.get(j, 0.0) + m
         elif s.scheme == "l-l":
             l1, l2, beta, _psi = s.params
             ends = [shape[s.leaders[0]], shape[s.leaders[1]]]
@@ -299,11 +299,10 @@ def error_gains(formation: Formation) -> dict[str, tuple[float, str]]:
                         ll_slot_position(plus[0], plus[1], l1, l2, beta)
                         - ll_slot_position(minus[0], minus[1], l1, l2, beta)
                     ) / (2.0 * h)
-                for j, g in blocks[lead].items():
-                    own[j] = own.get(j, 0.0) + jac @ g
+                for j, m in blocks[lead].items():
+                    own[j] = own.get(j, 0.0) + jac @ m
         blocks[hid] = own
     out: dict[str, tuple[float, str]] = {}
-    for hid, own in blocks.items():
-        g, j = max((float(np.linalg.norm(m, 2)), j) for j, m in own.items())
-        out[hid] = (g, j)
+    for hid, chain in blocks.items():
+        out[hid] = max((float(np.linalg.norm(m, 2)), j) for j, m in chain.items())
     return out
