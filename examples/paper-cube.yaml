@@ -57,7 +57,7 @@ path:                         # virtual leader; start_m omitted: it starts at he
   psi_deg: 0
 
 control:                      # what onboard agents run: 100 Hz, k scaled so that Tc k / delta = 0.5
-  rate_hz: 100                # (the paper's k = 100, delta = 0.1 m / pi/40 rad need >= 640 Hz: see
+  rate_hz: 100                # (the paper's k = 100, delta = 0.1 m / pi/40 rad need >= 637 Hz: see
   gains: rate                 #  `heliform sim cube`, which reproduces the paper at 1 kHz in-process)
   # lalpha_frame: body        # the default, the paper's (l, alpha, z in the leader's body frame);
                               # heading: its yaw only (README, "The l-α frame"; examples/column-9.yaml)

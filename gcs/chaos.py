@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from heliform_core import jsondoc
 from heliform_core.impair import Impairment
 from mission.load import load_file
 
@@ -106,7 +107,7 @@ async def fly_chaos(
     doc = run.summary(figures)
     doc["duration_s"] = flight_s
     doc["end_modes"] = modes
-    (run_dir / "summary.json").write_text(json.dumps(doc, indent=1, default=str))
+    (run_dir / "summary.json").write_text(jsondoc.dumps(doc, indent=1, default=str))
     return doc, seen
 
 

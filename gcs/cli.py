@@ -333,13 +333,17 @@ async def cmd_start(args: argparse.Namespace) -> int:
 
 
 async def cmd_formation(args: argparse.Namespace) -> int:
+    given = None
+    if args.mission:  # checked before listening: a bad file or name is the user's to hear first
+        given = [f.name for f in _load_mission(args.mission).formations]
+        if args.name not in given:
+            raise UsageError(f"unknown formation {args.name!r} in {args.mission}; known: {', '.join(given)}")
     async with await FleetClient.open(args.host, args.port) as client:
         ids = await _targets_of(client, args)
         names_of: dict[int, list[str]] = {}
         failed: dict[int, str] = {}
-        if args.mission:
-            names = [f.name for f in _load_mission(args.mission).formations]
-            names_of = dict.fromkeys(ids, names)
+        if given is not None:
+            names_of = dict.fromkeys(ids, given)
         else:
             from mission.model import MissionError
 
@@ -464,7 +468,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"heliform gcs {args.command}: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"heliform gcs {args.command}: {exc}", file=sys.stderr)
+        port = getattr(args, "port", None) if args.command != "web" else None  # (web's is its HTTP port)
+        where = f"udp {getattr(args, 'host', '127.0.0.1')}:{port}: " if port is not None else ""
+        print(f"heliform gcs {args.command}: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         with contextlib.suppress(Exception):

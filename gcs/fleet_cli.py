@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from heliform_core import jsondoc
 from heliform_core.cliargs import port_number, positive_int, positive_s, speed, speed_or_auto
 
 
@@ -128,7 +129,7 @@ def _bench(args: argparse.Namespace) -> int:
     print(table(doc["sizes"]))
     print("\n".join(kept_lines(doc)))
     if args.json:
-        args.json.write_text(json.dumps(doc, indent=1))
+        args.json.write_text(jsondoc.dumps(doc, indent=1))
     return 0
 
 
@@ -145,6 +146,31 @@ def status_warnings(summary: dict[str, Any]) -> list[str]:
         if status != "ok":
             out.append(f"helicopter {h} ended the flight with agent status {status!r} (agent-{h}.log)")
     return out
+
+
+def _preflight(args: argparse.Namespace, impaired: bool) -> str | None:
+    """What stops ``fleet up`` before it starts anything (None: nothing): an unusable signing key, a
+    ground-station port another process holds."""
+    if args.signing_key is not None:
+        if impaired:
+            return "--signing-key and --impair together: an impaired fleet's links are not signed"
+        from heliform_core.signing import SigningKeyError, load_key
+
+        try:
+            load_key(args.signing_key)
+        except SigningKeyError as exc:
+            return f"--signing-key: {exc}"
+    if args.gcs_port:
+        import socket
+
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", args.gcs_port))
+            except OSError as exc:
+                return f"--gcs-port {args.gcs_port}: cannot listen on udp 127.0.0.1:{args.gcs_port}: " + (
+                    exc.strerror or str(exc)
+                )
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -217,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
         clocks.check({f.sysid for f in mission.fleet})
     except ClockFaultError as exc:
         print(f"heliform fleet: {exc}", file=sys.stderr)
+        return 2
+    if (why := _preflight(args, impaired is not None)) is not None:
+        print(f"heliform fleet: {why}", file=sys.stderr)
         return 2
     try:
         if impaired is None:

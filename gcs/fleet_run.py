@@ -35,7 +35,7 @@ from typing import Any
 
 from heliform.warmup import ensure_warm, mission_file
 from heliform_core import fleet_commands as fc
-from heliform_core import signing
+from heliform_core import jsondoc, signing
 from heliform_core.simtime import SimTime
 from mission import items as mitems
 from mission.model import Mission
@@ -947,5 +947,5 @@ async def fleet_up(
         figures = run.close()
     doc = run.summary(figures)
     doc["duration_s"] = duration_s
-    (run_dir / "summary.json").write_text(json.dumps(doc, indent=1, default=str))
+    (run_dir / "summary.json").write_text(jsondoc.dumps(doc, indent=1, default=str))
     return doc

@@ -45,6 +45,12 @@ def parse_target(url: str) -> Address:
             s = s[len(prefix) :]
             break
     host, sep, port_s = s.rpartition(":")
+    if ":" in host:  # another scheme (tcp:, udpin:, serial:...): rpartition would take it for the host
+        scheme = host.split(":", 1)[0]
+        raise ForwardUrlError(
+            f"forward target {url!r}: {scheme!r} is not a target scheme; expected udpout:HOST:PORT "
+            "(the forwarder sends UDP datagrams to it)"
+        )
     if not sep or not host or not port_s.isdigit() or not 0 < int(port_s) < 65536:
         raise ForwardUrlError(f"forward target {url!r}: expected udpout:HOST:PORT")
     return host, int(port_s)

@@ -34,6 +34,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from heliform_core import jsondoc
 from heliform_core.impair import Impairment, ImpairmentError, parse_impairment_spec
 from mission.model import Mission
 
@@ -294,7 +295,7 @@ async def impaired_fleet_up(
         "links": sorted(links),
         "relays": run.relay_counters,
     }
-    (run_dir / "summary.json").write_text(json.dumps(doc, indent=1, default=str))
+    (run_dir / "summary.json").write_text(jsondoc.dumps(doc, indent=1, default=str))
     return doc
 
 

@@ -76,8 +76,8 @@ def load_formation(args: argparse.Namespace) -> Formation:
             raise ValueError(f"{path}: not valid JSON: {exc}") from None
     try:
         return formation_from_doc(doc)
-    except FormationDocError as exc:
-        raise FormationDocError(exc.key, f"{path}: {exc}") from None
+    except FormationDocError as exc:  # its message names the key already
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def mission_formation(path: Path, name: str | None) -> Formation:

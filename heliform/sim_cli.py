@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import sys
@@ -13,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from heliform_core import paper
+from heliform_core import jsondoc, paper
 from heliform_core.cliargs import positive_int, positive_s
 from heliform_core.io import LALPHA_FRAMES
 from heliform_core.mesh import FormationError
@@ -43,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--gains",
         choices=("paper", "rate"),
         default="paper",
-        help="paper: k=100, delta=0.1/pi/40 (needs >= 640 Hz); rate: k scaled so Tc k/delta = 0.5 at --rate",
+        help="paper: k=100, delta=0.1/pi/40 (needs >= 637 Hz); rate: k scaled so Tc k/delta = 0.5 at --rate",
     )
     p.add_argument("--substeps", type=positive_int, default=1, help="RK4 physics steps per control period")
     p.add_argument("--transition", type=float, default=8.0, help="cube: formation-change duration [s]")
@@ -134,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         doc = results[-1][1]
         if len(results) > 1:
             doc = dict(doc, runs=[d for _r, d in results])
-        args.json.write_text(json.dumps(doc, indent=1, default=_json_default))
+        args.json.write_text(jsondoc.dumps(doc, indent=1, default=_json_default))
         log.info("wrote %s", args.json)
     if args.plot:
         from heliform.plots import plot_scenario

@@ -169,7 +169,7 @@ class ControlSpec:
     rate_hz: float = 100.0
     """Control rate of every agent [Hz]."""
     gains_preset: str = "rate"
-    """``rate``: k scaled so that Tc k / delta = 0.5 at ``rate_hz``; ``paper``: k = 100 (needs >= 640 Hz)."""
+    """``rate``: k scaled so that Tc k / delta = 0.5 at ``rate_hz``; ``paper``: k = 100 (needs >= 637 Hz)."""
     gains: tuple[GainsSpec, ...] = ()
     """Per-scheme overrides of the preset."""
     lalpha_frame: str = "body"

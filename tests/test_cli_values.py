@@ -194,3 +194,52 @@ def test_relay_sweep_and_sim_refuse_a_bad_value_by_name(argv: list[str]) -> None
     )
     flag = next(a for a in argv if a.startswith("--") and a != "--udp")
     assert proc.returncode == 2 and f"argument {flag}:" in proc.stderr, proc.stderr
+
+
+def test_fleet_up_refuses_an_unusable_signing_key_or_a_taken_gcs_port_before_starting(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    line4 = str(ROOT / "examples" / "line-4.yaml")
+    run_dir = tmp_path / "run"
+    key = tmp_path / "key"
+    key.write_text("nothex\n")
+    for extra, says in (
+        (["--signing-key", str(tmp_path / "missing")], "--signing-key: signing key file"),
+        (["--signing-key", str(key)], "not hexadecimal"),
+        (["--signing-key", str(key), "--impair", "0.1,10,5"], "--signing-key and --impair together"),
+    ):
+        assert fleet_main(["up", line4, "--run-dir", str(run_dir), *extra]) == 2
+        err = capsys.readouterr().err
+        assert says in err and "Traceback" not in err
+        assert not run_dir.exists()  # nothing was started
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        assert fleet_main(["up", line4, "--run-dir", str(run_dir), "--gcs-port", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert f"--gcs-port {port}: cannot listen on udp 127.0.0.1:{port}" in err and "Traceback" not in err
+    assert not run_dir.exists()
+
+
+def test_gcs_formation_checks_its_mission_file_before_it_listens(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as free:
+        free.bind(("127.0.0.1", 0))
+        port = str(free.getsockname()[1])
+    line4 = str(ROOT / "examples" / "line-4.yaml")
+    listen = ["--port", port, "--listen-s", "30"]  # no fleet: a check after listening would wait 30 s
+    assert gcs_main(["formation", "trail", *listen, "--mission", str(tmp_path / "missing.yaml")]) == 2
+    assert "missing.yaml" in capsys.readouterr().err
+    assert gcs_main(["formation", "nosuch", *listen, "--mission", line4]) == 2
+    err = capsys.readouterr().err
+    assert "unknown formation 'nosuch' in" in err and "known: trail, echelon" in err
+
+
+def test_gcs_names_the_port_it_cannot_listen_on(capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        assert gcs_main(["status", "--port", str(port), "--listen-s", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert f"udp 127.0.0.1:{port}:" in err and "in use" in err

@@ -65,8 +65,13 @@ def fleet_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return run_dir
 
 
+def _no_constant(name: str) -> None:
+    raise AssertionError(f"summary.json holds {name}: not strict JSON")
+
+
 def test_every_follower_reaches_its_formation(fleet_run: Path) -> None:
-    doc = json.loads((fleet_run / "summary.json").read_text())
+    doc = json.loads((fleet_run / "summary.json").read_text(), parse_constant=_no_constant)
+    assert doc["vehicles"]["1"]["neighbour_age_p99_ms"] is None  # the leader follows no one: null, not NaN
     assert json.loads((fleet_run / "copy.json").read_text()) == doc
     assert set(doc["vehicles"]) == {"1", "2", "3", "4"}
     for hid, v in doc["vehicles"].items():

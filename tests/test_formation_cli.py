@@ -71,7 +71,9 @@ def test_unknown_key_named(tmp_path: Path, capsys) -> None:  # type: ignore[no-u
 def test_missing_key_named(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     doc = json.loads(json.dumps(DOC))
     del doc["slots"][2]["l2"]
-    assert "slots[2].l2" in _bad(tmp_path, doc, capsys)
+    err = _bad(tmp_path, doc, capsys)
+    assert err.startswith(f"heliform formation: {tmp_path / 'bad.json'}: slots[2].l2: ")
+    assert err.count("slots[2].l2") == 1
 
 
 def test_mesh_rule_violation_names_helicopter_and_rule(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]

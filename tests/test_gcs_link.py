@@ -12,12 +12,13 @@ import socket
 import time
 from collections.abc import Callable
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.agents import AgentStatusTable
-from gcs.forward import Forwarder, ForwardTable, parse_target
+from gcs.forward import Forwarder, ForwardTable, ForwardUrlError, parse_target
 from gcs.link import DUPLICATE_WINDOW_S, VERSION_REFRESH_S, FleetView, GcsLink, split_frames
 from gcs.status import render_table, snapshot
 
@@ -127,6 +128,15 @@ def test_forward_table_routes_by_target_system_and_broadcasts_the_rest() -> None
     assert t.addresses_for(0, 1.0) == [A, B]
     assert t.addresses_for(99, 1.0) == []
     assert parse_target("udpout:127.0.0.1:14551") == ("127.0.0.1", 14551)
+    assert parse_target("127.0.0.1:14551") == ("127.0.0.1", 14551)
+    for bad, says in (
+        ("tcp:127.0.0.1:9", "'tcp' is not a target scheme"),
+        ("udpin:127.0.0.1:14570", "'udpin' is not a target scheme"),
+        ("udpout:127.0.0.1:0", "expected udpout:HOST:PORT"),
+        ("udpout:127.0.0.1", "expected udpout:HOST:PORT"),
+    ):
+        with pytest.raises(ForwardUrlError, match=says):
+            parse_target(bad)
 
 
 def test_status_snapshot_keys_and_unknown_roles_without_zenoh() -> None:
