@@ -337,7 +337,9 @@ async def cmd_formation(args: argparse.Namespace) -> int:
     if args.mission:  # checked before listening: a bad file or name is the user's to hear first
         given = [f.name for f in _load_mission(args.mission).formations]
         if args.name not in given:
-            raise UsageError(f"unknown formation {args.name!r} in {args.mission}; known: {', '.join(given)}")
+            raise UsageError(
+                f"unknown formation {args.name!r} in {args.mission}; known: {', '.join(sorted(given))}"
+            )
     async with await FleetClient.open(args.host, args.port) as client:
         ids = await _targets_of(client, args)
         names_of: dict[int, list[str]] = {}
