@@ -844,6 +844,7 @@ class Agent:
             doc["pid"] = os.getpid()
             doc["dropped_neighbour_records"] = dict(self.table.dropped)
             doc["neighbour_records"] = {str(k): v for k, v in sorted(self.table.accepted_from.items())}
+            doc["neighbour_restarts"] = {str(k): v for k, v in sorted(self.table.restarts.items())}
             doc["resubscriptions"] = self.streams.refreshes
             doc["stale_odometry"] = self.odometry.refused  # not newer than the held one: not used
             doc["tick_cpu_us"] = self.phases.summary()

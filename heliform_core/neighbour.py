@@ -141,6 +141,8 @@ class NeighbourTable:
     accepted_from: dict[int, int] = field(default_factory=dict)
     """Records accepted per sender (a follower that never hears a leader shows it here as no entry)."""
     dropped: dict[str, int] = field(default_factory=dict)
+    restarts: dict[int, int] = field(default_factory=dict)
+    """Per sender, records taken with a later stamp but an older sequence number: the sender restarted."""
 
     def _drop(self, reason: str) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + 1
@@ -166,10 +168,18 @@ class NeighbourTable:
         return rec if self.offer(rec, now_ns) else None
 
     def offer(self, rec: NeighbourState, now_ns: int) -> bool:
+        """Keep ``rec`` if it is newer than the sender's held record: a later stamp (a restarted sender
+        numbers its records from 0 again, and its stamps go on from the old ones), or the same stamp with a
+        newer sequence number. An older stamp is a reordered or duplicated record ("out-of-order"), also
+        with a newer sequence number: a sender's fleet clock stepping back is waited out, not followed."""
         old = self.newest.get(rec.sysid)
-        if old is not None and not (_seq_newer(rec.seq, old.seq) and rec.stamp_ns >= old.stamp_ns):
+        if old is not None and not (
+            rec.stamp_ns > old.stamp_ns or (rec.stamp_ns == old.stamp_ns and _seq_newer(rec.seq, old.seq))
+        ):
             self._drop("out-of-order")
             return False
+        if old is not None and not _seq_newer(rec.seq, old.seq):
+            self.restarts[rec.sysid] = self.restarts.get(rec.sysid, 0) + 1
         self.newest[rec.sysid] = rec
         self.received_at_ns[rec.sysid] = now_ns
         self.accepted += 1

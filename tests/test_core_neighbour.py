@@ -111,6 +111,24 @@ def test_table_keeps_only_the_newest_and_counts_drops() -> None:
     assert table.age_s(42, now_ns=0) == math.inf
 
 
+def test_a_restarted_sender_is_followed_at_once() -> None:
+    # A leader's agent killed after 330 records and started again numbers from 0; its stamps go on. Held
+    # to sequence numbers alone, its follower would drop 330 records (3.3 s at 100 Hz) as out of order.
+    table = NeighbourTable()
+    assert table.offer(_rec(seq=330, stamp_ns=3_300), 1)
+    assert table.offer(_rec(seq=0, stamp_ns=5_000), 2)  # the new process's first record
+    assert table.offer(_rec(seq=1, stamp_ns=5_010), 3)
+    assert table.restarts == {3: 1} and table.get(3).seq == 1  # type: ignore[union-attr]
+    # A late record of the old process (older stamp) is still a reordered one.
+    assert not table.offer(_rec(seq=331, stamp_ns=3_310), 4)
+    assert table.dropped == {"out-of-order": 1}
+    # A sender's fleet clock stepping back: waited out, not followed, whatever its sequence numbers say.
+    assert not table.offer(_rec(seq=2, stamp_ns=5_005), 5)
+    assert not table.offer(_rec(seq=1, stamp_ns=5_010), 6)  # a duplicate
+    assert table.offer(_rec(seq=4, stamp_ns=5_010), 7)  # the same stamp with a newer number: taken
+    assert table.dropped == {"out-of-order": 3} and table.restarts == {3: 1}
+
+
 def test_sequence_numbers_wrap() -> None:
     table = NeighbourTable()
     assert table.offer(_rec(seq=2**32 - 1, stamp_ns=1), 1)

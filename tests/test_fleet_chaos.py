@@ -29,6 +29,12 @@ def test_cube_change_with_loss_jitter_and_a_killed_agent(tmp_path: Path) -> None
     stats = json.loads((tmp_path / f"agent-{VICTIM}.json").read_text())
     assert stats["rejoined"] is True and stats["speed"] == SPEED
     assert all(h["agent"]["forked"] and h["vehicle"]["forked"] for h in fleet["helicopters"])
+    # Its followers took the restarted agent's records at once (numbered from 0 again, later stamps).
+    followers = [h["sysid"] for h in fleet["helicopters"] if VICTIM in h["leaders"]]
+    assert followers
+    for s in followers:
+        restarts = json.loads((tmp_path / f"agent-{s}.json").read_text())["neighbour_restarts"]
+        assert restarts.get(str(VICTIM), 0) >= 1, (s, restarts)
     j = judge(doc, tmp_path)
     failed = j["bad"] or j["crashed"] or j["not_flying"] or not j["min_separation_m"] > 2.0
     if failed and j["age_p99_ms"] > OVERLOADED_AGE_P99_MS:
