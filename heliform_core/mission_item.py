@@ -42,6 +42,48 @@ _LOCAL_FRAMES = frozenset(
 _PACKED = struct.Struct("<HHBBBffffiifB")
 
 
+#: Frames an item may name: the MAV_FRAME values in use (not RESERVED_13..19, not ENUM_END).
+KNOWN_FRAMES = frozenset(
+    v
+    for v, e in mavlink2.enums["MAV_FRAME"].items()
+    if "RESERVED" not in e.name and not e.name.endswith("ENUM_END")
+)
+_LAT_MAX_DEGE7 = 90 * 10**7
+_LON_MAX_DEGE7 = 180 * 10**7
+
+
+def item_problem(msg: Any) -> tuple[int, str] | None:
+    """Why a vehicle refuses a received MISSION_ITEM_INT or MISSION_ITEM: (MAV_MISSION_RESULT, reason), or
+    None. An unknown frame is MAV_MISSION_UNSUPPORTED_FRAME; in a global frame a latitude beyond ±90° is
+    INVALID_PARAM5_X and a longitude beyond ±180° INVALID_PARAM6_Y; a legacy float x/y that does not fit
+    MISSION_ITEM_INT's int32 once scaled (e.g. a local x beyond ±214 km) is refused the same way rather than
+    clamped. (A non-finite legacy x/y becomes 0, as unused positions are sent NaN.)"""
+    frame = int(msg.frame)
+    if frame not in KNOWN_FRAMES:
+        return mavlink2.MAV_MISSION_UNSUPPORTED_FRAME, f"item {msg.seq}: unknown frame {frame}"
+    legacy = msg.get_type() == "MISSION_ITEM"
+    for value, result, name in (
+        (msg.x, mavlink2.MAV_MISSION_INVALID_PARAM5_X, "x"),
+        (msg.y, mavlink2.MAV_MISSION_INVALID_PARAM6_Y, "y"),
+    ):
+        if legacy:
+            if not math.isfinite(value):
+                continue
+            scaled = value * xy_scale(frame)
+            if not -(2**31) <= round(scaled) <= 2**31 - 1:
+                return (
+                    result,
+                    f"item {msg.seq}: {name} = {value:g} does not fit MISSION_ITEM_INT in frame {frame}",
+                )
+        else:
+            scaled = value
+        limit = _LAT_MAX_DEGE7 if name == "x" else _LON_MAX_DEGE7
+        if frame in _GLOBAL_FRAMES and abs(scaled) > limit:
+            what = "latitude" if name == "x" else "longitude"
+            return result, f"item {msg.seq}: {what} {scaled / 1e7:g}° is beyond ±{limit // 10**7}°"
+    return None
+
+
 def xy_scale(frame: int) -> float:
     """MISSION_ITEM_INT x/y units per MISSION_ITEM unit in ``frame``."""
     return 1e7 if frame in _GLOBAL_FRAMES else 1e4 if frame in _LOCAL_FRAMES else 1.0

@@ -218,3 +218,48 @@ def test_the_last_item_again_after_the_upload_is_acknowledged_again():
     assert s.handle(item(2, mission_type=1), GCS, 0.3) == []  # not the mission's type
     s.handle(count(0), GCS, 0.4)  # another transfer (a clear): the old upload's duplicates are stale
     assert s.handle(item(2), GCS, 0.5) == []
+
+
+def _positioned(seq: int, frame: int, x: float, y: float, legacy: bool = False) -> m.MAVLink_message:
+    if legacy:
+        msg = m.MAVLink_mission_item_message(1, 1, seq, frame, 16, 0, 1, 0, 0, 0, 0, x, y, 10.0, 0)
+    else:
+        msg = m.MAVLink_mission_item_int_message(
+            1, 1, seq, frame, 16, 0, 1, 0, 0, 0, 0, int(x), int(y), 10.0, 0
+        )
+    return _stamp(msg)
+
+
+@pytest.mark.parametrize(
+    ("bad", "result"),
+    [
+        (_positioned(1, 200, 0, 0), m.MAV_MISSION_UNSUPPORTED_FRAME),
+        (_positioned(1, 13, 0, 0), m.MAV_MISSION_UNSUPPORTED_FRAME),  # MAV_FRAME_RESERVED_13
+        (_positioned(1, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 950_000_000, 0), m.MAV_MISSION_INVALID_PARAM5_X),
+        (_positioned(1, m.MAV_FRAME_GLOBAL_INT, 0, -1_800_000_001), m.MAV_MISSION_INVALID_PARAM6_Y),
+        (_positioned(1, m.MAV_FRAME_GLOBAL, 95.0, 0.0, legacy=True), m.MAV_MISSION_INVALID_PARAM5_X),
+        (_positioned(1, m.MAV_FRAME_GLOBAL, 500.0, 0.0, legacy=True), m.MAV_MISSION_INVALID_PARAM5_X),
+        (_positioned(1, m.MAV_FRAME_LOCAL_NED, 0.0, 3e5, legacy=True), m.MAV_MISSION_INVALID_PARAM6_Y),
+    ],
+)
+def test_a_bad_item_ends_the_upload_and_keeps_the_previous_mission(
+    bad: m.MAVLink_message, result: int
+) -> None:
+    s = MissionServer(1)
+    upload(s, 2)
+    old_items, old_id = s.items, s.mission_id
+    s.handle(count(2), GCS, 10.0)
+    s.handle(item(0), GCS, 10.0)
+    ((to, ack),) = s.handle(bad, GCS, 10.0)
+    assert to == GCS and ack.get_type() == "MISSION_ACK" and ack.type == result
+    assert s.items == old_items and s.mission_id == old_id and not s.busy
+
+
+def test_in_range_positions_and_unused_nan_legacy_positions_are_stored() -> None:
+    s = MissionServer(1)
+    s.handle(count(3), GCS, 0.0)
+    s.handle(_positioned(0, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 900_000_000, -1_800_000_000), GCS, 0.0)
+    s.handle(_positioned(1, m.MAV_FRAME_GLOBAL, 47.5, 8.5, legacy=True), GCS, 0.0)
+    ((_to, ack),) = s.handle(_positioned(2, m.MAV_FRAME_GLOBAL, math.nan, math.nan, legacy=True), GCS, 0.0)
+    assert ack.type == m.MAV_MISSION_ACCEPTED
+    assert [(i.x, i.y) for i in s.items] == [(900_000_000, -1_800_000_000), (475_000_000, 85_000_000), (0, 0)]

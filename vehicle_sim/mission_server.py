@@ -11,8 +11,10 @@ answered MAV_MISSION_UNSUPPORTED and a clear is accepted (nothing stored). Behav
   :data:`MAX_RETRIES` repeats the upload ends with MAV_MISSION_OPERATION_CANCELLED.
 * Both MISSION_ITEM_INT and the legacy MISSION_ITEM are accepted (legacy x/y are converted to the INT
   encoding: degE7 for global frames, x1e4 for local frames, rounded for MAV_FRAME_MISSION; NaN -> 0).
-  Any command id is stored (e.g. MAV_CMD_USER_1..5, MAV_CMD_WAYPOINT_USER_1..5) and NaN params are
-  kept: their meaning belongs to the agent.
+  An item in an unknown frame, a global position beyond ±90°/±180° or a legacy x/y beyond int32 once
+  scaled ends the upload with that MISSION_ACK error (:func:`heliform_core.mission_item.item_problem`);
+  the previous mission stays. Any command id is stored (e.g. MAV_CMD_USER_1..5,
+  MAV_CMD_WAYPOINT_USER_1..5) and NaN params are kept: their meaning belongs to the agent.
 * Download (MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT or legacy MISSION_REQUEST ->
   MISSION_ITEM_INT or MISSION_ITEM; the client ends with MISSION_ACK) serves a snapshot taken at the
   request, so an upload finishing meanwhile cannot mix two missions.
@@ -35,7 +37,7 @@ from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from heliform_core.mission_item import MissionItem
+from heliform_core.mission_item import MissionItem, item_problem
 
 log = logging.getLogger(__name__)
 
@@ -226,6 +228,11 @@ class MissionServer:
                 return []  # duplicate of an item we already have (answer to a repeated request)
             self._last_s = now_s
             return [(origin, self._request())]  # out of sequence: ask again for the one we need
+        if (problem := item_problem(msg)) is not None:
+            result, why = problem
+            log.warning("mission upload refused, the previous mission kept: %s", why)
+            self._reset()
+            return [(origin, self._ack(ids, result))]
         self._buffer.append(MissionItem.from_msg(msg))
         self._retries = 0
         self._last_s = now_s
