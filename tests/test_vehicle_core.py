@@ -259,6 +259,13 @@ def test_unsupported_and_request_message_and_intervals():
     odo = [o for o in out if o.msg is not None and o.msg.get_type() == "ODOMETRY"]
     assert {o.link for o in odo} == {GCS, ONBOARD}
     assert 48 <= sum(o.link == GCS for o in odo) <= 52 and 98 <= sum(o.link == ONBOARD for o in odo) <= 102
+    for undefined in (-5, -0.5):  # MAVLink defines -1 (off), 0 (default) and intervals: nothing else
+        assert (
+            v.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ODOMETRY, undefined)
+            == m.MAV_RESULT_DENIED
+        )
+    out = v.run(0.2)
+    assert 9 <= sum(o.link == GCS and o.msg.get_type() == "ODOMETRY" for o in out if o.msg is not None) <= 11
     assert v.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_ODOMETRY, -1) == m.MAV_RESULT_ACCEPTED
     out = v.run(0.5)
     assert not any(o.msg is not None and o.msg.get_type() == "ODOMETRY" and o.link == GCS for o in out)

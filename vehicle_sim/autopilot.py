@@ -593,8 +593,8 @@ class VehicleCore:
             return ACK_ACCEPTED
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid not in tm.STREAM_CLOCK or not math.isfinite(p[1]):
-                return M.MAV_RESULT_DENIED
+            if mid not in tm.STREAM_CLOCK or not math.isfinite(p[1]) or (p[1] < 0 and p[1] != -1):
+                return M.MAV_RESULT_DENIED  # (-1 off, 0 default, > 0 an interval: nothing else is defined)
             interval_us = p[1]
             if interval_us > 0:
                 interval_us = max(interval_us, 1e6 / self.cfg.physics_hz)
