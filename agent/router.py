@@ -35,7 +35,12 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        session = zenoh.open(cfg.build())
+        built = cfg.build()
+    except ValueError as exc:  # the credentials file (missing, malformed)
+        print(f"heliform router: {exc}", file=sys.stderr)
+        return 2
+    try:
+        session = zenoh.open(built)
     except zenoh.ZError as exc:  # e.g. an address in use
         print(f"heliform router: cannot open the router on {', '.join(cfg.listen)}: {exc}", file=sys.stderr)
         return 2

@@ -34,6 +34,8 @@ the arrival time, so the transport latency is measured on the slow-stream copies
 from __future__ import annotations
 
 import json
+import logging
+import math
 import os
 import time
 from collections import deque
@@ -45,6 +47,8 @@ from typing import Any
 import zenoh
 
 from heliform_core.neighbour import with_put_lag
+
+log = logging.getLogger(__name__)
 
 #: A peer's connect endpoint that is not up is tried again after this long, doubling up to the max [ms]
 #: (Zenoh's defaults, 1 s and 4 s, would leave a fleet's late agent unlinked for seconds).
@@ -135,6 +139,40 @@ class ZenohConfig:
             c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
             c.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(self.auth_file)))
         return c
+
+
+#: A client's first try at its router and the longest wait between tries [s] (:func:`open_session`).
+ROUTER_RETRY_INIT_S = 0.25
+ROUTER_RETRY_MAX_S = 2.0
+#: How often a client still waiting for its router says so [s].
+ROUTER_WAIT_LOG_S = 10.0
+
+
+def open_session(cfg: ZenohConfig, wait_s: float = math.inf) -> zenoh.Session:
+    """``zenoh.open`` of ``cfg``. A client whose router is not up yet waits for it (Zenoh refuses to open
+    a client session without one), trying again with a growing pause for up to ``wait_s``, and logs while
+    it waits: agents and routers, like peers, then start in any order. Raises OSError naming the endpoints
+    (a listen address in use; a router not reached within ``wait_s``)."""
+    t0 = time.monotonic()
+    pause_s, said_s = ROUTER_RETRY_INIT_S, -math.inf
+    while True:
+        try:
+            return zenoh.open(cfg.build())
+        except zenoh.ZError as exc:
+            now = time.monotonic()
+            if cfg.mode != "client" or not cfg.connect or now - t0 + pause_s > wait_s:
+                if cfg.mode == "client":
+                    where = f"a client of {', '.join(cfg.connect) or 'no router (give a connect endpoint)'}"
+                else:
+                    where = f"listening on {', '.join(cfg.listen) or 'no endpoint'}"
+                raise OSError(f"zenoh: cannot open a session, {where}: {exc}") from exc
+            if now - said_s >= ROUTER_WAIT_LOG_S:
+                log.warning(
+                    "zenoh: waiting for the router at %s (%.0f s so far)", ", ".join(cfg.connect), now - t0
+                )
+                said_s = now
+            time.sleep(pause_s)
+            pause_s = min(2.0 * pause_s, ROUTER_RETRY_MAX_S)
 
 
 #: ``ZENOH_RUNTIME`` folding Zenoh's runtimes (app, acc, rx, tx, net) onto one worker thread. Opt-in:
@@ -254,11 +292,7 @@ class NeighbourLink:
         self.clock_replies: deque[tuple[bytes, int, int]] = deque(maxlen=256)
         """(payload, local receive time [ns], sysid in the key) of replies to our clock queries."""
         self.liveliness: deque[tuple[int, bool]] = deque(maxlen=1024)
-        try:
-            self.session = zenoh.open(cfg.build())
-        except zenoh.ZError as exc:  # e.g. a listen address in use: the agent's CLI names it and exits
-            where = ", ".join(cfg.listen) or "no endpoint"
-            raise OSError(f"zenoh: cannot open a session listening on {where}: {exc}") from exc
+        self.session = open_session(cfg)
         self._pub = self.session.declare_publisher(state_key(fleet, sysid), express=EXPRESS)
         # Express too: the slow copies are where a follower reading rings measures the transport latency.
         self._slow_pub = self.session.declare_publisher(slow_state_key(fleet, sysid), express=EXPRESS)

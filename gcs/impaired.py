@@ -313,9 +313,10 @@ def max_follower_error_m(doc: dict[str, Any]) -> float:
 def add_arguments(up: argparse.ArgumentParser) -> None:
     up.add_argument(
         "--impair",
-        metavar="LOSS,DELAY_MS,JITTER_MS",
+        metavar="LOSS[,DELAY_MS[,JITTER_MS]]",
         help="put an impairing relay (heliform relay) in front of every GCS, agent-vehicle and Zenoh "
-        "link: e.g. 0.1,20,10 = 10 %% datagram loss, 20 ms delay ±10 ms (loss is UDP-only)",
+        "link: e.g. 0.1,20,10 = 10 %% datagram loss, 20 ms delay ±10 ms (loss is UDP-only; fields left "
+        "out are 0)",
     )
     up.add_argument(
         "--impair-links",

@@ -22,6 +22,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from heliform_core.cliargs import positive_s
+
 log = logging.getLogger("heliform.plot")
 
 INPUT_LABELS = ("T [N]", "M_phi [N m]", "M_theta [N m]", "T_T [N]")
@@ -191,7 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run_dir", type=Path, help="a heliform fleet up run directory")
     p.add_argument("--out", type=Path, help="output directory (default RUN_DIR/plots)")
-    p.add_argument("--marker-s", type=float, default=5.0, help="helicopter marker interval [s] (default 5)")
+    p.add_argument(
+        "--marker-s", type=positive_s, default=5.0, help="helicopter marker interval [s] (default 5)"
+    )
     return p
 
 

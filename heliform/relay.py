@@ -166,7 +166,13 @@ class _UdpRule:
         self.rule = rule
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
-        self.sock.bind(rule.listen)
+        try:
+            self.sock.bind(rule.listen)
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(
+                exc.errno, f"cannot listen on udp {rule.listen[0]}:{rule.listen[1]}: {exc.strerror}"
+            ) from None
         rule.listen = self.sock.getsockname()[:2]
         self.sessions: dict[Address, tuple[socket.socket, list[float]]] = {}
         loop.add_reader(self.sock.fileno(), self._on_client)
@@ -315,7 +321,12 @@ class Relay:
             finally:
                 self._tasks.discard(task)
 
-        server = await asyncio.start_server(on_client, listen[0], listen[1])
+        try:
+            server = await asyncio.start_server(on_client, listen[0], listen[1])
+        except OSError as exc:
+            raise OSError(
+                exc.errno, f"cannot listen on tcp {listen[0]}:{listen[1]}: {exc.strerror}"
+            ) from None
         rule.listen = server.sockets[0].getsockname()[:2]
         self._servers.append(server)
         self._rules.append(rule)
@@ -530,9 +541,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     try:
         counters = asyncio.run(amain())
-    except OSError as exc:
-        print(f"heliform relay: {exc}", file=sys.stderr)
-        return 1
+    except OSError as exc:  # a listen address in use (named), or the network failing under it
+        print(f"heliform relay: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     print(f"relay ran {time.monotonic() - t0:.1f} s; {imp.describe()}")
     print(format_counters(counters), flush=True)
     if ns.stats_file is not None:

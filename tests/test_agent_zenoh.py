@@ -469,3 +469,34 @@ def test_a_full_rate_subscription_that_receives_nothing_is_found_and_declared_ag
     _wait(burst.until(2 * SLOW_EVERY), 10.0, "records through the refreshed subscription")
     assert named == [1] and table.accepted_from == {1: len(burst.seqs)}
     assert set(b.rings) == {1} and b.following == ({1}, set())
+
+
+def test_a_client_waits_for_its_router_and_gives_up_naming_it() -> None:
+    # Zenoh will not open a client session without a router; open_session tries again until one is up,
+    # so an agent in client mode may start before its router (as peers start in any order).
+    import threading
+
+    from agent.zenoh_link import open_session
+
+    port = _port()
+    cfg = ZenohConfig("client", connect=(f"tcp/127.0.0.1:{port}",))
+    t0 = time.monotonic()
+    with pytest.raises(OSError, match=rf"a client of tcp/127.0.0.1:{port}"):
+        open_session(cfg, wait_s=0.6)
+    assert time.monotonic() - t0 < 5.0
+    router_cfg = ZenohConfig("router", listen=(f"tcp/127.0.0.1:{port}",))
+    routers: list[zenoh.Session] = []
+    starter = threading.Timer(1.0, lambda: routers.append(zenoh.open(router_cfg.build())))
+    starter.start()
+    try:
+        session = open_session(cfg, wait_s=30.0)
+        try:
+            assert routers and time.monotonic() - t0 >= 1.0  # it waited for the router
+            assert any(True for _ in session.info.routers_zid())
+        finally:
+            session.close()
+    finally:
+        starter.cancel()
+        starter.join()
+        for r in routers:
+            r.close()

@@ -243,3 +243,36 @@ def test_gcs_names_the_port_it_cannot_listen_on(capsys: pytest.CaptureFixture[st
         assert gcs_main(["status", "--port", str(port), "--listen-s", "0.5"]) == 2
     err = capsys.readouterr().err
     assert f"udp 127.0.0.1:{port}:" in err and "in use" in err
+
+
+def test_a_router_with_an_unusable_credentials_file_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "creds"
+    bad.write_text("no colon here\n")
+    for path in (tmp_path / "missing", bad):
+        assert router_main(["--listen", "tcp/127.0.0.1:0", "--auth", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"heliform router: zenoh credentials file {path}") and "Traceback" not in err
+
+
+def test_a_relay_whose_listen_port_is_taken_names_it(capsys: pytest.CaptureFixture[str]) -> None:
+    from heliform.relay import main as relay_main
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", 0))
+        port = held.getsockname()[1]
+        rule = f"127.0.0.1:{port}=127.0.0.1:9"
+        assert relay_main(["--udp", rule, "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"heliform relay: cannot listen on udp 127.0.0.1:{port}: Address already in use" in err
+
+
+def test_plot_refuses_a_marker_interval_that_is_not_positive(capsys: pytest.CaptureFixture[str]) -> None:
+    from heliform.plot_cli import main as plot_main
+
+    for bad in ("0", "-1"):
+        with pytest.raises(SystemExit) as exc:
+            plot_main([str(ROOT), "--marker-s", bad])
+        assert exc.value.code == 2
+        assert "argument --marker-s: must be a positive number of seconds" in capsys.readouterr().err
