@@ -27,7 +27,7 @@ from heliform_core.fleetsim import smooth_blend
 from heliform_core.io import LALPHA_FRAMES, lalpha_io, lalpha_leader, ll_io, tracker_io
 from heliform_core.lawstep import extrapolated
 from heliform_core.mesh import Formation, Slot, formation_shape, mesh_levels, params_from_positions
-from heliform_core.neighbour import FLAG_FAILSAFE, MAX_EXTRAPOLATION_S, NeighbourState
+from heliform_core.neighbour import FLAG_AWAY, FLAG_REJOINING, MAX_EXTRAPOLATION_S, NeighbourState
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
 from heliform_core.smc import ANGLE_MASK, Gains
 
@@ -168,6 +168,9 @@ class FormationController:
     _path_offset: np.ndarray | None = field(default=None, repr=False)
     fallback_s: float = 3.0
     """Transition time into and out of a leader-loss fallback [s]."""
+    rejoin_until_s: float = -math.inf
+    """Mission time until which this helicopter rejoins after a restart (:meth:`rejoin`): its records say
+    so (``FLAG_REJOINING``) and its followers fly around it meanwhile."""
     lost: tuple[int, ...] = ()
     """Leaders this helicopter has lost and flies around (empty: flying its formation slot)."""
     _recovered_since_ns: int | None = field(default=None, repr=False)
@@ -261,6 +264,7 @@ class FormationController:
         self._blend = _Blend(t_s, duration_s, p, p)
         self._measure_start = True
         self._path_offset = None
+        self.rejoin_until_s = t_s + duration_s
 
     def switch(self, name: str, t_ns: int, duration_s: float) -> None:
         """Change to formation ``name`` at ``t_ns``, blending the references over ``duration_s``."""
@@ -308,7 +312,7 @@ class FormationController:
         return (
             rec is not None
             and (t_ns - rec.stamp_ns) * 1e-9 <= self.plan.stale_after_s
-            and not rec.flags & FLAG_FAILSAFE
+            and not rec.flags & FLAG_AWAY
         )
 
     def fallback_slot(
@@ -356,7 +360,7 @@ class FormationController:
             stale_s = self.plan.stale_after_s
             for h in formation_leaders:
                 rec = neighbours.get(h)
-                if rec is not None and ((t_ns - rec.stamp_ns) * 1e-9 > stale_s or rec.flags & FLAG_FAILSAFE):
+                if rec is not None and ((t_ns - rec.stamp_ns) * 1e-9 > stale_s or rec.flags & FLAG_AWAY):
                     break
             else:
                 self._recovered_since_ns = None
@@ -439,7 +443,7 @@ class FormationController:
         stale_s = self.plan.stale_after_s
         for lead in self.leaders:
             rec = neighbours.get(lead)
-            if rec is None or (t_ns - rec.stamp_ns) * 1e-9 > stale_s or rec.flags & FLAG_FAILSAFE:
+            if rec is None or (t_ns - rec.stamp_ns) * 1e-9 > stale_s or rec.flags & FLAG_AWAY:
                 stale.append(lead)
             else:
                 # Filtered here, extrapolated to t_ns by the compiled step (extrapolate_state's horizon).
@@ -517,7 +521,8 @@ class FormationController:
         if code == law.NON_FINITE:
             return Step(None, "non-finite command refused")
         self.seq = (self.seq + 1) & 0xFFFFFFFF
-        record = NeighbourState(self.sysid, self.seq, t_ns, tuple(out[law.RECORD].tolist()))
+        flags = FLAG_REJOINING if t_s < self.rejoin_until_s else 0
+        record = NeighbourState(self.sysid, self.seq, t_ns, tuple(out[law.RECORD].tolist()), flags)
         return Step(
             u=out[law.U],
             status="ok",

@@ -51,10 +51,11 @@ from agent.runner import (
     SETPOINT_LATENCY_S,
     offboard_ask_due,
     offboard_wanted,
+    record_for_followers,
 )
 from heliform_core.impair import Impairment, ImpairmentScheduler
 from heliform_core.mesh import output_names
-from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourTable
+from heliform_core.neighbour import NeighbourTable
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.smc import Gains
 from heliform_core.trim import trim
@@ -491,8 +492,8 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             for r in links_up[sysid].send(now, SETPOINT_BYTES):
                 vehicles[sysid].up.put(r, ("sp", controls, r))
             rec = step.record
-            if cfg.flag_failsafe and a.vehicle_mode == int(Mode.FAILSAFE_HOLD):
-                rec = replace(rec, flags=rec.flags | FLAG_FAILSAFE)  # as agent.runner does
+            if a.vehicle_mode != int(Mode.OFFBOARD_FORMATION):  # as agent.runner does
+                rec = record_for_followers(rec, a.vehicle_mode if cfg.flag_failsafe else None)
             for r in zen_up[sysid].send(now, RECORD_BYTES):
                 push(r, 2, sysid, rec)
             a.commands += 1

@@ -7,7 +7,7 @@ offset type    field
 ====== ======= ==========================================================================
 0      2s      magic ``b"HF"``
 2      u8      version (1)
-3      u8      flags (bit 0: the sender is in failsafe; others 0)
+3      u8      flags (bit 0: the sender is in failsafe; bit 1: it rejoins after a restart; others 0)
 4      u16     sysid of the sender (MAVLink system id)
 6      u16     put lag [µs]: from the stamp to the sender's put, saturated at 65535; 0: not given.
                Set on the 10 Hz slow copies only, the transport-latency probes (:func:`stamp_of`)
@@ -41,6 +41,11 @@ VERSION = 1
 _FMT = struct.Struct("<2sBBHHIq18d")
 RECORD_SIZE = _FMT.size
 FLAG_FAILSAFE = 0x01
+#: The sender is rejoining the mission after its agent restarted: it blends from where it is into its slot
+#: and manoeuvres, a follower tracking it would copy that (down a chain, amplified).
+FLAG_REJOINING = 0x02
+#: Flags under which followers do not follow the sender: they fly around it as around a lost leader.
+FLAG_AWAY = FLAG_FAILSAFE | FLAG_REJOINING
 #: Never extrapolate further than this [s]: older records are stale, not predictable.
 MAX_EXTRAPOLATION_S = 0.5
 

@@ -47,6 +47,35 @@ def test_cube_chaos_formation_reached_with_an_agent_restarted_mid_change(seed: i
     assert r.min_separation_m > 2.0
 
 
+def test_followers_fly_around_a_restarted_leader_until_it_has_rejoined() -> None:
+    # Agent 3 of line-4 (leader of 4) dies at 6 s and restarts at 8 s; its new process numbers its records
+    # from 0 and is taken at once (later stamps). While it blends back into its slot (5 s) it manoeuvres
+    # hard, and its records say so (FLAG_REJOINING): 4 keeps flying around it. Without the flag 4 followed
+    # that manoeuvre through its body-frame slot and crashed 3.5 s after the restart.
+    from agent.control import FormationController
+    from heliform_core.neighbour import FLAG_REJOINING
+
+    seen: list[tuple[float, tuple[int, ...], int]] = []
+    step = FormationController.step
+
+    def watched(self: FormationController, t_ns: int, x, neighbours):  # type: ignore[no-untyped-def]
+        out = step(self, t_ns, x, neighbours)
+        if self.sysid == 4 and (lead := neighbours.get(3)) is not None:
+            seen.append((self.mission_time_s(t_ns), self.lost, lead.flags))
+        return out
+
+    FormationController.step = watched  # type: ignore[method-assign]
+    try:
+        r = run(load_file(ROOT / "examples" / "line-4.yaml"), LoopConfig(outages=(AgentOutage(3, 6.0, 8.0),)))
+    finally:
+        FormationController.step = step  # type: ignore[method-assign]
+    assert r.converged and not any(h.crashed for h in r.helicopters.values()), r.helicopters
+    assert all(lost == (3,) for t, lost, flags in seen if flags & FLAG_REJOINING)  # around it meanwhile
+    rejoined = [t for t, _lost, flags in seen if flags & FLAG_REJOINING]
+    assert rejoined and 8.0 <= rejoined[0] < 8.5 and 12.5 < rejoined[-1] <= 13.1
+    assert all(lost == () for t, lost, _flags in seen if t > 14.5)  # and follows it again a second on
+
+
 def test_a_bad_predictor_name_is_refused() -> None:
     with pytest.raises(ValueError, match="predictor 'smith'"):
         LoopConfig(predictor="smith")
