@@ -150,6 +150,9 @@ def _worst_error(variant: str, seed: int, ack_lost: bool, monkeypatch: pytest.Mo
 
 def test_lost_grant_acks_no_longer_swing_the_tail(monkeypatch: pytest.MonkeyPatch) -> None:
     # The loop model with every COMMAND_ACK lost, 5 % loss and 20 +- 5 ms on every link: learning the
-    # grant from the 1 Hz HEARTBEAT only, the tail swung 1.2-2 m; told at once, it stays within 25 cm.
-    assert _worst_error("slow-mode", 1, True, monkeypatch) > 1.0
-    assert _worst_error("robust", 1, True, monkeypatch) < 0.25
+    # grant from the 1 Hz HEARTBEAT only, the tail swung 0.21-0.70 m over seeds 1-4 (1.2-2 m before the
+    # model sanitized the records of an agent not yet granted OFFBOARD, as agent.runner does); told at
+    # once, 0.06-0.09 m.
+    before = _worst_error("slow-mode", 1, True, monkeypatch)
+    now = _worst_error("robust", 1, True, monkeypatch)
+    assert before > 0.2 and now < 0.12 and before > 2.5 * now, (before, now)
