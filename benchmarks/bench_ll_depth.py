@@ -24,10 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from heliform import loopsim  # noqa: E402
 from heliform_core.impair import Impairment  # noqa: E402
-from heliform_core.mesh import error_gains  # noqa: E402
 from mission.columns import ladder, strip  # noqa: E402
 from mission.load import loads  # noqa: E402
-from mission.scenario import to_formation  # noqa: E402
+from mission.scenario import mission_error_gains  # noqa: E402
 
 #: (label, helicopters): "ladder W x 5 m" is :func:`ladder` with columns W m apart in rows 5 m apart.
 CHAINS = [
@@ -52,11 +51,7 @@ def _text(label: str, n: int) -> str:
 
 def fly(label: str, n: int, delay_s: float) -> tuple[str, int, float, float, str, float, float, list[int]]:
     mission = loads(_text(label, n))
-    gain, where = 0.0, ""
-    for spec in mission.formations:
-        for hid, (g, _src) in error_gains(to_formation(spec, mission.min_separation_m)).items():
-            if g > gain:
-                gain, where = g, hid
+    where, (gain, _src) = max(mission_error_gains(mission).items(), key=lambda kv: kv[1][0])
     imp = Impairment(delay_s=delay_s, jitter_s=delay_s / 4.0)
     cfg = loopsim.LoopConfig(impairments=loopsim.LinkImpairments.every(imp, ("zenoh",)))
     result = loopsim.run(mission, cfg)

@@ -15,12 +15,10 @@ import sys
 import time
 from collections.abc import Sequence
 
-from heliform_core.mesh import error_gains
-
 from .items import encode
 from .load import load_file, load_file_advised
 from .model import Mission, MissionError, Problem
-from .scenario import phase_reports, to_formation, to_scenario, unsimulated_entries
+from .scenario import mission_error_gains, phase_reports, to_scenario, unsimulated_entries
 
 log = logging.getLogger("heliform.mission")
 
@@ -61,21 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _error_gains(m: Mission) -> dict[str, tuple[float, str]]:
-    """Per helicopter the largest :func:`heliform_core.mesh.error_gains` over the mission's formations."""
-    out: dict[str, tuple[float, str]] = {}
-    for spec in m.formations:
-        for hid, g in error_gains(to_formation(spec, m.min_separation_m)).items():
-            if g[0] > out.get(hid, (0.0, ""))[0]:
-                out[hid] = g
-    return out
-
-
 def summary(m: Mission, file: str) -> str:
     topo = {t.sysid: t for t in m.topology}
     lines = [f"{file}: OK  mission {m.name or '(unnamed)'}  format_version {m.format_version}"]
     lines.append(f"helicopters ({len(m.fleet)}):")
-    gains = _error_gains(m)
+    gains = mission_error_gains(m)
     for f in m.fleet:
         t = topo[f.sysid]
         lead = f" follows {', '.join(str(x) for x in t.leaders)}" if t.leaders else ""

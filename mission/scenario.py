@@ -23,7 +23,7 @@ from typing import cast
 
 import numpy as np
 
-from heliform_core.mesh import Formation, Slot
+from heliform_core.mesh import Formation, Slot, error_gains
 from heliform_core.model import control_point
 from heliform_core.params import NOMINAL
 from heliform_core.scenario import FormationChange, Scenario, SimResult, StraightPath, Vehicle, WindProfile
@@ -51,6 +51,17 @@ def to_formation(spec: FormationSpec, default_min_separation_m: float) -> Format
         slots.append(Slot(str(s.sysid), s.scheme, tuple(str(x) for x in s.leaders), params))  # type: ignore[arg-type]
     sep = spec.min_separation_m if spec.min_separation_m is not None else default_min_separation_m
     return Formation(spec.name, tuple(slots), sep)
+
+
+def mission_error_gains(mission: Mission) -> dict[str, tuple[float, str]]:
+    """Per helicopter the largest :func:`heliform_core.mesh.error_gains` over the mission's formations
+    (the gain and the helicopter it comes from)."""
+    out: dict[str, tuple[float, str]] = {}
+    for spec in mission.formations:
+        for hid, g in error_gains(to_formation(spec, mission.min_separation_m)).items():
+            if g[0] > out.get(hid, (0.0, ""))[0]:
+                out[hid] = g
+    return out
 
 
 def gains_for(control: ControlSpec, schemes: Iterable[str]) -> dict[str, Gains]:
