@@ -173,6 +173,21 @@ def test_arm_takeoff_hold_land_sequence():
     assert any("Takeoff complete" in t for t in texts) and any("Landed" in t for t in texts)
 
 
+def test_system_status_follows_the_arming_not_the_ground():
+    """MAV_STATE per mode: STANDBY only disarmed, ACTIVE whenever armed (idle on the ground too), CRITICAL
+    in the failsafe."""
+    expected = {
+        Mode.STANDBY: m.MAV_STATE_STANDBY,
+        Mode.LANDED: m.MAV_STATE_STANDBY,
+        Mode.ARMED_IDLE: m.MAV_STATE_ACTIVE,
+        Mode.TAKEOFF: m.MAV_STATE_ACTIVE,
+        Mode.OFFBOARD_FORMATION: m.MAV_STATE_ACTIVE,
+        Mode.LAND: m.MAV_STATE_ACTIVE,
+        Mode.FAILSAFE_HOLD: m.MAV_STATE_CRITICAL,
+    }
+    assert {mode: tm.heartbeat(mode).system_status for mode in Mode} == expected
+
+
 def test_offboard_requires_stream_and_times_out_to_failsafe_hold():
     v = FakeVehicle(init_pos=(0.0, 0.0, -10.0))
     assert v.core.mode == Mode.ARMED_IDLE and not v.core.sim.landed
@@ -197,7 +212,7 @@ def test_offboard_requires_stream_and_times_out_to_failsafe_hold():
     v.run(3.0)
     p, _ = v.core.sim.control_point()
     assert np.linalg.norm(p - np.array(p_hold)) < 0.5
-    hb = tm.heartbeat(v.core.mode, v.core.sim.landed)
+    hb = tm.heartbeat(v.core.mode)
     assert hb.custom_mode == 3 and hb.system_status == m.MAV_STATE_CRITICAL
     # Back to offboard only with a new command once setpoints flow.
     v.run(0.1, HOVER)

@@ -277,7 +277,7 @@ class VehicleCore:
         if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
             return self.mission.mission_current()
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return tm.heartbeat(self.flight.mode, self.sim.landed)
+            return tm.heartbeat(self.flight.mode)
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return tm.autopilot_version(self.uid)
         return None
@@ -307,12 +307,12 @@ class VehicleCore:
             self._next_heartbeat_s = (
                 wall_s + 1.0 if wall_s - self._next_heartbeat_s > 1.0 else self._next_heartbeat_s + 1.0
             )
-            out += self._to_all([tm.heartbeat(mode, sim.landed)])
+            out += self._to_all([tm.heartbeat(mode)])
         elif mode != self._announced_mode:
             # A mode change is told at once, not at the next 1 Hz beat: a companion whose COMMAND_ACK was
             # lost would otherwise not know for up to a second that we apply its setpoints (or, entering
             # FAILSAFE_HOLD, that we stopped), and its prediction would replay the wrong commands.
-            out += self._to_all([tm.heartbeat(mode, sim.landed)])
+            out += self._to_all([tm.heartbeat(mode)])
         if mode != self._announced_mode:
             if self._announced_mode is not None:
                 log.info("mode %s -> %s", self._announced_mode.name, mode.name)

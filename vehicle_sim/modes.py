@@ -7,8 +7,8 @@ The heartbeat's ``base_mode`` always has ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` s
 value  name                  armed  system_status        meaning
 =====  ====================  =====  ===================  ===========================================
 0      STANDBY               no     MAV_STATE_STANDBY    disarmed on the ground after boot
-1      ARMED_IDLE (HOLD)     yes    STANDBY on ground,   armed: rotor idle on the ground, or in the
-                                    ACTIVE in the air    air hovering under the built-in controller
+1      ARMED_IDLE (HOLD)     yes    MAV_STATE_ACTIVE     armed: rotor idle on the ground, or in the
+                                                         air hovering under the built-in controller
                                                          (holding its position, or cruising at the
                                                          initial velocity when started in flight)
 2      OFFBOARD_FORMATION    yes    MAV_STATE_ACTIVE     actuator setpoints (SET_ACTUATOR_CONTROL_TARGET)
@@ -60,11 +60,16 @@ def base_mode(mode: Mode) -> int:
     return flags
 
 
-def system_status(mode: Mode, landed: bool) -> int:
-    """HEARTBEAT system_status (MAV_STATE) for ``mode``."""
+def system_status(mode: Mode) -> int:
+    """HEARTBEAT system_status (MAV_STATE) for ``mode``.
+
+    Armed is ACTIVE on the ground too, as PX4 and ArduPilot report it: MAV_STATE_ACTIVE means "motors
+    engaged", and a ground station that waits for STANDBY before touching a vehicle must not take an armed
+    rotor for a safe one.
+    """
     if mode == Mode.FAILSAFE_HOLD:
         return mavlink2.MAV_STATE_CRITICAL
-    if not mode.armed or (mode == Mode.ARMED_IDLE and landed):
+    if not mode.armed:
         return mavlink2.MAV_STATE_STANDBY
     return mavlink2.MAV_STATE_ACTIVE
 

@@ -94,13 +94,13 @@ def _us(t_s: float) -> int:
 
 
 # --- messages -------------------------------------------------------------------------------------
-def heartbeat(mode: Mode, landed: bool) -> mavlink2.MAVLink_message:
+def heartbeat(mode: Mode) -> mavlink2.MAVLink_message:
     return mavlink2.MAVLink_heartbeat_message(
         mavlink2.MAV_TYPE_HELICOPTER,
         mavlink2.MAV_AUTOPILOT_GENERIC,
         base_mode(mode),
         int(mode),
-        system_status(mode, landed),
+        system_status(mode),
         3,
     )
 
