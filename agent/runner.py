@@ -32,7 +32,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from heliform_core import fleet_commands as fc
-from heliform_core import signing
+from heliform_core import jsondoc, signing
 from heliform_core.mavframes import parse_datagram
 from heliform_core.mesh import output_names
 from heliform_core.mission_client import MissionDownload
@@ -852,7 +852,7 @@ class Agent:
                 names = ("t", *output_names(self.controller.slot))
                 doc["series"] = {n: [row[i] for row in self.series] for i, n in enumerate(names)}
             self.cfg.stats_file.parent.mkdir(parents=True, exist_ok=True)
-            self.cfg.stats_file.write_text(json.dumps(doc, indent=1))
+            self.cfg.stats_file.write_text(jsondoc.dumps(doc, indent=1))  # nothing measured: null
         try:
             self.link.close()
         finally:

@@ -46,6 +46,7 @@ from typing import Any
 
 import zenoh
 
+from heliform_core import jsondoc
 from heliform_core.neighbour import with_put_lag
 
 log = logging.getLogger(__name__)
@@ -427,7 +428,7 @@ class NeighbourLink:
             self._slow_pub.put(with_put_lag(payload, put_lag_ns) if put_lag_ns else payload)
 
     def publish_status(self, doc: dict[str, Any]) -> None:
-        self._status.put(json.dumps(doc).encode())
+        self._status.put(jsondoc.dumps(doc).encode())  # strict JSON: any subscriber parses it
 
     def close(self) -> None:
         for s in self._subs.values():

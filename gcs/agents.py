@@ -22,6 +22,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from heliform_core import jsondoc
+
 log = logging.getLogger("heliform.gcs.agents")
 
 ANGLE_PREFIXES = ("alpha", "beta", "psi")
@@ -47,7 +49,7 @@ class AgentStatus:
     @property
     def errors(self) -> dict[str, float] | None:
         e = self.doc.get("error")
-        return {str(k): float(v) for k, v in e.items()} if isinstance(e, dict) else None
+        return {str(k): jsondoc.num(v) for k, v in e.items()} if isinstance(e, dict) else None
 
 
 @dataclass

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import json
 import logging
 import math
 import sys
@@ -35,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from heliform_core import fleet_commands as fc
+from heliform_core import jsondoc
 from heliform_core.cliargs import (
     non_negative_s,
     port_number,
@@ -278,7 +278,7 @@ async def cmd_status(args: argparse.Namespace) -> int:
 
         if args.json:
             await asyncio.sleep(args.listen_s)  # the listening window is the point
-            print(json.dumps(snap(), indent=1))
+            print(jsondoc.dumps(snap(), indent=1))
             return 0
         tty = sys.stdout.isatty()
         n = 0

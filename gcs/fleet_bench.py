@@ -39,6 +39,7 @@ from pymavlink import mavutil
 from gcs.agents import is_angle, zenoh_peers
 from gcs.capacity import fleet_cores
 from gcs.fleet_run import ProcessExit, fleet_up
+from heliform_core.jsondoc import num
 from mission.load import loads
 
 log = logging.getLogger("heliform.fleet.bench")
@@ -136,13 +137,13 @@ def run_size(
         "helicopters": n,
         "speed": speed,
         "realtime_factor_min": min(rtf),
-        "deadline_miss_pct": 100 * max(a["deadline_miss_fraction"] for a in agents),
+        "deadline_miss_pct": 100 * max(num(a["deadline_miss_fraction"]) for a in agents),
         # The same from the mission start on (the start-up's mission download and kernel loading left out).
-        "flight_miss_pct": 100 * max(a.get("flight_deadline_miss_fraction", math.nan) for a in agents),
-        "age_p50_ms": statistics.median(a["neighbour_age_p50_ms"] for a in agents[1:]),
-        "age_p99_ms": max(a["neighbour_age_p99_ms"] for a in agents[1:]),
-        "latency_p50_ms": statistics.median(a["neighbour_latency_p50_ms"] for a in agents[1:]),
-        "latency_p99_ms": max(a["neighbour_latency_p99_ms"] for a in agents[1:]),
+        "flight_miss_pct": 100 * max(num(a.get("flight_deadline_miss_fraction")) for a in agents),
+        "age_p50_ms": statistics.median(num(a["neighbour_age_p50_ms"]) for a in agents[1:]),
+        "age_p99_ms": max(num(a["neighbour_age_p99_ms"]) for a in agents[1:]),
+        "latency_p50_ms": statistics.median(num(a["neighbour_latency_p50_ms"]) for a in agents[1:]),
+        "latency_p99_ms": max(num(a["neighbour_latency_p99_ms"]) for a in agents[1:]),
         # During the flight only: start-up (imports, compiled kernels, the mission download) is ~1 s of
         # CPU per process, a sizeable share of a short flight that a long one would not pay. (Shares of
         # a core per wall second, whatever the speed.)

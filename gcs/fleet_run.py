@@ -907,7 +907,7 @@ def _error_at(stats: dict[str, Any], t_s: float) -> dict[str, float]:
     k = max((i for i, t in enumerate(ts) if t <= t_s + 1e-9), default=None)
     if k is None:
         return dict(stats.get("error", {}))
-    return {name: float(vals[k]) for name, vals in series.items() if name != "t"}
+    return {name: jsondoc.num(vals[k]) for name, vals in series.items() if name != "t"}
 
 
 #: Until the start sets HF_WIND_T0, the wind knots lie far in the future (the first knot's wind blows).

@@ -7,7 +7,6 @@ per-bin table and the envelope, and writes the JSON document and the heat-map pl
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import sys
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from heliform_core import jsondoc
 from heliform_core import sweep as core
 from heliform_core.batchsim import STATUS_NAMES
 from heliform_core.cliargs import positive_hz, positive_s
@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(document(res, stats, wall), indent=1))
+        args.json.write_text(jsondoc.dumps(document(res, stats, wall), indent=1))
         log.info("wrote %s", args.json)
     if args.plot:
         log.info("wrote %s", plot(res, args.plot))

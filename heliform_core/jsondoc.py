@@ -2,7 +2,9 @@
 neighbour-state age of a helicopter that follows no one) is written ``null``.
 
 Python's ``json`` writes ``NaN`` and ``Infinity`` by default, which JavaScript's ``JSON.parse``, jq's
-strict mode and most other parsers refuse.
+strict mode and most other parsers refuse. Written this way: ``summary.json``, ``agent-<N>.json``, the
+agents' Zenoh status documents, ``heliform sim --json``, ``fleet bench --json``, ``sweep --json`` and
+``gcs status --json``; :func:`num` reads a figure back.
 """
 
 from __future__ import annotations
@@ -21,6 +23,11 @@ def finite_or_none(obj: Any) -> Any:
     if isinstance(obj, list | tuple):
         return [finite_or_none(v) for v in obj]
     return obj
+
+
+def num(v: Any) -> float:
+    """A figure read back from such a document: ``null`` (None) is NaN again, anything else a float."""
+    return math.nan if v is None else float(v)
 
 
 def dumps(doc: Any, **kwargs: Any) -> str:

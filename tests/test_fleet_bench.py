@@ -12,6 +12,15 @@ import pytest
 from gcs.fleet_cli import main
 
 
+def _strict_json(text: str) -> dict:
+    """``text`` parsed as any strict JSON parser would: NaN and Infinity refused."""
+
+    def refuse(name: str) -> None:
+        raise ValueError(f"not strict JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
 def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     keep = tmp_path / "runs"
@@ -55,7 +64,7 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
         assert row[key] == row[key] and row[key] >= 0, key  # measured, finite
     assert 0.5 < row["realtime_factor_min"] < 1.5
     for sysid in (1, 2):  # the in-flight figures count from the start command on, not from the launch
-        agent = json.loads((run_dir / f"agent-{sysid}.json").read_text())
+        agent = _strict_json((run_dir / f"agent-{sysid}.json").read_text())
         assert 0 < agent["flight_ticks"] < agent["ticks"]
         assert agent["flight_deadline_misses"] <= agent["deadline_misses"]
         misses, ticks = agent["flight_deadline_misses"], agent["flight_ticks"]
@@ -63,6 +72,8 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     assert row["flight_miss_pct"] == 100 * max(
         json.loads((run_dir / f"agent-{s}.json").read_text())["flight_deadline_miss_fraction"] for s in (1, 2)
     )
+    # What nothing measured is null, as in summary.json: the lead follows no one.
+    assert _strict_json((run_dir / "agent-1.json").read_text())["neighbour_age_p50_ms"] is None
     assert row["max_final_error_m"] < 0.1
     assert row["zenoh_links_per_agent"] == 1.0  # the pair links to each other only
     summary = json.loads((run_dir / "summary.json").read_text())

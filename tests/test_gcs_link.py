@@ -21,6 +21,7 @@ from gcs.agents import AgentStatusTable
 from gcs.forward import Forwarder, ForwardTable, ForwardUrlError, parse_target
 from gcs.link import DUPLICATE_WINDOW_S, VERSION_REFRESH_S, FleetView, GcsLink, split_frames
 from gcs.status import render_table, snapshot
+from heliform_core import jsondoc
 
 A = ("127.0.0.1", 5001)
 B = ("127.0.0.1", 5002)
@@ -157,6 +158,14 @@ def test_status_snapshot_keys_and_unknown_roles_without_zenoh() -> None:
     assert agents.formation_problems([2], 0.1, 0.05, 1.0) == {2: "errors l12=+0.500"}
     assert agents.formation_problems([2], 1.0, 0.05, 1.0) == {}
     assert agents.formation_problems([2], 1.0, 0.05, 10.0)[2].startswith("agent status")
+    # An error the agent could not compute comes as null (its status documents are strict JSON): a
+    # problem that names it, and strict JSON again in the snapshot (gcs status --json).
+    nan_doc = jsondoc.dumps({**doc, "error": {"l12": float("nan")}}).encode()
+    assert b"null" in nan_doc and b"NaN" not in nan_doc
+    agents.on_sample("heliform/sitl/2/status", nan_doc, 1.0)
+    assert agents.formation_problems([2], 1.0, 0.05, 1.0) == {2: "errors l12=+nan"}
+    snap3 = snapshot(view, agents, 1.0, port=1, fleet="sitl", listened_s=2.0, datagrams=1, bad_frames=0)
+    assert '"l12": null' in jsondoc.dumps(snap3) and "l12=+nan" in render_table(snap3)
 
 
 @settings(max_examples=300, deadline=None)

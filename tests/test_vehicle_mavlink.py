@@ -159,8 +159,10 @@ def test_wrong_state_commands_and_arm_disarm_on_ground(v):
     assert v.gcs.command(SYS, m.MAV_CMD_DO_SET_MODE, 1, 2) == m.MAV_RESULT_DENIED  # offboard on the ground
     assert v.gcs.command(SYS, m.MAV_CMD_DO_SET_MODE, 1, 3) == m.MAV_RESULT_DENIED  # failsafe not selectable
     assert v.gcs.command(SYS, m.MAV_CMD_COMPONENT_ARM_DISARM, 0) == m.MAV_RESULT_ACCEPTED
-    hb = v.gcs.wait("HEARTBEAT", lambda h: _from_vehicle(h) and not h.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
-    assert hb.system_status == m.MAV_STATE_STANDBY
+    disarmed = v.gcs.wait(
+        "HEARTBEAT", lambda h: _from_vehicle(h) and not h.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED
+    )
+    assert disarmed.system_status == m.MAV_STATE_STANDBY
 
 
 def test_commands_for_other_systems_get_no_ack(v):
