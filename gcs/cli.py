@@ -333,13 +333,16 @@ async def cmd_start(args: argparse.Namespace) -> int:
 
 
 async def cmd_formation(args: argparse.Namespace) -> int:
+    from mission.model import UnknownFormation
+
     given = None
     if args.mission:  # checked before listening: a bad file or name is the user's to hear first
-        given = [f.name for f in _load_mission(args.mission).formations]
-        if args.name not in given:
-            raise UsageError(
-                f"unknown formation {args.name!r} in {args.mission}; known: {', '.join(sorted(given))}"
-            )
+        mission = _load_mission(args.mission)
+        given = [f.name for f in mission.formations]
+        try:
+            mission.formation(args.name)
+        except UnknownFormation as exc:
+            raise UsageError(f"{args.mission}: {exc}") from None
     async with await FleetClient.open(args.host, args.port) as client:
         ids = await _targets_of(client, args)
         names_of: dict[int, list[str]] = {}
@@ -358,9 +361,9 @@ async def cmd_formation(args: argparse.Namespace) -> int:
                     failed[s] = "the vehicle's mission does not decode: " + "; ".join(map(str, exc.problems))
 
             await asyncio.gather(*(names_on(s) for s in ids))
-        known = sorted({n for ns in names_of.values() for n in ns})
         if names_of and all(args.name not in ns for ns in names_of.values()):
-            raise UsageError(f"unknown formation {args.name!r}; known: {', '.join(known) or '(none)'}")
+            known = (n for ns in names_of.values() for n in ns)
+            raise UsageError(f"on the vehicles' missions: {UnknownFormation(args.name, known)}")
         at_ns = _fleet_ns(args, time.time_ns() + int(args.lead_s * 1e9))
         dur = math.nan if args.transition_s is None else float(args.transition_s)
         send: dict[int, fc.FleetCommand] = {}

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from heliform_core import fleet_commands as fc
+from mission.model import UnknownFormation
 
 from .agents import AgentStatusFeed, AgentStatusTable
 from .fleet import FleetClient, FleetError
@@ -162,7 +163,7 @@ class SitlFleet:
         returns the instant (fleet time [simulated ns]). ``transition_s`` is simulated time."""
         names = [f.name for f in self.mission.formations]
         if name not in names:
-            raise ValueError(f"unknown formation {name!r}; known: {', '.join(names)}")
+            raise ValueError(str(UnknownFormation(name, names)))
         at_ns = self.run.fleet_ns(time.time_ns() + int(lead_s * 1e9))
         cmd = fc.FleetCommand(fc.ACTION_FORMATION, at_ns, names.index(name), transition_s)
         failed = await self.client.fleet_command_all(cmd, self.sysids)

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from heliform_core.mesh import ll_slot_position
+from mission.model import UnknownFormation
 
 from .agents import AgentStatusTable
 from .link import FleetView
@@ -90,7 +91,7 @@ def parse_command(doc: Any, formations: Sequence[str] = ()) -> WebCommand:
         if not isinstance(name, str) or not name:
             raise CommandError("a formation command needs a formation name")
         if formations and name not in formations:
-            raise CommandError(f"unknown formation {name!r}; known: {', '.join(formations)}")
+            raise CommandError(str(UnknownFormation(name, formations)))
         return WebCommand(action, name)
     if name is not None:
         raise CommandError(f"{action} takes no formation")

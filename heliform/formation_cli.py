@@ -84,15 +84,15 @@ def mission_formation(path: Path, name: str | None) -> Formation:
     """Formation ``name`` of the mission file at ``path`` (its initial formation when None), helicopters
     named by sysid. Raises ValueError (a :class:`mission.model.MissionError` lists the file's problems)."""
     from mission.load import load_file
+    from mission.model import UnknownFormation
     from mission.scenario import to_formation
 
     mission = load_file(path)
     chosen = mission.initial_formation if name is None else name
     try:
         spec = mission.formation(chosen)
-    except KeyError:
-        names = ", ".join(f.name for f in mission.formations)
-        raise ValueError(f"{path}: no formation {chosen!r} (the mission has: {names})") from None
+    except UnknownFormation as exc:
+        raise ValueError(f"{path}: {exc}") from None
     return to_formation(spec, mission.min_separation_m)
 
 

@@ -16,6 +16,7 @@ conditions of an in-process or SITL run (wind, mass scale, command times) and is
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 FORMAT_VERSION = 1
@@ -63,6 +64,19 @@ class MissionError(ValueError):
     def __init__(self, problems: list[Problem] | tuple[Problem, ...]) -> None:
         self.problems = tuple(problems)
         super().__init__("\n".join(str(p) for p in self.problems))
+
+
+class UnknownFormation(KeyError):
+    """A formation name that the mission (or the fleet's missions) does not have; the message lists those
+    it does, sorted."""
+
+    def __init__(self, name: str, known: Iterable[str]) -> None:
+        self.name = name
+        self.known = tuple(sorted(set(known)))
+        super().__init__(name)
+
+    def __str__(self) -> str:  # KeyError's would quote the name alone
+        return f"unknown formation {self.name!r}; known: {', '.join(self.known) or '(none)'}"
 
 
 @dataclass(frozen=True)
@@ -234,10 +248,11 @@ class Mission:
     simulation: SimulationSpec | None = None
 
     def formation(self, name: str) -> FormationSpec:
+        """The formation called ``name``; raises :class:`UnknownFormation` (a KeyError) naming the others."""
         for f in self.formations:
             if f.name == name:
                 return f
-        raise KeyError(name)
+        raise UnknownFormation(name, (f.name for f in self.formations))
 
     def proper(self) -> Mission:
         """The mission without its simulation section (what the item encoding carries)."""

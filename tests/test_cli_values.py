@@ -233,7 +233,7 @@ def test_gcs_formation_checks_its_mission_file_before_it_listens(
     assert "missing.yaml" in capsys.readouterr().err
     assert gcs_main(["formation", "nosuch", *listen, "--mission", line4]) == 2
     err = capsys.readouterr().err
-    assert "unknown formation 'nosuch' in" in err and "known: echelon, trail" in err
+    assert "line-4.yaml: unknown formation 'nosuch'; known: echelon, trail" in err
 
 
 def test_gcs_names_the_port_it_cannot_listen_on(capsys: pytest.CaptureFixture[str]) -> None:

@@ -99,7 +99,7 @@ def test_a_mission_files_formations(capsys) -> None:  # type: ignore[no-untyped-
     rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[3:]}
     assert rows["5"][-4:] == ["-5.00", "0.00", "-5.00", "5.00"]  # 5 m above helicopter 4
     assert main(["show", "--mission", str(cube), "--formation", "vee"]) == 2
-    assert "no formation 'vee' (the mission has: grid, cube)" in capsys.readouterr().err
+    assert "paper-cube.yaml: unknown formation 'vee'; known: cube, grid" in capsys.readouterr().err
     assert main(["show", "--paper", "cube", "--formation", "cube"]) == 2
     assert "--formation names a formation of --mission" in capsys.readouterr().err
 

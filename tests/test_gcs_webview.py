@@ -44,7 +44,7 @@ def test_commands_are_parsed_strictly() -> None:
     for bad, why in (
         (
             {"action": "formation", "formation": "diamond"},
-            "unknown formation 'diamond'; known: trail, echelon",
+            "unknown formation 'diamond'; known: echelon, trail",
         ),
         ({"action": "formation"}, "needs a formation name"),
         ({"action": "hold", "formation": "trail"}, "takes no formation"),
