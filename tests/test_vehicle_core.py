@@ -30,7 +30,7 @@ from vehicle_sim.params import (
     encode_int32_bytewise,
     vehicle_param_specs,
 )
-from vehicle_sim.router import Router
+from vehicle_sim.router import Route, Router
 
 GCS, ONBOARD = 0, 1
 PEER = ("127.0.0.1", 14550)
@@ -313,6 +313,25 @@ def test_router_rules():
     assert r.route(to_us, GCS).local and r.route(to_us, GCS).forward == ()
     own = wire(m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 3, 1)
     assert r.route(own, GCS) == r.route(own, ONBOARD) and not r.route(own, GCS).local
+
+
+def test_router_sends_targeted_messages_to_the_peers_their_target_was_heard_from():
+    r = Router(3, 1, 2)
+    a, b = ("127.0.0.1", 14550), ("127.0.0.1", 40000)
+    r.route(wire(m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 255, 190), GCS, a)
+    r.route(wire(m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 250, 190), GCS, b)
+    r.route(wire(m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 250, 1), GCS, a)
+    ack = wire(m.MAVLink_command_ack_message(31010, 0, 0, 0, 250, 190), 3, 191)
+    assert r.route(ack, ONBOARD, ("127.0.0.1", 5)) == Route(False, (GCS,), ((b,),))
+    to_system = wire(m.MAVLink_command_ack_message(31010, 0, 0, 0, 250, 0), 3, 191)
+    assert r.route(to_system, ONBOARD).peers == ((a, b),)  # every component of 250 there, sorted
+    hb = wire(m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 3, 191)
+    assert r.route(hb, ONBOARD).peers == ()  # a broadcast: the link's usual targets
+    # A target known only by its link (the setpoint fast path records no peer): the link's targets.
+    r._seen[(7, 191)] = ONBOARD
+    assert r.route(wire(m.MAVLink_command_long_message(7, 191, 1, 0, 0, 0, 0, 0, 0, 0, 0)), GCS, a).peers == (
+        None,
+    )
 
 
 # --- telemetry ------------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ import math
 import time
 
 import pytest
+from conftest import MavClient
 from pymavlink.dialects.v20 import common as m
 
 from vehicle_sim.params import INT32, REAL32, decode_int32_bytewise, encode_int32_bytewise
@@ -180,6 +181,32 @@ def test_forwarding_between_links(v):
     v.gcs.send(m.MAVLink_command_long_message(SYS, 191, m.MAV_CMD_USER_1, 0, 7, 0, 0, 0, 0, 0, 0))
     cmd = v.onboard.wait("COMMAND_LONG", lambda c: c.command == m.MAV_CMD_USER_1)
     assert cmd.param1 == 7 and cmd.get_srcSystem() == 255  # forwarded unchanged
+
+
+def test_forwarded_reply_reaches_the_ground_station_that_asked(v):
+    """A second tool on another port of the GCS link (the vehicle's --gcs target is the first) commands the
+    agent: the agent's reply goes back to the port that tool was heard from, not to the --gcs target."""
+    assert v.gcs.peer is not None  # the vehicle's end of the GCS link, learned from its streams
+    other = MavClient(sysid=250, compid=190, dest=v.gcs.peer)
+    try:
+        other.send(m.MAVLink_command_long_message(SYS, 191, m.MAV_CMD_USER_2, 0, 5, 0, 0, 0, 0, 0, 0))
+        cmd = v.onboard.wait("COMMAND_LONG", lambda c: c.command == m.MAV_CMD_USER_2)
+        assert cmd.get_srcSystem() == 250
+        for comp in (190, 0):  # that component, and any component of system 250
+            v.onboard.send(
+                m.MAVLink_command_ack_message(m.MAV_CMD_USER_2, m.MAV_RESULT_ACCEPTED, 0, 0, 250, comp)
+            )
+            ack = other.wait("COMMAND_ACK", lambda a: a.command == m.MAV_CMD_USER_2)
+            assert ack.get_srcComponent() == 191 and ack.target_component == comp
+        assert not [a for a in v.gcs.collect(0.3, "COMMAND_ACK") if a.command == m.MAV_CMD_USER_2]
+        # The --gcs target's own replies still reach it.
+        v.gcs.send(m.MAVLink_command_long_message(SYS, 191, m.MAV_CMD_USER_3, 0, 0, 0, 0, 0, 0, 0, 0))
+        v.onboard.wait("COMMAND_LONG", lambda c: c.command == m.MAV_CMD_USER_3)
+        v.onboard.send(m.MAVLink_command_ack_message(m.MAV_CMD_USER_3, m.MAV_RESULT_ACCEPTED, 0, 0, 255, 190))
+        v.gcs.wait("COMMAND_ACK", lambda a: a.command == m.MAV_CMD_USER_3)
+        assert not [a for a in other.collect(0.3, "COMMAND_ACK") if a.command == m.MAV_CMD_USER_3]
+    finally:
+        other.close()
 
 
 # --- parameters -----------------------------------------------------------------------------------

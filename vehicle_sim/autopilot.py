@@ -483,11 +483,18 @@ class VehicleCore:
         if t == "BAD_DATA":
             self.bad_frames += 1
             return []
-        route = self.router.route(msg, link)
+        route = self.router.route(msg, link, peer)
         out: list[Outgoing] = []
         if route.forward and t not in _NO_FORWARD:
             raw = bytes(msg.get_msgbuf())  # type: ignore[union-attr]
-            out += [Outgoing(i, raw=raw) for i in route.forward]
+            if route.peers:
+                for i, peers in zip(route.forward, route.peers, strict=True):
+                    if peers is None:
+                        out.append(Outgoing(i, raw=raw))
+                    else:  # to the peers its target was heard from on that link
+                        out += [Outgoing(i, raw=raw, peer=p) for p in peers]
+            else:
+                out += [Outgoing(i, raw=raw) for i in route.forward]
         if not route.local:
             return out
         try:
