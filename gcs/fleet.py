@@ -160,7 +160,9 @@ class FleetClient:
         timeout_s: float = 1.0,
         msg: Any = None,
     ) -> int:
-        """Send COMMAND_LONG (or ``msg``) and wait for its COMMAND_ACK; returns the MAV_RESULT."""
+        """Send COMMAND_LONG (or ``msg``, e.g. a COMMAND_INT, which must carry the same ``sysid``,
+        ``component`` and ``command``: the ACK is matched on them) and wait for its COMMAND_ACK; returns the
+        MAV_RESULT. Raises ValueError for a ``msg`` addressed otherwise, FleetError with no ACK."""
         ack = await self.command_ack(sysid, command, params, component, retries, timeout_s, msg)
         return int(ack.result)
 
@@ -175,6 +177,13 @@ class FleetClient:
         msg: Any = None,
     ) -> Any:
         """:meth:`command`, returning the whole COMMAND_ACK (its ``result_param2`` may say why)."""
+        if msg is not None:
+            got = (getattr(msg, "target_system", None), getattr(msg, "target_component", None))
+            if getattr(msg, "command", None) != command or got != (sysid, component):
+                raise ValueError(
+                    f"msg is command {getattr(msg, 'command', None)} for {got[0]}/{got[1]}; "
+                    f"the ACK awaited is command {command} from {sysid}/{component}"
+                )
         p = list(params) + [0.0] * (7 - len(params))
         out = msg or mavlink2.MAVLink_command_long_message(sysid, component, command, 0, *p)
         fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()

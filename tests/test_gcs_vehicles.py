@@ -3,6 +3,7 @@ are flagged and refused uploads; a third takes the mission, verified by download
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -14,8 +15,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from pymavlink.dialects.v20 import common as m
 
 from gcs import cli
+from gcs.fleet import FleetClient
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
@@ -125,3 +128,38 @@ def test_start_names_the_vehicles_whose_agent_did_not_acknowledge(
     err = capsys.readouterr().err
     assert rc == 1  # no agent behind vehicle 8: nobody acknowledges the fleet command
     assert "vehicle 8: no COMMAND_ACK for command 31014" in err and "FAILED for vehicle(s) 8" in err
+
+
+def test_fleet_client_command_takes_a_prebuilt_command_int_and_refuses_one_addressed_otherwise(
+    vehicles: int,
+) -> None:
+    def request(target: int, command: int) -> m.MAVLink_command_int_message:
+        return m.MAVLink_command_int_message(
+            target,
+            1,
+            m.MAV_FRAME_LOCAL_NED,
+            command,
+            0,
+            0,
+            m.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+
+    async def run() -> None:
+        async with await FleetClient.open("127.0.0.1", vehicles) as client:
+            await client.wait_for_vehicles([8], timeout_s=10)
+            cmd = m.MAV_CMD_REQUEST_MESSAGE
+            assert await client.command(8, cmd, msg=request(8, cmd)) == m.MAV_RESULT_ACCEPTED
+            with pytest.raises(
+                ValueError, match="msg is command 512 for 7/1; the ACK awaited is .* from 8/1"
+            ):
+                await client.command(8, cmd, msg=request(7, cmd))
+            with pytest.raises(ValueError, match="msg is command 400"):
+                await client.command(8, cmd, msg=request(8, m.MAV_CMD_COMPONENT_ARM_DISARM))
+
+    asyncio.run(run())
