@@ -134,14 +134,16 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def status_warnings(summary: dict[str, Any]) -> list[str]:
-    """One line per vehicle or agent process that exited in flight (``process_exits``), then one per
-    helicopter whose agent did not end the flight flying its slot (its last status is not ``ok``): e.g. a
-    follower that never heard its leader and stayed on the ground, whose final errors are simply missing
-    from the table above."""
+    """One line per vehicle or agent process that exited in flight (``process_exits``), then per
+    helicopter one per crash of its vehicle (``crashes``) and one if its agent did not end the flight
+    flying its slot (its last status is not ``ok``): e.g. a follower that never heard its leader and
+    stayed on the ground, whose final errors are simply missing from the table above."""
     from .fleet_run import ProcessExit
 
     out = [ProcessExit.from_doc(e).describe() for e in summary.get("process_exits", [])]
     for h, v in sorted(summary.get("vehicles", {}).items(), key=lambda kv: int(kv[0])):
+        for t in v.get("crashes") or ():
+            out.append(f"helicopter {h}'s vehicle crashed at t={t:.1f} s (vehicle-{h}.log)")
         status = v.get("status")
         if status != "ok":
             out.append(f"helicopter {h} ended the flight with agent status {status!r} (agent-{h}.log)")

@@ -43,6 +43,7 @@ from mission.scenario import initial_velocity_mps
 
 from .agents import AgentStatusFeed, zenoh_connects, zenoh_peers
 from .clock_faults import ClockFaults
+from .crashes import CrashWatch
 from .fleet import FleetClient
 from .forkserver import ForkedProcess, ForkServer, ForkServerError
 from .forward import Forwarder, parse_target
@@ -207,6 +208,8 @@ class FleetRun:
         self.sim_clock: dict[int, list[tuple[float, float]]] = {}
         """Per vehicle, [(simulated time since boot [s], wall time [s]) at the first and newest ATTITUDE
         after the start]: how fast each vehicle's simulation really ran."""
+        self.crash_watch = CrashWatch(frozenset(self.members))
+        """The vehicles' crashes after the start (:mod:`gcs.crashes`)."""
         self.restart_agents = False
         """Start an agent that exits in flight again (at most :data:`AGENT_RESTARTS_MAX` times per
         helicopter), as a companion computer's supervisor would: it downloads the mission from its
@@ -664,6 +667,7 @@ class FleetRun:
         self.gcs_cpu_at_start = time.process_time()
         self.cpu_t0 = time.monotonic()
         self._watch_sim_clocks()
+        self._watch_crashes()
         if self.mission.simulation is not None and self.mission.simulation.wind:
             await self._sync_wind(start.at_ns)
         log.info("fleet start at %.3f (fleet time)", start.at_ns * 1e-9)
@@ -679,6 +683,24 @@ class FleetRun:
                 sample = (m.time_boot_ms * 1e-3, time.monotonic())
                 seen = clocks.setdefault(m.get_srcSystem(), [sample, sample])
                 seen[1] = sample
+
+        self.client.link.listeners.append(on_msg)
+
+    def _watch_crashes(self) -> None:
+        """From now on, warn of every vehicle that crashes (:mod:`gcs.crashes`); summary ``crashes``."""
+        assert self.client is not None
+        watch = self.crash_watch
+
+        def on_msg(m: Any, _addr: tuple[str, int]) -> None:
+            if m.get_type() in ("STATUSTEXT", "HEARTBEAT"):
+                t = self.mission_time_s()
+                if (s := watch.on_message(m, t)) is not None:
+                    log.warning(
+                        "helicopter %d's vehicle crashed at t=%.1f s (see %s)",
+                        s,
+                        t,
+                        self.run_dir / f"vehicle-{s}.log",
+                    )
 
         self.client.link.listeners.append(on_msg)
 
@@ -861,6 +883,7 @@ class FleetRun:
                 "flight_deadline_miss_fraction": stats.get("flight_deadline_miss_fraction"),
                 "neighbour_age_p50_ms": stats.get("neighbour_age_p50_ms"),
                 "neighbour_age_p99_ms": stats.get("neighbour_age_p99_ms"),
+                "crashes": [round(t, 2) for t in self.crash_watch.crashes.get(s, [])],
                 "clock": _clock_figures(stats.get("clock")),
                 "processes": {
                     "vehicle": figures.get(s, {}).get("vehicle", {}),

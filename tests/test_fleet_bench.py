@@ -77,6 +77,7 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     assert row["max_final_error_m"] < 0.1
     assert row["zenoh_links_per_agent"] == 1.0  # the pair links to each other only
     summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["vehicles"]["1"]["crashes"] == summary["vehicles"]["2"]["crashes"] == []
     assert 0 < row["machine_busy_pct"] == 100 * summary["machine_busy_share_peak"] <= 100.5
     assert 0 <= row["machine_steal_pct"] == 100 * summary["machine_steal_share_peak"] <= 100.5
     # The ground station ran in this process: its link, status feed and tlog cost something, not a core.
