@@ -84,6 +84,9 @@ MODE_REORDER_S = 0.2
 #: A fleet command refused for the same reason is logged at most this often [s] (the GCS asks again every
 #: 0.3 s while it waits; the repeats show whether, e.g., the clock exchange makes progress).
 REFUSAL_LOG_S = 3.0
+#: A start applied this late after its instant [simulated s] (every copy lost until then) is a late join:
+#: the rejoin blend from where the helicopter is, not a jump to where its slot has moved by then.
+LATE_START_S = 0.5
 
 
 def offboard_wanted(mode: int | None, granted_before: bool) -> bool:
@@ -532,7 +535,18 @@ class Agent:
         self._pending = [c for c in self._pending if c.at_ns > t_ns]
         for c in due:
             if c.action == fc.ACTION_START and ctl.t0_ns is None:
-                ctl.start(c.at_ns)
+                late_s = (t_ns - c.at_ns) * 1e-9
+                if late_s > LATE_START_S:
+                    # Its copies were lost until after the instant: join the fleet flying since then with
+                    # the rejoin blend, not with a jump to where the slot is by now.
+                    formation = self._fleet_formation(c.at_ns, t_ns)
+                    ctl.rejoin(c.at_ns, formation, t_ns)
+                    self.rejoined = True
+                    log.warning(
+                        "start received %.1f s after its instant: joining in formation %s", late_s, formation
+                    )
+                else:
+                    ctl.start(c.at_ns)
                 self.clock.note("start", c.at_ns)
                 self._offboard_requested = False
                 self.phases.reset(skip_ticks=100)  # steady flight: the first ticks load compiled kernels
@@ -620,9 +634,11 @@ class Agent:
             self.link.publish_status(self.status_doc())
 
     def _maybe_rejoin(self) -> None:
-        """A (re)started agent whose fleet is already flying adopts the fleet's start and formation."""
+        """A (re)started agent whose fleet is already flying adopts the fleet's start and formation; so
+        does one whose pending start lies after the fleet's (it holds the ground station's readiness
+        offer, the real instant's every copy lost)."""
         ctl = self.controller
-        if ctl is None or ctl.t0_ns is not None or any(c.action == fc.ACTION_START for c in self._pending):
+        if ctl is None or ctl.t0_ns is not None:
             return
         if not self.clock.ready:  # the peers' start instant is on the fleet clock
             return
@@ -632,6 +648,10 @@ class Agent:
         doc = max(flying, key=lambda d: d.get("formation_since_ns") or 0)
         if doc.get("mission_id") != self.mission_id or doc.get("formation") not in ctl.plan.formations:
             return
+        starts = [c.at_ns for c in self._pending if c.action == fc.ACTION_START]
+        if starts and min(starts) <= int(doc["t0_ns"]):
+            return  # its own start is the fleet's (or earlier): applied at its instant
+        self._pending = [c for c in self._pending if c.action != fc.ACTION_START]
         ctl.rejoin(int(doc["t0_ns"]), str(doc["formation"]), self.clock.now_ns())
         offsets = [d["path_offset"] for d in flying if d.get("path_offset")]
         if ctl.slot.scheme == "leader" and offsets:
@@ -639,6 +659,24 @@ class Agent:
         self.rejoined = True
         self._offboard_requested = False
         log.info("rejoined the fleet's mission (start %d, formation %s)", doc["t0_ns"], doc["formation"])
+
+    def _fleet_formation(self, t0_ns: int, t_ns: int) -> str:
+        """The formation a fleet started at ``t0_ns`` flies at ``t_ns``: as its flying members say, else
+        as the mission's timeline has it by then."""
+        ctl = self.controller
+        assert ctl is not None
+        flying = [
+            d
+            for d in self.peer_status.values()
+            if d.get("started") and d.get("formation") in ctl.plan.formations
+        ]
+        if flying:
+            return str(max(flying, key=lambda d: d.get("formation_since_ns") or 0)["formation"])
+        t_s, name = (t_ns - t0_ns) * 1e-9, ctl.formation
+        for e in ctl.plan.timeline:
+            if e.t_s is not None and e.t_s <= t_s:
+                name = e.formation
+        return name
 
     def status_doc(self) -> dict[str, Any]:
         ctl = self.controller

@@ -28,6 +28,8 @@ from .link import GcsLink
 RESULT_NAMES = {v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
 OFFER_RETRY_S = 0.3
 """Interval at which :meth:`FleetClient.offer` asks the refusing agents again [wall s]."""
+NO_ACK = "no COMMAND_ACK"
+"""How a command's failure reads when no acknowledgement came back (the link may have lost it)."""
 
 
 class FleetError(RuntimeError):
@@ -175,8 +177,10 @@ class FleetClient:
         retries: int = 3,
         timeout_s: float = 1.0,
         msg: Any = None,
+        until_wall_ns: int | None = None,
     ) -> Any:
-        """:meth:`command`, returning the whole COMMAND_ACK (its ``result_param2`` may say why)."""
+        """:meth:`command`, returning the whole COMMAND_ACK (its ``result_param2`` may say why). With
+        ``until_wall_ns``, no retry is sent once the wall clock has reached it."""
         if msg is not None:
             got = (getattr(msg, "target_system", None), getattr(msg, "target_component", None))
             if getattr(msg, "command", None) != command or got != (sysid, component):
@@ -201,17 +205,19 @@ class FleetClient:
 
         self.link.listeners.append(on_msg)
         try:
-            for attempt in range(retries + 1):
-                if attempt and hasattr(out, "confirmation"):
-                    out.confirmation = attempt
+            sent = 0
+            while sent <= retries:
+                if sent and until_wall_ns is not None and time.time_ns() >= until_wall_ns:
+                    break
+                if sent and hasattr(out, "confirmation"):
+                    out.confirmation = sent
                 self.link.send(out, sysid)
+                sent += 1
                 try:
                     return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
                 except TimeoutError:
                     continue
-            raise FleetError(
-                "command", {sysid: f"no COMMAND_ACK for command {command} after {retries} retries"}
-            )
+            raise FleetError("command", {sysid: f"{NO_ACK} for command {command} after {sent - 1} retries"})
         finally:
             self.link.listeners.remove(on_msg)
 
@@ -270,13 +276,20 @@ class FleetClient:
             mavlink2.MAV_CMD_NAV_LAND, [0, 0, 0, math.nan, math.nan, math.nan, math.nan], sysids
         )
 
-    async def fleet_command_all(self, cmd: fc.FleetCommand, sysids: Iterable[int]) -> dict[int, str]:
-        """A heliform fleet command (start / formation change) to every agent, acknowledged per agent."""
+    async def fleet_command_all(
+        self, cmd: fc.FleetCommand, sysids: Iterable[int], until_wall_ns: int | None = None
+    ) -> dict[int, str]:
+        """A heliform fleet command (start / formation change) to every agent, acknowledged per agent
+        (retries as :meth:`command_ack`'s, none sent from ``until_wall_ns`` on)."""
 
         async def one(s: int) -> tuple[int, str | None]:
             try:
                 ack = await self.command_ack(
-                    s, fc.HELIFORM_CMD, component=fc.AGENT_COMPONENT, msg=cmd.to_msg(s)
+                    s,
+                    fc.HELIFORM_CMD,
+                    component=fc.AGENT_COMPONENT,
+                    msg=cmd.to_msg(s),
+                    until_wall_ns=until_wall_ns,
                 )
             except (FleetError, KeyError) as exc:
                 return s, str(exc)
@@ -294,18 +307,20 @@ class FleetClient:
         cmd: fc.FleetCommand,
         sysids: Iterable[int],
         until_wall_ns: int,
-        each_round: Callable[[dict[int, str]], Awaitable[None]] | None = None,
+        each_round: Callable[[list[int], dict[int, str]], Awaitable[None]] | None = None,
     ) -> dict[int, str]:
         """:meth:`fleet_command_all`, then again to the agents that refused it, every
         :data:`OFFER_RETRY_S`, until all have accepted or the wall clock reaches ``until_wall_ns`` (one
-        round at least); returns the last round's refusals. Agents refuse a start until they hold the
-        mission and their fleet clock is synced (TEMPORARILY_REJECTED), so one instant is offered again
-        while it is still ahead. ``each_round(refusals)`` is awaited after every round."""
+        round at least, no retry sent after it); returns the last round's refusals. Agents refuse a start
+        until they hold the mission and their fleet clock is synced (TEMPORARILY_REJECTED), so one instant
+        is offered again while it is still ahead. ``each_round(asked, refusals)`` is awaited after every
+        round."""
         pending = sorted(set(sysids))
         while True:
-            failed = await self.fleet_command_all(cmd, pending)
+            asked = pending
+            failed = await self.fleet_command_all(cmd, asked, until_wall_ns)
             if each_round is not None:
-                await each_round(failed)
+                await each_round(asked, failed)
             pending = sorted(failed)
             if not pending or time.time_ns() >= until_wall_ns:
                 return failed

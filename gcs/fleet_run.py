@@ -28,7 +28,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,11 +44,12 @@ from mission.scenario import initial_velocity_mps
 from .agents import AgentStatusFeed, zenoh_connects, zenoh_peers
 from .clock_faults import ClockFaults
 from .crashes import CrashWatch
-from .fleet import FleetClient
+from .fleet import OFFER_RETRY_S, FleetClient
 from .forkserver import ForkedProcess, ForkServer, ForkServerError
 from .forward import Forwarder, parse_target
 from .overload import OverloadWatch, Sample, cpu_s_of, machine_times_s, process_cpu_s
 from .status import LiveTable, render_table, snapshot
+from .stuck import StuckAgents
 
 log = logging.getLogger("heliform.fleet")
 
@@ -57,7 +58,11 @@ AGENT_WAVE = 8
 AGENT_WAVE_TIMEOUT_S = 30.0
 """The longest wait for a wave's agents before the next wave starts anyway [s]."""
 STUCK_AGENT_S = 20.0
-"""An agent that has refused the start this long [s] is restarted, once (:meth:`FleetRun.start`)."""
+"""An agent that has given one answered refusal of the start this long [s], while another agent has
+accepted it, is restarted, once (:meth:`FleetRun.start`, :class:`gcs.stuck.StuckAgents`)."""
+READY_HOLD_S = 60.0
+"""The readiness offer's start lies this far [wall s] beyond the start's timeout: never reached, it is
+always replaced by the real instant (:meth:`FleetRun.start`)."""
 AGENT_RESTARTS_MAX = 3
 """With :attr:`FleetRun.restart_agents`, how often one helicopter's agent is started again in flight."""
 STATUS_TABLE_S = 5.0
@@ -209,6 +214,8 @@ class FleetRun:
         """Per vehicle, [(simulated time since boot [s], wall time [s]) at the first and newest ATTITUDE
         after the start]: how fast each vehicle's simulation really ran."""
         self.crash_watch = CrashWatch(frozenset(self.members))
+        self.late_start: asyncio.Task[None] | None = None
+        """Offers the start instant, during the flight, to agents that had not acknowledged it."""
         """The vehicles' crashes after the start (:mod:`gcs.crashes`)."""
         self.restart_agents = False
         """Start an agent that exits in flight again (at most :data:`AGENT_RESTARTS_MAX` times per
@@ -569,6 +576,8 @@ class FleetRun:
 
     def close(self) -> dict[int, dict[str, dict[str, float]]]:
         """Stop every process and close the GCS link and forwarder (safe to call more than once)."""
+        if self.late_start is not None:
+            self.late_start.cancel()  # its loop is this one's (it runs while the flight does)
         figures = self.stop_all()
         if self.fork_server is not None:
             self.fork_server.close()
@@ -611,57 +620,64 @@ class FleetRun:
         log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))
 
     async def start(self, lead_s: float = 5.0, timeout_s: float = 60.0) -> int:
-        """A fleet-wide start at one instant (returned, fleet time [simulated ns]), once every agent
-        accepts; the instant lies ``lead_s`` wall seconds ahead (the commands' trip is network time).
+        """A fleet-wide start at one instant (returned, fleet time [simulated ns]); the instant lies
+        ``lead_s`` wall seconds ahead when it is first sent (the commands' trip is network time).
 
-        Agents accept the start only once they hold the mission and their fleet clock is synced. One
-        start instant is offered and the agents that have not accepted it are asked again (same
-        instant) until all have; if that takes too close to the instant, a later instant is offered to
-        everyone (a newer start replaces a pending one in each agent), so no agent ever starts before
-        the others are told. An agent that keeps refusing for :data:`STUCK_AGENT_S` is restarted once,
-        with a warning naming its reason: a fresh process joins the fleet's Zenoh mesh anew (a CI run
-        once saw a follower refuse the start for 60 s while its leader accepted it; its reason was not
-        recorded then).
+        In two phases, so that no agent ever starts at an instant the others do not share. Agents accept a
+        start only once they hold the mission and their fleet clock is synced, and a newer start replaces
+        a pending one. First every agent is offered a start :data:`READY_HOLD_S` ahead, again to those that
+        refuse it, until all have accepted: they are ready, and none starts meanwhile. Then the real
+        instant goes to all of them, again to any whose acknowledgement has not come back, until a
+        margin before it; it is never re-timed. An agent the instant reaches late (its every copy lost)
+        joins the flying fleet at that start with its rejoin blend (``agent.runner``), so the ground
+        station goes on offering it the same instant during the flight (:attr:`late_start`).
+
+        An agent that keeps giving the same answered refusal for :meth:`stuck_window_s` while another has
+        accepted is restarted once (:class:`gcs.stuck.StuckAgents`), with a warning naming its reason: a
+        fresh process joins the fleet's Zenoh mesh anew (a CI run once saw a follower refuse the start for
+        60 s while its leader accepted it).
         """
         client = self.client
         assert client is not None
         ids = sorted(self.members)
-        deadline = time.monotonic() + timeout_s
-        refusing_since: dict[int, float] = {}
-        restarted: set[int] = set()
+        deadline_wall_ns = time.time_ns() + int(timeout_s * 1e9)
+        stuck = StuckAgents(self.stuck_window_s())
 
-        async def restart_stuck(refusals: dict[int, str]) -> None:
-            now = time.monotonic()
-            for s in ids:
-                if s not in refusals:
-                    refusing_since.pop(s, None)
-            for s in sorted(refusals):
-                since = refusing_since.setdefault(s, now)
-                if s not in restarted and now - since >= STUCK_AGENT_S:
-                    restarted.add(s)
-                    log.warning(
-                        "helicopter %d's agent refused the start for %.0f s (%s): restarting it",
-                        s,
-                        now - since,
-                        refusals[s],
-                    )
-                    await self.replace_agent(s)
-
-        while True:
-            start_wall_ns = time.time_ns() + int(lead_s * 1e9)
-            start = fc.FleetCommand(fc.ACTION_START, self.fleet_ns(start_wall_ns))
-            margin_ns = int(min(1.0, lead_s / 2) * 1e9)
-            failed = await client.offer(start, ids, start_wall_ns - margin_ns, restart_stuck)
-            if not failed:
-                break
-            if time.monotonic() > deadline:
-                raise RuntimeError(
-                    "agents did not accept the start: "
-                    + "; ".join(
-                        f"helicopter {s}: {why} (see {self.run_dir / f'agent-{s}.log'})"
-                        for s, why in sorted(failed.items())
-                    )
+        async def restart_stuck(asked: list[int], refusals: dict[int, str]) -> None:
+            for s, for_s, why in stuck.observe(asked, refusals, time.monotonic()):
+                log.warning(
+                    "helicopter %d's agent refused the start for %.0f s (%s): restarting it", s, for_s, why
                 )
+                await self.replace_agent(s)
+
+        def give_up(failed: dict[int, str]) -> RuntimeError:
+            return RuntimeError(
+                "agents did not accept the start: "
+                + "; ".join(
+                    f"helicopter {s}: {why} (see {self.run_dir / f'agent-{s}.log'})"
+                    for s, why in sorted(failed.items())
+                )
+            )
+
+        hold = fc.FleetCommand(
+            fc.ACTION_START, self.fleet_ns(time.time_ns() + int((timeout_s + READY_HOLD_S) * 1e9))
+        )
+        failed = await client.offer(hold, ids, deadline_wall_ns, restart_stuck)
+        if failed:
+            raise give_up(failed)
+        await asyncio.sleep(OFFER_RETRY_S)  # the hold's last copies are through before the instant's first
+        start_wall_ns = time.time_ns() + int(lead_s * 1e9)
+        start = fc.FleetCommand(fc.ACTION_START, self.fleet_ns(start_wall_ns))
+        margin_ns = int(min(1.0, lead_s / 2) * 1e9)
+        failed = await client.offer(start, ids, start_wall_ns - margin_ns)
+        if failed:
+            log.warning(
+                "the start is not acknowledged by %s yet (%s): offering the same instant in flight",
+                ", ".join(f"helicopter {s}" for s in sorted(failed)),
+                "; ".join(sorted(set(failed.values()))),
+            )
+            until_ns = start_wall_ns + int(timeout_s * 1e9)
+            self.late_start = asyncio.create_task(self._offer_late(start, sorted(failed), until_ns, give_up))
         self.started_at_ns = start.at_ns
         self.cpu_at_start = self._cpu_snapshot()
         self.gcs_cpu_at_start = time.process_time()
@@ -672,6 +688,26 @@ class FleetRun:
             await self._sync_wind(start.at_ns)
         log.info("fleet start at %.3f (fleet time)", start.at_ns * 1e-9)
         return start.at_ns
+
+    async def _offer_late(
+        self,
+        start: fc.FleetCommand,
+        sysids: list[int],
+        until_wall_ns: int,
+        give_up: Callable[[dict[int, str]], RuntimeError],
+    ) -> None:
+        """The fleet's start instant, already under way, to the agents that have not acknowledged it: one
+        whose every copy was lost joins the flying fleet at it (its rejoin blend)."""
+        assert self.client is not None
+        failed = await self.client.offer(start, sysids, until_wall_ns)
+        if failed:
+            log.warning("%s", give_up(failed))
+        else:
+            log.info("late start acknowledged by %s", ", ".join(map(str, sysids)))
+
+    def stuck_window_s(self) -> float:
+        """How long an agent may give one refusal, with another ready, before it is restarted [s]."""
+        return STUCK_AGENT_S
 
     def _watch_sim_clocks(self) -> None:
         """From now on, note every vehicle's simulated clock (ATTITUDE time_boot_ms) against the wall."""

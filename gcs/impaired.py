@@ -44,8 +44,9 @@ from .fleet_run import FleetRun, Member, Process, free_tcp_port
 log = logging.getLogger("heliform.fleet")
 
 #: Lead of the fleet-wide start [s]. A start command crosses two lossy links each way (GCS relay, vehicle,
-#: links relay, agent) and FleetClient.command tries 4 times 1 s apart; with FleetRun's 3 s lead an agent
-#: that accepted the first try starts at an instant the GCS then abandons for a re-timed one.
+#: links relay, agent) and FleetClient.command tries 4 times 1 s apart: the ready agents get ~9 s of
+#: copies of the instant before the GCS stops waiting for their acknowledgements (at 20 % loss per hop
+#: every copy is lost to one agent about once in 3000; it then joins the flying fleet at that start).
 START_LEAD_S = 10.0
 #: Whole mission transfers tried per vehicle before the run fails.
 UPLOAD_ATTEMPTS = 3
@@ -227,6 +228,12 @@ class ImpairedFleetRun(FleetRun):
     async def start(self, lead_s: float = START_LEAD_S, timeout_s: float = 90.0) -> int:
         """FleetRun's start with a lead long enough for every agent's acknowledgement to survive loss."""
         return await super().start(lead_s, timeout_s)
+
+    def stuck_window_s(self) -> float:
+        """FleetRun's, stretched by the chance that a round's answer survives the four lossy hops of a
+        command and its acknowledgement: an agent's bring-up (its mission download, its clock exchange)
+        goes slower by about that much (STUCK_AGENT_S / 0.8⁴ ≈ 49 s at 20 % loss)."""
+        return super().stuck_window_s() / (1.0 - min(self.impairment.loss, 0.9)) ** 4
 
     def watched_processes(self) -> list[tuple[int | None, str, Process]]:
         """The helicopters' processes, and the relays and router every link of theirs goes through."""

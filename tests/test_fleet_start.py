@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from pathlib import Path
 
 import pytest
 
 import gcs.fleet_run as fleet_run
 from gcs.fleet_run import FleetRun, free_tcp_port
+from heliform_core import fleet_commands as fc
 from mission.load import load_file
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -64,3 +66,55 @@ def test_an_agent_that_keeps_refusing_the_start_is_restarted_and_the_fleet_flies
     assert run.members[2].agent is not None and pids[2] == run.members[2].agent.pid  # the restarted one
     follower = doc["vehicles"]["2"]["final_error"]
     assert follower and all(abs(e) < 0.1 for e in follower.values()), follower
+
+
+class LoseTheInstant(FleetRun):
+    """Every copy of the start instant (not the readiness hold) to helicopter 2 is lost, and helicopter 1's
+    until 3 s after the instant: the lead gets it late, the follower never."""
+
+    LATE_S = 3.0
+
+    async def bring_up(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        await super().bring_up(*args, **kwargs)
+        client = self.client
+        assert client is not None
+        sent = client.fleet_command_all
+
+        async def lossy(cmd: fc.FleetCommand, sysids, until_wall_ns=None):  # type: ignore[no-untyped-def]
+            hold = cmd.at_ns > self.fleet_ns(time.time_ns() + int(30e9))
+            if cmd.action != fc.ACTION_START or hold:
+                return await sent(cmd, sysids, until_wall_ns)
+            late = time.time_ns() < self.time.to_wall_ns(cmd.at_ns) + int(self.LATE_S * 1e9)
+            lost = {s for s in sysids if s == 2 or (s == 1 and late)}
+            failed = await sent(cmd, [s for s in sysids if s not in lost], until_wall_ns)
+            await asyncio.sleep(0.2)  # a lost round takes time too
+            return {**failed, **{s: "no COMMAND_ACK (lost by the test)" for s in lost}}
+
+        client.fleet_command_all = lossy  # type: ignore[method-assign]
+
+
+def test_a_lost_start_instant_is_never_re_timed_late_agents_join_the_fleet_at_it(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+
+    async def fly() -> tuple[dict, LoseTheInstant]:
+        run = LoseTheInstant(load_file(ROOT / "tests" / "data" / "gcs-pair.yaml"), run_dir)
+        figures = {}
+        try:
+            await run.bring_up(upload_first=True)
+            await run.fly(10.0, status=False)
+        finally:
+            figures = run.close()
+        return run.summary(figures), run
+
+    doc, run = asyncio.run(fly())
+    start_ns = run.started_at_ns
+    assert start_ns is not None and doc["start_ns"] == start_ns
+    lead = (run_dir / "agent-1.log").read_text()
+    assert "after its instant: joining in formation trail" in lead  # the late copy: the rejoin blend
+    follower = (run_dir / "agent-2.log").read_text()
+    assert f"rejoined the fleet's mission (start {start_ns}" in follower  # from the flying lead's status
+    for s in (1, 2):  # one start instant for all
+        assert json.loads((run_dir / f"agent-{s}.json").read_text())["t0_ns"] == start_ns
+    assert doc["vehicles"]["2"]["crashes"] == [] and doc["vehicles"]["1"]["crashes"] == []
+    err = doc["vehicles"]["2"]["final_error"]
+    assert err and all(abs(e) < 0.1 for e in err.values()), err
