@@ -7,6 +7,7 @@ import asyncio
 import json
 import time
 from pathlib import Path
+from typing import TypeVar
 
 import pytest
 
@@ -16,6 +17,7 @@ from heliform_core import fleet_commands as fc
 from mission.load import load_file
 
 ROOT = Path(__file__).resolve().parent.parent
+R = TypeVar("R", bound=FleetRun)
 
 pytestmark = pytest.mark.fleet
 
@@ -38,12 +40,13 @@ class CutOffFirstAgent2(FleetRun):
         return [*base, "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--zenoh-gossip", "off"]
 
 
-async def _fly(run_dir: Path) -> tuple[dict, CutOffFirstAgent2]:
-    run = CutOffFirstAgent2(load_file(ROOT / "tests" / "data" / "gcs-pair.yaml"), run_dir)
+async def _fly(kind: type[R], run_dir: Path, duration_s: float) -> tuple[dict, R]:
+    """Fly tests/data/gcs-pair.yaml as a ``kind`` for ``duration_s``; (summary, the run)."""
+    run = kind(load_file(ROOT / "tests" / "data" / "gcs-pair.yaml"), run_dir)
     figures = {}
     try:
         await run.bring_up(upload_first=True)
-        await run.fly(6.0, status=False)
+        await run.fly(duration_s, status=False)
     finally:
         figures = run.close()
     return run.summary(figures), run
@@ -54,7 +57,7 @@ def test_an_agent_that_keeps_refusing_the_start_is_restarted_and_the_fleet_flies
 ) -> None:
     monkeypatch.setattr(fleet_run, "STUCK_AGENT_S", 4.0)
     run_dir = tmp_path / "run"
-    doc, run = asyncio.run(_fly(run_dir))
+    doc, run = asyncio.run(_fly(CutOffFirstAgent2, run_dir, 6.0))
     assert run.spawned_2 == 2  # cut off once, restarted once
     first_life = (run_dir / "agent-2.log").read_text()
     assert "refused a start command: fleet clock not synced" in first_life
@@ -95,18 +98,7 @@ class LoseTheInstant(FleetRun):
 
 def test_a_lost_start_instant_is_never_re_timed_late_agents_join_the_fleet_at_it(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-
-    async def fly() -> tuple[dict, LoseTheInstant]:
-        run = LoseTheInstant(load_file(ROOT / "tests" / "data" / "gcs-pair.yaml"), run_dir)
-        figures = {}
-        try:
-            await run.bring_up(upload_first=True)
-            await run.fly(10.0, status=False)
-        finally:
-            figures = run.close()
-        return run.summary(figures), run
-
-    doc, run = asyncio.run(fly())
+    doc, run = asyncio.run(_fly(LoseTheInstant, run_dir, 10.0))
     start_ns = run.started_at_ns
     assert start_ns is not None and doc["start_ns"] == start_ns
     lead = (run_dir / "agent-1.log").read_text()
