@@ -214,9 +214,9 @@ class FleetRun:
         """Per vehicle, [(simulated time since boot [s], wall time [s]) at the first and newest ATTITUDE
         after the start]: how fast each vehicle's simulation really ran."""
         self.crash_watch = CrashWatch(frozenset(self.members))
+        """The vehicles' crashes after the start (:mod:`gcs.crashes`)."""
         self.late_start: asyncio.Task[None] | None = None
         """Offers the start instant, during the flight, to agents that had not acknowledged it."""
-        """The vehicles' crashes after the start (:mod:`gcs.crashes`)."""
         self.restart_agents = False
         """Start an agent that exits in flight again (at most :data:`AGENT_RESTARTS_MAX` times per
         helicopter), as a companion computer's supervisor would: it downloads the mission from its
@@ -625,8 +625,9 @@ class FleetRun:
 
         In two phases, so that no agent ever starts at an instant the others do not share. Agents accept a
         start only once they hold the mission and their fleet clock is synced, and a newer start replaces
-        a pending one. First every agent is offered a start :data:`READY_HOLD_S` ahead, again to those that
-        refuse it, until all have accepted: they are ready, and none starts meanwhile. Then the real
+        a pending one. First every agent is offered a start :data:`READY_HOLD_S` beyond the timeout,
+        again to those that refuse it, until all have accepted: they are ready, and none starts meanwhile.
+        Then the real
         instant goes to all of them, again to any whose acknowledgement has not come back, until a
         margin before it; it is never re-timed. An agent the instant reaches late (its every copy lost)
         joins the flying fleet at that start with its rejoin blend (``agent.runner``), so the ground
