@@ -499,7 +499,8 @@ class Agent:
                 log.info("refused a %s command: %s%s", fc.ACTIONS[cmd.action], fc.REFUSALS[reason], detail)
             return
         self._refusals_logged.clear()
-        # A newer start replaces a pending one (the GCS re-times the start until every agent is ready).
+        # A newer start replaces a pending one (the GCS's readiness hold gives way to the real instant; a
+        # `heliform gcs start` sent again moves it).
         same = (
             (lambda c: c.action == fc.ACTION_START) if cmd.action == fc.ACTION_START else (lambda c: c == cmd)
         )
