@@ -12,8 +12,9 @@ Python per tick, and measures for each slack: the CPU per tick of the median pro
 ``schedstat`` run time, so including the kernel's work for it) and the tick lateness. Rounds alternate the
 slacks so that a drifting host shows as spread, not as an effect.
 
-Session 15 (64 stand-ins, 2 rounds): no gain — CPU per tick 306 / 335 µs without slack, 317 / 348 µs at 2 ms,
-289 / 325 µs at 0.5 ms, lateness p50 grown by the slack (docs/scale.md).
+Session 15 (64 stand-ins, 2 rounds, load 0.2): no gain — median CPU per tick 231 / 189 µs without slack,
+273 / 179 µs at 0.5 ms, 204 / 197 µs at 2 ms; median lateness 67-174 µs, 0.5-1.1 ms, 1.8-1.9 ms
+(docs/scale.md).
 """
 
 from __future__ import annotations

@@ -217,7 +217,10 @@ class FleetClient:
                     return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
                 except TimeoutError:
                     continue
-            raise FleetError("command", {sysid: f"{NO_ACK} for command {command} after {sent - 1} retries"})
+            why = f"{NO_ACK} for command {command} after {sent} {'try' if sent == 1 else 'tries'}"
+            raise FleetError(
+                "command", {sysid: why + (" (the offer's deadline came)" if sent <= retries else "")}
+            )
         finally:
             self.link.listeners.remove(on_msg)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from gcs.stuck import NO_MISSION, StuckAgents
 
 CLOCK = "TEMPORARILY_REJECTED (fleet clock not synced)"
-LOST = "no COMMAND_ACK for command 31014 after 3 retries"
+LOST = "no COMMAND_ACK for command 31014 after 4 tries"
 
 
 def test_one_answered_refusal_for_the_window_while_another_is_ready_is_stuck() -> None:
