@@ -312,22 +312,26 @@ class FleetClient:
         until_wall_ns: int,
         each_round: Callable[[list[int], dict[int, str]], Awaitable[None]] | None = None,
     ) -> dict[int, str]:
-        """:meth:`fleet_command_all`, then again to the agents that refused it, every
-        :data:`OFFER_RETRY_S`, until all have accepted or the wall clock reaches ``until_wall_ns`` (one
-        round at least, no retry sent after it); returns the last round's refusals. Agents refuse a start
-        until they hold the mission and their fleet clock is synced (TEMPORARILY_REJECTED), so one instant
-        is offered again while it is still ahead. ``each_round(asked, refusals)`` is awaited after every
-        round."""
-        pending = sorted(set(sysids))
-        while True:
-            asked = pending
-            failed = await self.fleet_command_all(cmd, asked, until_wall_ns)
-            if each_round is not None:
-                await each_round(asked, failed)
-            pending = sorted(failed)
-            if not pending or time.time_ns() >= until_wall_ns:
-                return failed
-            await asyncio.sleep(OFFER_RETRY_S)
+        """``cmd`` to every agent, and again to each that refused it (or whose acknowledgement was lost)
+        :data:`OFFER_RETRY_S` after its answer, until all have accepted or the wall clock reaches
+        ``until_wall_ns`` (one try each at least, no retry sent after it); returns the refusals left. Each
+        agent is asked on its own cycle, so one that is ready is asked again at once, not after the
+        slowest agent's retries on a lossy link. Agents refuse a start until they hold the mission and
+        their fleet clock is synced (TEMPORARILY_REJECTED), so one instant is offered again while it is
+        still ahead. ``each_round(asked, refusals)`` is awaited after every answer (``asked`` one agent).
+        """
+
+        async def one(s: int) -> tuple[int, str | None]:
+            while True:
+                failed = await self.fleet_command_all(cmd, [s], until_wall_ns)
+                if each_round is not None:
+                    await each_round([s], failed)
+                if not failed or time.time_ns() >= until_wall_ns:
+                    return s, failed.get(s)
+                await asyncio.sleep(OFFER_RETRY_S)
+
+        results = await asyncio.gather(*(one(s) for s in sorted(set(sysids))))
+        return {s: why for s, why in results if why is not None}
 
 
 def _key(i: MissionItem) -> tuple[Any, ...]:
