@@ -913,6 +913,9 @@ class FleetRun:
                 "final_error": err,
                 "tracking_error": _error_at(stats, self.duration_s) if m.role == "leader" else {},
                 "status": stats.get("status"),
+                # The fleet-clock instant its agent took as mission time 0: the fleet's start_ns, or later
+                # for one that could not fly from the start.
+                "t0_ns": stats.get("t0_ns"),
                 "control_rate_hz": stats.get("achieved_rate_hz"),
                 "speed_achieved": achieved.get(s),
                 "deadline_misses": stats.get("deadline_misses"),

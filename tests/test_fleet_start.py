@@ -107,6 +107,7 @@ def test_a_lost_start_instant_is_never_re_timed_late_agents_join_the_fleet_at_it
     assert f"rejoined the fleet's mission (start {start_ns}" in follower  # from the flying lead's status
     for s in (1, 2):  # one start instant for all
         assert json.loads((run_dir / f"agent-{s}.json").read_text())["t0_ns"] == start_ns
+        assert doc["vehicles"][str(s)]["t0_ns"] == start_ns
     assert doc["vehicles"]["2"]["crashes"] == [] and doc["vehicles"]["1"]["crashes"] == []
     err = doc["vehicles"]["2"]["final_error"]
     assert err and all(abs(e) < 0.1 for e in err.values()), err
