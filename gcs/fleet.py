@@ -28,6 +28,8 @@ from .link import GcsLink
 RESULT_NAMES = {v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
 OFFER_RETRY_S = 0.3
 """Interval at which :meth:`FleetClient.offer` asks the refusing agents again [wall s]."""
+TRANSFER_RETRIES = 6
+"""Default of :attr:`FleetClient.transfer_retries` (0.5 s apart)."""
 NO_ACK = "no COMMAND_ACK"
 """How a command's failure reads when no acknowledgement came back (the link may have lost it)."""
 
@@ -44,6 +46,9 @@ class FleetError(RuntimeError):
 class FleetClient:
     def __init__(self, link: GcsLink) -> None:
         self.link = link
+        self.transfer_retries = TRANSFER_RETRIES
+        """Re-sends of an unanswered mission-protocol request before a transfer fails (more on a lossy
+        link: ``gcs.impaired`` raises it)."""
 
     @classmethod
     async def open(
@@ -120,14 +125,16 @@ class FleetClient:
     async def upload(self, sysid: int, items: Sequence[MissionItem]) -> None:
         """Upload ``items`` to ``sysid`` (the vehicle swaps missions only once the whole upload is in)."""
         self.refuse_duplicate(sysid, "mission upload")
-        up = MissionUpload(target_system=sysid, items=list(items), timeout_s=0.5, retries=6)
+        up = MissionUpload(
+            target_system=sysid, items=list(items), timeout_s=0.5, retries=self.transfer_retries
+        )
         await self._transfer(up, sysid)
         if up.error:
             raise FleetError("mission upload", {sysid: up.error})
 
     async def download(self, sysid: int) -> list[MissionItem]:
         self.refuse_duplicate(sysid, "mission download")
-        down = MissionDownload(target_system=sysid, timeout_s=0.5, retries=6)
+        down = MissionDownload(target_system=sysid, timeout_s=0.5, retries=self.transfer_retries)
         await self._transfer(down, sysid)
         if down.error:
             raise FleetError("mission download", {sysid: down.error})

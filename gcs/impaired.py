@@ -50,6 +50,8 @@ log = logging.getLogger("heliform.fleet")
 START_LEAD_S = 10.0
 #: Whole mission transfers tried per vehicle before the run fails.
 UPLOAD_ATTEMPTS = 3
+#: Re-sends of an unanswered mission-protocol request by the GCS (0.5 s apart) over impaired links.
+TRANSFER_RETRIES = 12
 
 
 def _relay_args(imp: Impairment, seed: int | None) -> list[str]:
@@ -221,8 +223,12 @@ class ImpairedFleetRun(FleetRun):
         return args
 
     async def upload(self, attempts: int = UPLOAD_ATTEMPTS) -> None:
-        """FleetRun's upload with more attempts: the mission protocol gives up after 5 re-sends 0.5 s
-        apart, and at 10 % loss each way about one flight in two loses some vehicle's transfer once."""
+        """FleetRun's upload with more attempts, each request re-sent up to :data:`TRANSFER_RETRIES`
+        times: at 10 % loss each way about one flight in two lost some vehicle's transfer once with the
+        default 6, and at 30 % the verifying download (26 exchanges, each lost half the time) failed
+        about one in five."""
+        assert self.client is not None
+        self.client.transfer_retries = TRANSFER_RETRIES
         await super().upload(attempts)
 
     async def start(self, lead_s: float = START_LEAD_S, timeout_s: float = 90.0) -> int:

@@ -9,6 +9,7 @@ import pytest
 from conftest import MavClient
 from pymavlink.dialects.v20 import common as m
 
+from vehicle_sim.mission_server import MAX_RETRIES
 from vehicle_sim.params import INT32, REAL32, decode_int32_bytewise, encode_int32_bytewise
 
 SYS = 42
@@ -303,7 +304,7 @@ def test_mission_upload_abandoned_midway_keeps_old_mission(v):
             assert got.seq == 1
             repeats.append(time.monotonic() - t0)
     assert ack.type == m.MAV_MISSION_OPERATION_CANCELLED
-    assert len(repeats) == 6  # the first request plus 5 retries
+    assert len(repeats) == 1 + MAX_RETRIES  # the first request plus the retries
     assert 0.15 <= repeats[2] - repeats[1] <= 0.45
     assert [i.command for i in _download(v.gcs)] == [m.MAV_CMD_USER_3] * 2
 

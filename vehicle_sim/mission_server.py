@@ -42,7 +42,10 @@ from heliform_core.mission_item import MissionItem, item_problem
 log = logging.getLogger(__name__)
 
 RETRY_TIMEOUT_S = 0.25
-MAX_RETRIES = 5
+#: Re-requests of an unanswered upload item before the upload is cancelled: 2.5 s of patience, so that
+#: a link losing 30 % each way (an exchange lost half the time) loses ~0.1 % of items' exchanges for good,
+#: where 5 lost ~2 % (a 25-item upload then failed about one time in three).
+MAX_RETRIES = 10
 DOWNLOAD_IDLE_TIMEOUT_S = 3.0
 MAX_ITEMS = 1000
 
