@@ -219,15 +219,15 @@ def _warm(missions: Sequence[Path] = ()) -> None:
     warmup.load_missions_kernels(missions)
 
 
-def _child(module: str, argv: list[str], log_path: str, server: socket.socket) -> None:
-    """In the forked process: its own stdio, signals and randomness, then ``python -m module argv``."""
+def _child(module: str, argv: list[str], fd: int, server: socket.socket) -> None:
+    """In the forked process: its own stdio (stdout and stderr to the log file open on ``fd``), signals
+    and randomness, then ``python -m module argv``."""
     code = 1
     try:
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         os.close(server.detach())  # detached: no finalizer closes its number once the module reuses it
-        fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         os.dup2(fd, 1)
@@ -259,6 +259,9 @@ def _child(module: str, argv: list[str], log_path: str, server: socket.socket) -
 
 def _fork(module: str, argv: list[str], log_path: str, server: socket.socket) -> int:
     """Fork twice: the grandchild runs the module and is adopted by the subreaper (the ground station)."""
+    # The log is made before the pid is told (whoever spawned it may read it at once), and here, so that a
+    # path it cannot take is this request's error reply.
+    fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     r, w = os.pipe()
     middle = os.fork()
     if middle == 0:
@@ -266,9 +269,10 @@ def _fork(module: str, argv: list[str], log_path: str, server: socket.socket) ->
         grandchild = os.fork()
         if grandchild == 0:
             os.close(w)
-            _child(module, argv, log_path, server)
+            _child(module, argv, fd, server)
         os.write(w, str(grandchild).encode())
         os._exit(0)
+    os.close(fd)
     os.close(w)
     with os.fdopen(r, "rb") as f:
         data = f.read()

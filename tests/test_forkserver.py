@@ -90,6 +90,7 @@ def test_a_forked_vehicle_speaks_mavlink_and_stops_on_sigint(server: ForkServer,
 def test_a_killed_process_reports_the_signal(server: ForkServer, tmp_path: Path) -> None:
     p = server.spawn(["-m", "vehicle_sim", "--sysid", "8", "--gcs=udpout:127.0.0.1:9"], tmp_path / "v.log")
     try:
+        assert (tmp_path / "v.log").exists()  # made before its pid was told: readable at once
         wait_until(lambda: "vehicle 8" in (tmp_path / "v.log").read_text(), 30.0, "vehicle 8's start")
     finally:
         p.kill()
@@ -119,3 +120,10 @@ def test_a_fleet_whose_fork_server_cannot_start_starts_its_processes_afresh(
     assert "every vehicle and agent is started afresh" in caplog.text
     p = run._spawn(["-m", "agent", "--help"], tmp_path / "agent.log")
     assert isinstance(p, subprocess.Popen) and p.wait(timeout=30) == 0
+
+
+def test_a_log_path_it_cannot_write_is_the_requests_error(server: ForkServer, tmp_path: Path) -> None:
+    with pytest.raises(ForkServerError, match="No such file or directory"):
+        server.spawn(["-m", "vehicle_sim", "--sysid", "9"], tmp_path / "missing-dir" / "v.log")
+    p = server.spawn(["-m", "vehicle_sim", "--help"], tmp_path / "help.log")  # the server serves on
+    assert p.wait(timeout=30) == 0
