@@ -28,7 +28,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -627,11 +627,10 @@ class FleetRun:
         start only once they hold the mission and their fleet clock is synced, and a newer start replaces
         a pending one. First every agent is offered a start :data:`READY_HOLD_S` beyond the timeout,
         again to those that refuse it, until all have accepted: they are ready, and none starts meanwhile.
-        Then the real
-        instant goes to all of them, again to any whose acknowledgement has not come back, until a
-        margin before it; it is never re-timed. An agent the instant reaches late (its every copy lost)
-        joins the flying fleet at that start with its rejoin blend (``agent.runner``), so the ground
-        station goes on offering it the same instant during the flight (:attr:`late_start`).
+        Then the real instant goes to all of them, again to any whose acknowledgement has not come back,
+        until a margin before it; it is never re-timed. An agent the instant reaches late (its every copy
+        lost) joins the flying fleet at that start with its rejoin blend (``agent.runner``), so the
+        ground station goes on offering it the same instant during the flight (:attr:`late_start`).
 
         An agent that keeps giving the same answered refusal for :meth:`stuck_window_s` while another has
         accepted is restarted once (:class:`gcs.stuck.StuckAgents`), with a warning naming its reason: a
@@ -651,21 +650,12 @@ class FleetRun:
                 )
                 await self.replace_agent(s)
 
-        def give_up(failed: dict[int, str]) -> RuntimeError:
-            return RuntimeError(
-                "agents did not accept the start: "
-                + "; ".join(
-                    f"helicopter {s}: {why} (see {self.run_dir / f'agent-{s}.log'})"
-                    for s, why in sorted(failed.items())
-                )
-            )
-
         hold = fc.FleetCommand(
             fc.ACTION_START, self.fleet_ns(time.time_ns() + int((timeout_s + READY_HOLD_S) * 1e9))
         )
         failed = await client.offer(hold, ids, deadline_wall_ns, restart_stuck)
         if failed:
-            raise give_up(failed)
+            raise RuntimeError(self._not_accepted(failed))
         await asyncio.sleep(OFFER_RETRY_S)  # the hold's last copies are through before the instant's first
         start_wall_ns = time.time_ns() + int(lead_s * 1e9)
         start = fc.FleetCommand(fc.ACTION_START, self.fleet_ns(start_wall_ns))
@@ -678,7 +668,7 @@ class FleetRun:
                 "; ".join(sorted(set(failed.values()))),
             )
             until_ns = start_wall_ns + int(timeout_s * 1e9)
-            self.late_start = asyncio.create_task(self._offer_late(start, sorted(failed), until_ns, give_up))
+            self.late_start = asyncio.create_task(self._offer_late(start, sorted(failed), until_ns))
         self.started_at_ns = start.at_ns
         self.cpu_at_start = self._cpu_snapshot()
         self.gcs_cpu_at_start = time.process_time()
@@ -690,19 +680,20 @@ class FleetRun:
         log.info("fleet start at %.3f (fleet time)", start.at_ns * 1e-9)
         return start.at_ns
 
-    async def _offer_late(
-        self,
-        start: fc.FleetCommand,
-        sysids: list[int],
-        until_wall_ns: int,
-        give_up: Callable[[dict[int, str]], RuntimeError],
-    ) -> None:
+    def _not_accepted(self, failed: dict[int, str]) -> str:
+        """What to say of the agents that did not accept the start: each one's reason and log."""
+        return "agents did not accept the start: " + "; ".join(
+            f"helicopter {s}: {why} (see {self.run_dir / f'agent-{s}.log'})"
+            for s, why in sorted(failed.items())
+        )
+
+    async def _offer_late(self, start: fc.FleetCommand, sysids: list[int], until_wall_ns: int) -> None:
         """The fleet's start instant, already under way, to the agents that have not acknowledged it: one
         whose every copy was lost joins the flying fleet at it (its rejoin blend)."""
         assert self.client is not None
         failed = await self.client.offer(start, sysids, until_wall_ns)
         if failed:
-            log.warning("%s", give_up(failed))
+            log.warning("%s", self._not_accepted(failed))
         else:
             log.info("late start acknowledged by %s", ", ".join(map(str, sysids)))
 

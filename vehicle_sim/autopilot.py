@@ -487,14 +487,11 @@ class VehicleCore:
         out: list[Outgoing] = []
         if route.forward and t not in _NO_FORWARD:
             raw = bytes(msg.get_msgbuf())  # type: ignore[union-attr]
-            if route.peers:
-                for i, peers in zip(route.forward, route.peers, strict=True):
-                    if peers is None:
-                        out.append(Outgoing(i, raw=raw))
-                    else:  # to the peers its target was heard from on that link
-                        out += [Outgoing(i, raw=raw, peer=p) for p in peers]
-            else:
-                out += [Outgoing(i, raw=raw) for i in route.forward]
+            for i, peers in zip(route.forward, route.peers or (None,) * len(route.forward), strict=True):
+                if peers is None:  # the link's usual targets
+                    out.append(Outgoing(i, raw=raw))
+                else:  # the peers its target was heard from on that link
+                    out += [Outgoing(i, raw=raw, peer=p) for p in peers]
         if not route.local:
             return out
         try:
