@@ -238,7 +238,7 @@ class AgentClock:
             self._tracked = tracked
             self.fleet.track(candidates, fast=fast)
         was = (self.fleet.synced, self.fleet.parent)
-        self.fleet.update(now, candidates, reference=ref == self.sysid)
+        self.fleet.update(now, candidates, reference=ref == self.sysid, reference_id=ref)
         if (self.fleet.synced, self.fleet.parent) != was and not self.fleet.reference:
             if self.fleet.synced:
                 log.info(

@@ -87,6 +87,11 @@ REFUSAL_LOG_S = 3.0
 #: A start applied this late after its instant [simulated s] (every copy lost until then) is a late join:
 #: the rejoin blend from where the helicopter is, not a jump to where its slot has moved by then.
 LATE_START_S = 0.5
+#: Re-sends of an unanswered mission-download request (0.5 s apart) before the download is abandoned (and
+#: started again from the first item at the next ``HF_MIS_ID`` poll). Over a link losing 30 % each way (an
+#: exchange lost half the time; tests/test_core_mission_client.py) 5 lost a 25-item download 154 times in
+#: 400, 10 five times, 15 never; the patience costs nothing on a good link.
+DOWNLOAD_RETRIES = 15
 
 
 def offboard_wanted(mode: int | None, granted_before: bool) -> bool:
@@ -399,7 +404,7 @@ class Agent:
             mid = param_int(m.param_value)
             if mid != self.mission_id and self.download is None:
                 log.info("vehicle mission id %s -> %s: downloading", self.mission_id, mid)
-                self.download = MissionDownload(target_system=self.cfg.sysid)
+                self.download = MissionDownload(target_system=self.cfg.sysid, retries=DOWNLOAD_RETRIES)
                 self._pending_mission_id = mid
                 for out in self.download.start(now):
                     self.send(out)

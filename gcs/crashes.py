@@ -26,15 +26,19 @@ AUTOPILOT_COMPONENT = 1
 class CrashWatch:
     """Fed the GCS link's messages with the mission time; keeps each member vehicle's crash times."""
 
-    members: frozenset[int]
+    members: frozenset[int] | None = None
+    """The vehicles watched (None: every vehicle heard)."""
     crashes: dict[int, list[float]] = field(default_factory=dict)
     """Per sysid, the mission times [s] of its crashes, in order."""
     _armed: dict[int, bool] = field(default_factory=dict)
 
     def on_message(self, msg: Any, mission_s: float) -> int | None:
-        """Take one message heard at mission time ``mission_s``; the sysid if it tells a new crash."""
+        """Take one message heard at mission time ``mission_s`` (any steady clock [s]); the sysid if it
+        tells a new crash."""
         sysid = msg.get_srcSystem()
-        if sysid not in self.members or msg.get_srcComponent() != AUTOPILOT_COMPONENT:
+        if msg.get_srcComponent() != AUTOPILOT_COMPONENT:
+            return None
+        if self.members is not None and sysid not in self.members:
             return None
         kind = msg.get_type()
         if kind == "STATUSTEXT":

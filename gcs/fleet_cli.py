@@ -41,6 +41,13 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--json", type=Path, help="copy summary.json here")
     up.add_argument("--quiet", action="store_true", help="no live status table")
     up.add_argument(
+        "--strict",
+        action="store_true",
+        help=f"exit with status {STRICT_EXIT} when the flight ends with a warning: a process that exited in "
+        "flight, a vehicle that crashed, an agent not flying its slot at the end (for tests and scripts; "
+        "default: exit 0, the warnings on stderr)",
+    )
+    up.add_argument(
         "--gcs-port",
         type=port_number,
         default=0,
@@ -131,6 +138,17 @@ def _bench(args: argparse.Namespace) -> int:
     if args.json:
         args.json.write_text(jsondoc.dumps(doc, indent=1))
     return 0
+
+
+#: ``fleet up --strict``'s exit status for a flight that flew to its end with warnings (1: it failed to fly,
+#: 2: bad arguments or mission, 130: interrupted).
+STRICT_EXIT = 3
+
+
+def exit_status(summary: dict[str, Any], strict: bool) -> int:
+    """``fleet up``'s exit status for a flight that ran to its end: 0, or under ``--strict``
+    :data:`STRICT_EXIT` if :func:`status_warnings` has anything to say."""
+    return STRICT_EXIT if strict and status_warnings(summary) else 0
 
 
 def status_warnings(summary: dict[str, Any]) -> list[str]:
@@ -296,4 +314,4 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: {line}", file=sys.stderr)
     if args.json:
         shutil.copy(run_dir / "summary.json", args.json)
-    return 0
+    return exit_status(doc, args.strict)

@@ -35,6 +35,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from heliform_core import signing
 from heliform_core.mavframes import parse_datagram
 
+from .crashes import CrashWatch
+
 log = logging.getLogger("heliform.gcs")
 
 GCS_SYSID = 255
@@ -123,6 +125,8 @@ class FleetView:
     """Per-sysid health tables, updated message by message (time passed in)."""
 
     vehicles: dict[int, VehicleHealth] = field(default_factory=dict)
+    crash_watch: CrashWatch = field(default_factory=CrashWatch)
+    """Every vehicle's crashes heard, at this view's times [s] (:mod:`gcs.crashes`)."""
 
     def on_message(self, msg: Any, addr: Address, now_s: float) -> VehicleHealth | None:
         sysid = msg.get_srcSystem()
@@ -139,6 +143,7 @@ class FleetView:
         v.address_heard_s[addr] = now_s
         v.address = addr
         v.on_seq(msg.get_seq())
+        self.crash_watch.on_message(msg, now_s)  # (shown in the tables; fleet up warns of its own)
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             v.last_heartbeat_s = now_s

@@ -27,6 +27,9 @@ Snapshot keys (``schema`` = 1)::
       errors            {output name: error} (m or rad, see gcs.agents) or null
       agent_status      the agent's status text or null
       agent_age_s       seconds since the agent's last status or null
+      crashes           crashes heard since listening began (gcs.crashes: a CRITICAL "Crash:" STATUSTEXT,
+                        or armed -> STANDBY)
+      last_crash_age_s  seconds since the newest of them, or null
 """
 
 from __future__ import annotations
@@ -70,6 +73,7 @@ def snapshot(
     rows = []
     for sysid in sorted(view.vehicles):
         v = view.vehicles[sysid]
+        crashes = view.crash_watch.crashes.get(sysid, [])
         st = agents.agents.get(sysid) if agents is not None else None
         reason = v.duplicate_reason(now_s)
         rows.append(
@@ -94,6 +98,8 @@ def snapshot(
                 "errors": st.errors if st else None,
                 "agent_status": st.doc.get("status") if st else None,
                 "agent_age_s": round(now_s - st.received_s, 3) if st else None,
+                "crashes": len(crashes),
+                "last_crash_age_s": round(now_s - crashes[-1], 3) if crashes else None,
             }
         )
     return {
@@ -132,6 +138,9 @@ def render_table(snap: dict[str, Any]) -> str:
             f"{age_s:>7} {r['loss_percent']:5.1f}% {r['role'] or unknown:<8} "
             f"{r['formation'] or unknown:<10} {err_s}"
         )
+        if r["crashes"]:
+            times = "" if r["crashes"] == 1 else f" {r['crashes']} times"
+            line += f"  CRASHED{times}, {r['last_crash_age_s']:.0f} s ago"
         if r["duplicate_sysid"]:
             line += f"  DUPLICATE SYSID: {r['duplicate_reason']}"
         lines.append(line)

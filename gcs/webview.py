@@ -16,8 +16,8 @@ over its WebSocket at ~10 Hz and serves at ``/api/state``::
       ghost_ned_m           the desired slot [m; local NED] computed from the errors, or null
       trail_ned_m           recent positions [[x, y, z] ...], oldest first
       error_history         [[t_s, {name: error}] ...] from the agent's status, oldest first
-    events                the newest events: {id, t_s, kind, sysid, text}; kinds: failsafe, leader_lost,
-                          leader_back, link_lost, link_back, command, command_failed
+    events                the newest events: {id, t_s, kind, sysid, text}; kinds: failsafe, crash,
+                          leader_lost, leader_back, link_lost, link_back, command, command_failed
 
 Ghost (desired slot) of a vehicle, from its agent's formation errors ``e = y - y_d``
 (:mod:`heliform_core.smc`) and the positions/yaws the GCS receives: a leader's path error is a position
@@ -214,6 +214,7 @@ class WebModel:
     _trail_at: dict[int, float] = field(default_factory=dict)
     _error_at: dict[int, float] = field(default_factory=dict)
     _mode: dict[int, int | None] = field(default_factory=dict)
+    _crashes: dict[int, int] = field(default_factory=dict)
     _lost: dict[int, tuple[int, ...]] = field(default_factory=dict)
     _link_lost: dict[int, bool] = field(default_factory=dict)
     _next_id: int = 1
@@ -244,6 +245,10 @@ class WebModel:
                     self.add_event(now_s, "failsafe", f"vehicle {sysid}: left failsafe ({name})", sysid)
                 )
             self._mode[sysid] = v.mode
+            crashes = len(view.crash_watch.crashes.get(sysid, ()))
+            if crashes > self._crashes.get(sysid, 0):
+                new.append(self.add_event(now_s, "crash", f"vehicle {sysid}: crashed", sysid))
+            self._crashes[sysid] = crashes
             lost = v.last_heartbeat_s >= 0 and v.heartbeat_age_s(now_s) > LINK_LOST_S
             if lost != self._link_lost.get(sysid, False):
                 kind, what = ("link_lost", "no heartbeat") if lost else ("link_back", "heartbeat back")

@@ -131,11 +131,12 @@ def warm_missions(extra: Sequence[Path] = ()) -> list[Path]:
 
 
 def load_missions_kernels(extra: Sequence[Path] = ()) -> None:
-    """:func:`load_kernels` for every mission of :func:`warm_missions`."""
+    """:func:`load_kernels` for every mission of :func:`warm_missions`, every file read and checked first
+    (a bad one is named at once, not after a minute of compiling the others' kernels)."""
     from mission.load import load_file
 
-    for path in warm_missions(extra):
-        load_kernels(load_file(path))
+    for mission in [load_file(path) for path in warm_missions(extra)]:
+        load_kernels(mission)
 
 
 def warm_up(missions: Sequence[Path] = ()) -> float:

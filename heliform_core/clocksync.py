@@ -473,19 +473,27 @@ class FleetClock:
         off = self.peer_fleet_offset_ns(peer, now_ns)
         return 0 if off is None else self.fleet_offset_ns - off
 
-    def update(self, now_ns: int, candidates: Sequence[int], reference: bool) -> None:
-        """Choose the clock parent and follow it. ``reference``: this agent *is* the fleet's clock.
+    def update(
+        self, now_ns: int, candidates: Sequence[int], reference: bool, reference_id: int | None = None
+    ) -> None:
+        """Choose the clock parent and follow it. ``reference``: this agent *is* the fleet's clock;
+        ``reference_id``: the agent that is, by our mission.
 
         A candidate is usable when its own fleet clock is synced and we have measured its offset; its
-        bound is its own plus ours to it. The parent is the usable candidate with the smallest bound
-        (the first in ``candidates`` among equals), and a held parent is kept until another's bound is
-        under half of its own: every change of parent steps the fleet clock by up to both bounds, and a
-        leader back from a restart is synced again long before it is as certain as the ancestor its
-        follower fell back on. (Which clock is the parent does not touch delay compensation: a
-        neighbour's stamps are put on our fleet clock from our own measurement of its clock,
-        :meth:`correction_ns`; it sets how well our fleet clock agrees with the reference's, i.e. the
-        mission's instants.) With no usable candidate the fleet offset is held (holdover) and
-        ``synced`` drops."""
+        bound is its own plus ours to it. The reference by our mission is usable before it says it is
+        synced, while it follows no one (stratum unsynced, fleet offset 0): it then answers with its
+        local clock, which is the fleet's clock once it holds the mission (so followers need not wait
+        for the lead's own mission download, which over a lossy link can take tens of seconds; if its
+        mission made it a follower instead, our fleet clock steps with its once it syncs).
+
+        The parent is the usable candidate with the smallest bound (the first in ``candidates`` among equals),
+        and a held parent is kept until another's bound is under half of its own: every change of parent steps
+        the fleet clock by up to both bounds, and a leader back from a restart is synced again long before it
+        is as certain as the ancestor its follower fell back on. (Which clock is the parent does not touch
+        delay compensation: a neighbour's stamps are put on our fleet clock from our own measurement of its
+        clock, :meth:`correction_ns`; it sets how well our fleet clock agrees with the reference's, i.e. the
+        mission's instants.) With no usable candidate the fleet offset is held (holdover) and ``synced``
+        drops."""
         self.reference = reference
         if reference:
             self.fleet_offset_ns, self.uncertainty_ns, self.synced = 0, 0.0, True
@@ -494,14 +502,17 @@ class FleetClock:
         usable: dict[int, tuple[int, float, int]] = {}  # sysid -> (its fleet offset, bound, its stratum)
         for c in candidates:
             p = self.peers.get(c)
-            if p is None or not p.synced or c in usable:
+            if p is None or c in usable:
+                continue
+            bare = c == reference_id and p.stratum == STRATUM_UNSYNCED and p.fleet_offset_ns == 0
+            if not (p.synced or bare):
                 continue
             est = p.filt.estimate(now_ns)
             if est.synced:
                 usable[c] = (
                     est.offset_ns + p.fleet_offset_ns,
-                    est.uncertainty_ns + p.uncertainty_ns,
-                    p.stratum,
+                    est.uncertainty_ns + (0 if bare else p.uncertainty_ns),
+                    0 if bare else p.stratum,
                 )
         if usable:
             best = min(usable, key=lambda c: usable[c][1])  # (min keeps the first of equals)

@@ -90,14 +90,24 @@ def sign(frame: bytes, signing: Any) -> bytes:
 
 
 class MessageCodec:
-    """Wire layout of one MAVLink message type, taken from pymavlink's generated class."""
+    """Wire layout of one MAVLink message type, taken from pymavlink's generated class (or given, for a
+    message the installed dialect lacks: :meth:`of_layout`)."""
 
     def __init__(self, msg_class: type[mavlink2.MAVLink_message]) -> None:
-        self.msg_class = msg_class
-        self.msg_id = int(msg_class.id)
-        self.name = str(msg_class.msgname)
-        self.crc_extra = int(msg_class.crc_extra)
-        self.payload = msg_class.unpacker
+        self._set(int(msg_class.id), str(msg_class.msgname), int(msg_class.crc_extra), msg_class.unpacker)
+
+    @classmethod
+    def of_layout(cls, msg_id: int, name: str, crc_extra: int, payload: struct.Struct) -> MessageCodec:
+        """A message given by its id, name, CRC extra and payload layout in wire order."""
+        codec = cls.__new__(cls)
+        codec._set(msg_id, name, crc_extra, payload)
+        return codec
+
+    def _set(self, msg_id: int, name: str, crc_extra: int, payload: struct.Struct) -> None:
+        self.msg_id = msg_id
+        self.name = name
+        self.crc_extra = crc_extra
+        self.payload = payload
         """Payload layout in wire order (little-endian ``struct.Struct``)."""
         self.size = self.payload.size
         self._extra = bytes((self.crc_extra,))

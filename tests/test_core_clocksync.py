@@ -402,3 +402,47 @@ def test_timesync_maps_vehicle_instants_onto_our_clock() -> None:
 def test_timesync_is_not_synced_without_replies() -> None:
     ts = TimesyncClient()
     assert ts.due(0) == 0 and ts.due(1) is None and ts.to_local_ns(5, 10) is None
+
+
+def _exchange(client: FleetClock, server: FleetClock, client_ns: int, server_ahead_ns: int) -> None:
+    """One query of ``client`` to ``server`` (whose clock reads ``server_ahead_ns`` more) and its reply,
+    1 ms each way."""
+    for peer, q in client.due_queries(client_ns):
+        assert peer == server.sysid
+        t2 = client_ns + MS + server_ahead_ns
+        reply = server.answer(q, t2, t2 + 100_000)
+        assert reply is not None
+        client.on_reply(reply, client_ns + 2 * MS + 100_000, key_sysid=server.sysid)
+
+
+def test_the_reference_by_our_mission_is_followed_before_it_holds_the_mission_itself() -> None:
+    lead_ahead = 40 * MS  # the lead's host clock against the follower's
+    lead = FleetClock(1)  # no mission yet: follows no one, says it is not synced
+    follower, other = FleetClock(2), FleetClock(3)
+    for fc in (follower, other):
+        fc.track([1], fast=[1])
+    t = 10**12
+    for _ in range(8):
+        _exchange(follower, lead, t, lead_ahead)
+        _exchange(other, lead, t, lead_ahead)
+        follower.update(t, [1], reference=False, reference_id=1)
+        other.update(t, [1], reference=False)  # a peer that is not the reference by its mission
+        t += 300 * MS
+    assert follower.synced and follower.parent == 1 and follower.stratum == 1
+    assert abs(follower.fleet_offset_ns - lead_ahead) < MS
+    assert not other.synced
+    # The lead's mission arrives: it becomes the reference on the same clock, and nothing steps.
+    before = follower.fleet_offset_ns
+    lead.update(t, [], reference=True)
+    _exchange(follower, lead, t, lead_ahead)
+    follower.update(t, [1], reference=False, reference_id=1)
+    assert follower.synced and abs(follower.fleet_offset_ns - before) < MS
+    # A lead that follows someone else (its own clock disciplined, not yet synced again) is no reference.
+    lead.reference, lead.synced, lead.stratum, lead.fleet_offset_ns = False, False, 2, 5 * MS
+    third = FleetClock(4)
+    third.track([1], fast=[1])
+    for _ in range(8):
+        _exchange(third, lead, t, lead_ahead)
+        third.update(t, [1], reference=False, reference_id=1)
+        t += 300 * MS
+    assert not third.synced

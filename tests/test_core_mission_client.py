@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from agent.runner import DOWNLOAD_RETRIES
 from heliform_core.mission_client import MissionDownload, MissionUpload
 from heliform_core.mission_item import MissionItem
 from vehicle_sim.mission_server import MissionServer
@@ -110,3 +112,31 @@ def test_messages_from_other_systems_are_ignored() -> None:
     count = mavlink2.MAVLink_mission_count_message(255, 190, 4, 0)
     parsed = mavlink2.MAVLink(None).parse_buffer(count.pack(other))[0]
     assert down.handle(parsed, 0.1) == [] and down.count is None
+
+
+def _lossy_download(server: MissionServer, wire: Wire, retries: int, loss: float, seed: int) -> bool:
+    """One download through a link losing ``loss`` of the messages each way; whether it completed."""
+    rng = random.Random(seed)
+    down = MissionDownload(target_system=7, retries=retries)
+    now = 0.0
+    outbox = list(down.start(now))
+    while not down.finished and now < 120.0:
+        inbox = []
+        for m in outbox:
+            if rng.random() >= loss:
+                inbox += [wire.to_gcs(r) for _o, r in server.handle(wire.to_vehicle(m), "agent", now)]
+        now += 0.05
+        inbox += [wire.to_gcs(r) for _o, r in server.tick(now)]
+        outbox = [out for r in inbox if rng.random() >= loss for out in down.handle(r, now)]
+        outbox += down.poll(now)
+    return down.done and len(down.items) == len(server.items)
+
+
+def test_the_agents_download_outlasts_a_link_losing_30_percent_each_way() -> None:
+    server, wire = MissionServer(7), Wire()
+    run_transfer(MissionUpload(target_system=7, items=_items(25)), server, wire)
+    seeds = range(200)
+    ours = sum(_lossy_download(server, wire, DOWNLOAD_RETRIES, 0.3, s) for s in seeds)
+    before = sum(_lossy_download(server, wire, 5, 0.3, s) for s in seeds)
+    assert ours >= 198, f"{200 - ours} of 200 downloads failed with the agent's retries"
+    assert before < 170  # the link is lossy enough to matter: the old patience lost many

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gcs.fleet_cli import status_warnings
+from gcs.fleet_cli import STRICT_EXIT, exit_status, status_warnings
 from heliform_core.scenario import run as run_sim
 from mission.load import load_file
 from mission.scenario import to_scenario
@@ -49,6 +49,7 @@ def fleet_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
             str(run_dir),
             "--json",
             str(run_dir / "copy.json"),
+            "--strict",  # a clean flight: exit 0 all the same
         ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
@@ -105,6 +106,10 @@ def test_a_helicopter_that_did_not_fly_its_slot_is_named_at_the_end() -> None:
         "helicopter 8 ended the flight with agent status 'leader(s) 7 stale or missing' (agent-8.log)",
         "helicopter 9 ended the flight with agent status 'leader(s) 8 stale or missing' (agent-9.log)",
     ]
+    assert exit_status(doc, strict=True) == STRICT_EXIT and exit_status(doc, strict=False) == 0
+    crashed = {"vehicles": {"1": {"scheme": "leader", "status": "ok", "crashes": [6.25]}}}
+    assert status_warnings(crashed) == ["helicopter 1's vehicle crashed at t=6.2 s (vehicle-1.log)"]
+    assert exit_status(crashed, strict=True) == STRICT_EXIT
 
 
 def test_the_live_status_table_shows_mode_link_role_and_errors(fleet_run: Path) -> None:

@@ -1,5 +1,6 @@
 """The ground station's crash watch (gcs.crashes): a real vehicle process flipped by its setpoints is
-reported once, and a crash whose STATUSTEXT was lost still shows by its heartbeat."""
+reported once — by the watch, in the status table and JSON, and as a web-view event — and a crash whose
+STATUSTEXT was lost still shows by its heartbeat."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ import time
 from pymavlink.dialects.v20 import common as m
 
 from gcs.crashes import SAME_CRASH_S, CrashWatch
+from gcs.link import FleetView
+from gcs.status import render_table, snapshot
+from gcs.webview import WebModel
 
 SYS = 12
 HOVER = [(9.81 * 1.36) / 30.0, 0.0, -0.1 * 9.81 * 1.36 / 5.0, 0.0, 0, 0, 0, 0]
@@ -31,6 +35,7 @@ def test_a_flipped_vehicle_is_reported_once(vehicle_factory) -> None:
     watch = CrashWatch(frozenset({SYS}))
     reported: list[int] = []
     t0 = time.monotonic()
+    view, web = FleetView(), WebModel()
 
     def stream(controls: list[float], seconds: float, until=lambda: False) -> None:
         end = time.monotonic() + seconds
@@ -40,16 +45,31 @@ def test_a_flipped_vehicle_is_reported_once(vehicle_factory) -> None:
             for msg in gcs.collect(0.005):
                 if (s := watch.on_message(msg, time.monotonic() - t0)) is not None:
                     reported.append(s)
+                view.on_message(msg, ("127.0.0.1", 1), time.monotonic())
+
+    def row(now_s: float) -> dict:
+        snap = snapshot(view, None, now_s, port=1, fleet="f", listened_s=1.0, datagrams=0, bad_frames=0)
+        (r,) = snap["vehicles"]
+        return {**r, "table": render_table(snap)}
 
     gcs.wait("HEARTBEAT", lambda h: h.get_srcSystem() == SYS and h.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
     stream(HOVER, 0.3)
     ob.send(m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0))
     stream(HOVER, 1.5)  # in OFFBOARD, level: no crash
     assert reported == []
+    now = time.monotonic()
+    assert web.update(view, None, now) == [] and row(now)["crashes"] == 0
+    assert "CRASHED" not in row(now)["table"]
     stream(FLIP, 10.0, until=lambda: bool(reported))
     assert reported == [SYS]
     stream(HOVER, SAME_CRASH_S + 1.5)  # its STANDBY heartbeats after the STATUSTEXT: the same crash
     assert reported == [SYS] and len(watch.crashes[SYS]) == 1
+    now = time.monotonic()
+    r = row(now)
+    assert r["crashes"] == 1 and SAME_CRASH_S < r["last_crash_age_s"] < 10.0
+    assert "CRASHED, " in r["table"] and r["mode_name"] == "STANDBY"
+    (event,) = [e for e in web.update(view, None, now) if e.kind == "crash"]
+    assert event.sysid == SYS and web.update(view, None, now + 1) == []
     assert "Crash" in veh.log_text()
 
 

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import struct
 import time
 
 import pytest
 from conftest import MavClient
 from pymavlink.dialects.v20 import common as m
+from pymavlink.generator.mavcrc import x25crc
 
 from vehicle_sim.mission_server import MAX_RETRIES
 from vehicle_sim.params import INT32, REAL32, decode_int32_bytewise, encode_int32_bytewise
@@ -127,6 +129,43 @@ def test_autopilot_version_by_request_message_and_capabilities(v):
     assert v.gcs.command(SYS, m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1) == m.MAV_RESULT_ACCEPTED
     assert v.gcs.wait("AUTOPILOT_VERSION").uid == av.uid
     assert v.gcs.command(SYS, m.MAV_CMD_REQUEST_MESSAGE, 12345) == m.MAV_RESULT_DENIED
+
+
+def _protocol_version_after(client: MavClient, request: m.MAVLink_message) -> tuple[int, tuple[int, ...]]:
+    """Send ``request``; its COMMAND_ACK result and the PROTOCOL_VERSION fields that came back, read from
+    the raw frames (pymavlink's dialects here lack message 300: its CRC is checked by the generator's
+    rule, CRC extra 217)."""
+    client.send(request)
+    ack, fields = None, None
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and (ack is None or fields is None):
+        try:
+            data, _ = client.sock.recvfrom(65536)
+        except TimeoutError:
+            continue
+        if data[0] == 0xFD and int.from_bytes(data[7:10], "little") == 300:
+            n = data[1]
+            crc = x25crc(data[1 : 10 + n])
+            crc.accumulate([217])
+            assert crc.crc == int.from_bytes(data[10 + n : 12 + n], "little")
+            assert (data[5], data[6]) == (SYS, 1)
+            fields = struct.unpack("<HHH8s8s", data[10 : 10 + n].ljust(22, b"\0"))
+            continue
+        for msg in client.mav.parse_buffer(data) or []:
+            if msg.get_type() == "COMMAND_ACK" and msg.command == request.command:
+                ack = msg.result
+    assert ack is not None and fields is not None, (ack, fields)
+    return ack, fields
+
+
+def test_protocol_version_by_request_message_and_by_its_own_command(v):
+    for request in (
+        m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_REQUEST_MESSAGE, 0, 300, 0, 0, 0, 0, 0, 0),
+        m.MAVLink_command_long_message(SYS, 1, m.MAV_CMD_REQUEST_PROTOCOL_VERSION, 0, 1, 0, 0, 0, 0, 0, 0),
+    ):
+        ack, (version, lowest, highest, _spec, _lib) = _protocol_version_after(v.gcs, request)
+        assert ack == m.MAV_RESULT_ACCEPTED
+        assert (version, lowest, highest) == (200, 200, 200)  # MAVLink 2, and only that
 
 
 def test_set_and_get_message_interval(v):

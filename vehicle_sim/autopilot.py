@@ -17,7 +17,8 @@ Commands (COMMAND_LONG and COMMAND_INT alike; each gets a COMMAND_ACK to the sen
 * MAV_CMD_DO_SET_MODE: param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; param2 = custom mode
   (:mod:`vehicle_sim.modes`).
 * MAV_CMD_REQUEST_MESSAGE (param1 = id), MAV_CMD_SET_MESSAGE_INTERVAL (param1 = id, param2 = interval
-  [us], 0 default, -1 off; per link), MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES.
+  [us], 0 default, -1 off; per link), MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+  MAV_CMD_REQUEST_PROTOCOL_VERSION (deprecated; the same PROTOCOL_VERSION as REQUEST_MESSAGE of id 300).
 * Anything else: MAV_RESULT_UNSUPPORTED. A message id the vehicle cannot send: DENIED.
 
 :meth:`VehicleCore.fast_tick` does the ordinary OFFBOARD_FORMATION wake-up (one setpoint in, physics,
@@ -61,6 +62,7 @@ ACK_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
 _REQUESTABLE_EXTRA = {
     mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
     mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+    tm.PROTOCOL_VERSION.msg_id,
 }
 
 _MISSION_MSGS = frozenset(
@@ -280,6 +282,8 @@ class VehicleCore:
             return tm.heartbeat(self.flight.mode)
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return tm.autopilot_version(self.uid)
+        if msg_id == tm.PROTOCOL_VERSION.msg_id:
+            return tm.protocol_version()
         return None
 
     def _to_all(self, msgs: Sequence[mavlink2.MAVLink_message]) -> list[Outgoing]:
@@ -594,6 +598,9 @@ class VehicleCore:
             return ACK_ACCEPTED
         if command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             extra.append(tm.autopilot_version(self.uid))
+            return ACK_ACCEPTED
+        if command == M.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            extra.append(tm.protocol_version())
             return ACK_ACCEPTED
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = int(p[0]) if math.isfinite(p[0]) else -1

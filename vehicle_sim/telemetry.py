@@ -314,6 +314,20 @@ def autopilot_version(uid: int) -> mavlink2.MAVLink_message:
     )
 
 
+#: PROTOCOL_VERSION (id 300, common.xml since 2017), which the installed pymavlink's dialects lack: its
+#: fields in wire order and CRC extra (217, computed from the definition by the generator's rule).
+PROTOCOL_VERSION = MessageCodec.of_layout(300, "PROTOCOL_VERSION", 217, struct.Struct("<HHH8s8s"))
+#: MAVLink 2 only (version x100: 200), as the vehicle speaks nothing else (README).
+MAVLINK_VERSION_X100 = 200
+
+
+def protocol_version() -> Payload:
+    """PROTOCOL_VERSION: version, min and max 2.0, no spec or library hash (zeros: unknown). The
+    version handshake of QGroundControl and the MAVLink guide: a node must answer a request for it."""
+    v = MAVLINK_VERSION_X100
+    return PROTOCOL_VERSION.pack(v, v, v, bytes(8), bytes(8))
+
+
 def statustext(severity: int, text: str) -> list[mavlink2.MAVLink_message]:
     """STATUSTEXT message(s): one if it fits in 50 bytes, else chunks sharing an id."""
     data = text.encode("ascii", "replace")

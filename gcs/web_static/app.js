@@ -127,12 +127,13 @@ function drawTable(frame) {
     tr.dataset.sysid = r.sysid;
     const errs = r.errors ? Object.entries(r.errors).map(([k, v]) => `${k}=${fmt(v, 2)}`).join(" ") : "–";
     const cells = [
-      r.sysid, r.mode_name, r.link, r.heartbeat_age_s === null ? "–" : `${fmt(r.heartbeat_age_s, 1)} s`,
+      r.sysid, r.crashes ? `${r.mode_name} · crashed${r.crashes > 1 ? ` ×${r.crashes}` : ""}` : r.mode_name, r.link, r.heartbeat_age_s === null ? "–" : `${fmt(r.heartbeat_age_s, 1)} s`,
       `${fmt(r.loss_percent, 1)} %`, r.role || "–", (r.leaders || []).join(", ") || "–", r.formation || "–", errs,
     ];
     cells.forEach((c, i) => {
       const td = document.createElement("td");
       td.textContent = String(c);
+      if (i === 1 && r.crashes) td.className = "crashed";
       if (i === 2) td.className = `link-${r.link}`;
       if (i === 8) td.className = "errors";
       tr.appendChild(td);
