@@ -29,7 +29,7 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -242,7 +242,7 @@ def decode_items(items: Sequence[MissionItem]) -> Any:
     return mitems.decode([mitems.from_mavlink(i) for i in items])
 
 
-def _report(what: str, ids: Sequence[int], failed: dict[int, str]) -> int:
+def _report(what: str, ids: Sequence[int], failed: Mapping[int, str]) -> int:
     ok = [s for s in ids if s not in failed]
     if ok:
         print(f"{what}: ok for vehicle(s) {', '.join(map(str, ok))}")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import Awaitable, Callable, Iterable, Sequence
+from collections.abc import Awaitable, Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,11 +34,28 @@ NO_ACK = "no COMMAND_ACK"
 """How a command's failure reads when no acknowledgement came back (the link may have lost it)."""
 
 
+class Refusal(str):
+    """Why one agent did not accept a fleet command (:meth:`FleetClient.fleet_command_all`): the text, as
+    every report shows it, and what a program decides on (:mod:`gcs.stuck`) — ``lost``: no COMMAND_ACK
+    came (the command or its acknowledgement was lost, or the vehicle is not known), ``reason``: the
+    ``REFUSED_*`` code the agent answered with (:mod:`heliform_core.fleet_commands`; None: it gave none).
+    A string, so that the reports, the JSON answers and the logs that print it need nothing new."""
+
+    lost: bool
+    reason: int | None
+
+    def __new__(cls, text: str, *, lost: bool = False, reason: int | None = None) -> Refusal:
+        self = super().__new__(cls, text)
+        self.lost = lost
+        self.reason = reason
+        return self
+
+
 class FleetError(RuntimeError):
     """A fleet operation failed for some vehicles; ``failed`` maps sysid to the reason."""
 
-    def __init__(self, what: str, failed: dict[int, str]) -> None:
-        self.failed = failed
+    def __init__(self, what: str, failed: Mapping[int, str]) -> None:
+        self.failed = dict(failed)
         detail = "; ".join(f"vehicle {s}: {r}" for s, r in sorted(failed.items()))
         super().__init__(f"{what} failed for {len(failed)} vehicle(s): {detail}")
 
@@ -270,7 +287,7 @@ class FleetClient:
             return s, None if r == mavlink2.MAV_RESULT_ACCEPTED else RESULT_NAMES.get(r, str(r))
 
         results = await asyncio.gather(*(one(s) for s in sysids))
-        return {s: e for s, e in results if e}
+        return {s: e for s, e in results if e is not None}
 
     async def set_mode_all(self, custom_mode: int, sysids: Iterable[int]) -> dict[int, str]:
         """MAV_CMD_DO_SET_MODE(custom mode) to every autopilot (hold = 1, see :mod:`vehicle_sim.modes`)."""
@@ -288,11 +305,11 @@ class FleetClient:
 
     async def fleet_command_all(
         self, cmd: fc.FleetCommand, sysids: Iterable[int], until_wall_ns: int | None = None
-    ) -> dict[int, str]:
+    ) -> dict[int, Refusal]:
         """A heliform fleet command (start / formation change) to every agent, acknowledged per agent
-        (retries as :meth:`command_ack`'s, none sent from ``until_wall_ns`` on)."""
+        (retries as :meth:`command_ack`'s, none sent from ``until_wall_ns`` on); the refusals by sysid."""
 
-        async def one(s: int) -> tuple[int, str | None]:
+        async def one(s: int) -> tuple[int, Refusal | None]:
             try:
                 ack = await self.command_ack(
                     s,
@@ -301,13 +318,15 @@ class FleetClient:
                     msg=cmd.to_msg(s),
                     until_wall_ns=until_wall_ns,
                 )
-            except (FleetError, KeyError) as exc:
-                return s, str(exc)
+            except (FleetError, KeyError) as exc:  # no acknowledgement, or a vehicle never heard
+                return s, Refusal(str(exc), lost=True)
             r = int(ack.result)
             if r == mavlink2.MAV_RESULT_ACCEPTED:
                 return s, None
-            reason = fc.REFUSALS.get(int(getattr(ack, "result_param2", 0)))
-            return s, RESULT_NAMES.get(r, str(r)) + (f" ({reason})" if reason else "")
+            code = int(getattr(ack, "result_param2", 0))
+            reason = fc.REFUSALS.get(code)
+            text = RESULT_NAMES.get(r, str(r)) + (f" ({reason})" if reason else "")
+            return s, Refusal(text, reason=code if reason else None)
 
         results = await asyncio.gather(*(one(s) for s in sysids))
         return {s: e for s, e in results if e}
@@ -317,8 +336,8 @@ class FleetClient:
         cmd: fc.FleetCommand,
         sysids: Iterable[int],
         until_wall_ns: int,
-        each_round: Callable[[list[int], dict[int, str]], Awaitable[None]] | None = None,
-    ) -> dict[int, str]:
+        each_round: Callable[[list[int], dict[int, Refusal]], Awaitable[None]] | None = None,
+    ) -> dict[int, Refusal]:
         """``cmd`` to every agent, and again to each that refused it (or whose acknowledgement was lost)
         :data:`OFFER_RETRY_S` after its answer, until all have accepted or the wall clock reaches
         ``until_wall_ns`` (one try each at least, no retry sent after it); returns the refusals left. Each
@@ -328,7 +347,7 @@ class FleetClient:
         still ahead. ``each_round(asked, refusals)`` is awaited after every answer (``asked`` one agent).
         """
 
-        async def one(s: int) -> tuple[int, str | None]:
+        async def one(s: int) -> tuple[int, Refusal | None]:
             while True:
                 failed = await self.fleet_command_all(cmd, [s], until_wall_ns)
                 if each_round is not None:

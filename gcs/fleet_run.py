@@ -28,7 +28,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,7 +44,7 @@ from mission.scenario import initial_velocity_mps
 from .agents import AgentStatusFeed, zenoh_connects, zenoh_peers
 from .clock_faults import ClockFaults
 from .crashes import CrashWatch
-from .fleet import OFFER_RETRY_S, FleetClient
+from .fleet import OFFER_RETRY_S, FleetClient, Refusal
 from .forkserver import ForkedProcess, ForkServer, ForkServerError
 from .forward import Forwarder, parse_target
 from .overload import OverloadWatch, Sample, cpu_s_of, machine_times_s, process_cpu_s
@@ -643,7 +643,7 @@ class FleetRun:
         deadline_wall_ns = time.time_ns() + int(timeout_s * 1e9)
         stuck = StuckAgents(self.stuck_window_s())
 
-        async def restart_stuck(asked: list[int], refusals: dict[int, str]) -> None:
+        async def restart_stuck(asked: list[int], refusals: dict[int, Refusal]) -> None:
             for s, for_s, why in stuck.observe(asked, refusals, time.monotonic()):
                 log.warning(
                     "helicopter %d's agent refused the start for %.0f s (%s): restarting it", s, for_s, why
@@ -680,7 +680,7 @@ class FleetRun:
         log.info("fleet start at %.3f (fleet time)", start.at_ns * 1e-9)
         return start.at_ns
 
-    def _not_accepted(self, failed: dict[int, str]) -> str:
+    def _not_accepted(self, failed: Mapping[int, str]) -> str:
         """What to say of the agents that did not accept the start: each one's reason and log."""
         return "agents did not accept the start: " + "; ".join(
             f"helicopter {s}: {why} (see {self.run_dir / f'agent-{s}.log'})"

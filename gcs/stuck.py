@@ -5,11 +5,11 @@ until it holds the mission and its fleet clock is synced, and on a lossy link it
 back at all. Restarting an agent costs it its mission download and clock sync, so the rule asks for
 evidence that waiting will not help:
 
-* an unanswered round ("no COMMAND_ACK") is no evidence either way: it neither starts nor resets the
-  clock (at 20 % loss per hop about one round in eight goes unanswered; a frozen agent is the process
-  watch's);
-* "no mission loaded" is progress under way: the agent retries its download itself, and a fresh
-  process would only start it over;
+* an unanswered round (no COMMAND_ACK: :attr:`gcs.fleet.Refusal.lost`) is no evidence either way: it
+  neither starts nor resets the clock (at 20 % loss per hop about one round in eight goes unanswered; a
+  frozen agent is the process watch's);
+* "no mission loaded" (``REFUSED_NO_MISSION``) is progress under way: the agent retries its download
+  itself, and a fresh process would only start it over;
 * any other answered refusal starts the clock, and a *different* answer restarts it (no mission, then
   clock not synced, is progress);
 * an agent is stuck when it has given the same answer for ``window_s`` while at least one other agent
@@ -24,10 +24,7 @@ from dataclasses import dataclass, field
 
 from heliform_core import fleet_commands as fc
 
-from .fleet import NO_ACK
-
-#: The refusal an agent gives while it downloads the mission (its own retries make progress).
-NO_MISSION = fc.REFUSALS[fc.REFUSED_NO_MISSION]
+from .fleet import Refusal
 
 
 @dataclass
@@ -41,8 +38,8 @@ class StuckAgents:
     _since: dict[int, tuple[str, float]] = field(default_factory=dict)
 
     def observe(
-        self, asked: Iterable[int], refusals: dict[int, str], now_s: float
-    ) -> list[tuple[int, float, str]]:
+        self, asked: Iterable[int], refusals: dict[int, Refusal], now_s: float
+    ) -> list[tuple[int, float, Refusal]]:
         """One round: ``asked`` were offered the start, ``refusals`` (sysid -> why) did not accept it, at
         monotonic ``now_s``. Returns the agents to restart now, by sysid: (sysid, seconds it has given
         that answer, the answer)."""
@@ -52,9 +49,9 @@ class StuckAgents:
                 self._since.pop(s, None)
         out = []
         for s, why in sorted(refusals.items()):
-            if NO_ACK in why:
+            if why.lost:
                 continue
-            if NO_MISSION in why:
+            if why.reason == fc.REFUSED_NO_MISSION:  # (the agent's own retries make progress)
                 self._since.pop(s, None)
                 continue
             seen = self._since.get(s)
