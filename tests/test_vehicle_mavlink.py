@@ -182,6 +182,28 @@ def test_set_and_get_message_interval(v):
     assert v.gcs.command(SYS, m.MAV_CMD_SET_MESSAGE_INTERVAL, 4242, 1000) == m.MAV_RESULT_DENIED
 
 
+def test_heartbeat_is_re_rated_per_link(v):
+    hb = m.MAVLINK_MSG_ID_HEARTBEAT
+    v.onboard.send(  # (the onboard link sends to a companion it has heard)
+        m.MAVLink_heartbeat_message(m.MAV_TYPE_ONBOARD_CONTROLLER, m.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    )
+    try:
+        assert v.gcs.command(SYS, m.MAV_CMD_SET_MESSAGE_INTERVAL, hb, 200000) == m.MAV_RESULT_ACCEPTED
+        v.gcs.drain()
+        assert 8 <= len([h for h in v.gcs.collect(2.0, "HEARTBEAT") if _from_vehicle(h)]) <= 12
+        v.onboard.drain()
+        assert 1 <= len([h for h in v.onboard.collect(2.0, "HEARTBEAT") if _from_vehicle(h)]) <= 3  # its 1 Hz
+        assert v.gcs.command(SYS, m.MAV_CMD_GET_MESSAGE_INTERVAL, hb) == m.MAV_RESULT_ACCEPTED
+        assert v.gcs.wait("MESSAGE_INTERVAL", lambda x: x.message_id == hb).interval_us == 200000
+        assert v.gcs.command(SYS, m.MAV_CMD_SET_MESSAGE_INTERVAL, hb, -1) == m.MAV_RESULT_ACCEPTED
+        v.gcs.drain()
+        assert [h for h in v.gcs.collect(1.5, "HEARTBEAT") if _from_vehicle(h)] == []
+    finally:
+        assert v.gcs.command(SYS, m.MAV_CMD_SET_MESSAGE_INTERVAL, hb, 0) == m.MAV_RESULT_ACCEPTED
+    v.gcs.drain()
+    assert 1 <= len([h for h in v.gcs.collect(2.0, "HEARTBEAT") if _from_vehicle(h)]) <= 3  # 1 Hz again
+
+
 def test_unsupported_commands_long_and_int(v):
     assert v.gcs.command(SYS, m.MAV_CMD_DO_SET_SERVO, 1, 1500) == m.MAV_RESULT_UNSUPPORTED
     v.gcs.send(m.MAVLink_command_int_message(SYS, 1, 0, m.MAV_CMD_DO_REPOSITION, 0, 0, 0, 0, 0, 0, 1, 2, 3))

@@ -17,7 +17,8 @@ Commands (COMMAND_LONG and COMMAND_INT alike; each gets a COMMAND_ACK to the sen
 * MAV_CMD_DO_SET_MODE: param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; param2 = custom mode
   (:mod:`vehicle_sim.modes`).
 * MAV_CMD_REQUEST_MESSAGE (param1 = id), MAV_CMD_SET_MESSAGE_INTERVAL (param1 = id, param2 = interval
-  [us], 0 default, -1 off; per link), MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+  [us], 0 default, -1 off; per link; HEARTBEAT too, whose mode changes are told at once wherever it
+  is on), MAV_CMD_GET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
   MAV_CMD_REQUEST_PROTOCOL_VERSION (deprecated; the same PROTOCOL_VERSION as REQUEST_MESSAGE of id 300).
 * Anything else: MAV_RESULT_UNSUPPORTED. A message id the vehicle cannot send: DENIED.
 
@@ -83,6 +84,7 @@ _PARAM_MSGS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"
 #: Link-local protocols that are never forwarded.
 _NO_FORWARD = frozenset({"TIMESYNC", "BAD_DATA"})
 _ODOMETRY_ID = mavlink2.MAVLINK_MSG_ID_ODOMETRY
+_HEARTBEAT_ID = mavlink2.MAVLINK_MSG_ID_HEARTBEAT
 
 #: What :meth:`VehicleCore.fast_tick` returns besides a frame length: take the general path
 #: (:meth:`VehicleCore.handle` for the datagram, then :meth:`VehicleCore.tick`).
@@ -187,7 +189,6 @@ class VehicleCore:
         for role, sched in zip(self.link_roles, self.schedules, strict=True):
             if role == "onboard":
                 sched.set_default_rate(mavlink2.MAVLINK_MSG_ID_ODOMETRY, cfg.odom_hz)
-        self._next_heartbeat_s = -math.inf
         self._announced_mode: Mode | None = None
         """The mode the last HEARTBEAT told."""
         self.bad_frames = 0
@@ -307,17 +308,8 @@ class VehicleCore:
         if self.mission.changes != self._mission_changes:
             self._note_mission_change()
         mode = self.flight.mode
-        if wall_s >= self._next_heartbeat_s:
-            self._next_heartbeat_s = (
-                wall_s + 1.0 if wall_s - self._next_heartbeat_s > 1.0 else self._next_heartbeat_s + 1.0
-            )
-            out += self._to_all([tm.heartbeat(mode)])
-        elif mode != self._announced_mode:
-            # A mode change is told at once, not at the next 1 Hz beat: a companion whose COMMAND_ACK was
-            # lost would otherwise not know for up to a second that we apply its setpoints (or, entering
-            # FAILSAFE_HOLD, that we stopped), and its prediction would replay the wrong commands.
-            out += self._to_all([tm.heartbeat(mode)])
-        if mode != self._announced_mode:
+        changed = mode != self._announced_mode
+        if changed:
             if self._announced_mode is not None:
                 log.info("mode %s -> %s", self._announced_mode.name, mode.name)
             self._announced_mode = mode
@@ -325,6 +317,12 @@ class VehicleCore:
         t_s = sim.t_s
         for link, sched in enumerate(self.schedules):
             due = sched.due(wall_s, t_s)
+            if changed and _HEARTBEAT_ID not in due and sched.interval_s[_HEARTBEAT_ID] > 0:
+                # A mode change is told at once, not at the next 1 Hz beat: a companion whose COMMAND_ACK
+                # was lost would otherwise not know for up to a second that we apply its setpoints (or,
+                # entering FAILSAFE_HOLD, that we stopped), and its prediction would replay the wrong
+                # commands.
+                due = [_HEARTBEAT_ID, *due]
             if not due:  # the usual wake-up: nothing streamed is due
                 continue
             if built is None:
@@ -361,7 +359,7 @@ class VehicleCore:
             or not self.schedules[ob].interval_s[_ODOMETRY_ID] > 0
         ):
             return
-        sim_until, wall_until = math.inf, self._next_heartbeat_s
+        sim_until, wall_until = math.inf, math.inf
         for link, sched in enumerate(self.schedules):
             for nxt, _order, mid in sched._sim_heap:
                 if nxt < sim_until and not (link == ob and mid == _ODOMETRY_ID):

@@ -346,6 +346,7 @@ SIM, WALL = "sim", "wall"
 #: Which clock each stream runs on: state at simulated-time rates (so a controller sees its rate at
 #: any --speed); housekeeping on the wall clock (so GCS link timeouts keep working).
 STREAM_CLOCK = {
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: WALL,  # (first: of several due at once, it leaves first)
     mavlink2.MAVLINK_MSG_ID_SYS_STATUS: WALL,
     mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: WALL,
     mavlink2.MAVLINK_MSG_ID_HOME_POSITION: WALL,
@@ -361,6 +362,7 @@ STREAM_CLOCK = {
 #: Default rates [Hz] per link role (0: off until SET_MESSAGE_INTERVAL). ODOMETRY on onboard is HF_ODOM_HZ.
 DEFAULT_RATES_HZ = {
     "gcs": {
+        mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
         mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
         mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
         mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
@@ -373,6 +375,7 @@ DEFAULT_RATES_HZ = {
         mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 2.0,
     },
     "onboard": {
+        mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
         mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
         mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
         mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
