@@ -46,6 +46,7 @@ from heliform_core.cliargs import (
 )
 from heliform_core.mission_item import MissionItem
 
+from . import stoppable
 from .fleet import FleetClient, FleetError
 
 log = logging.getLogger("heliform.gcs")
@@ -468,7 +469,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=getattr(logging, args.log_level), format="%(asctime)s %(name)s %(message)s")
     try:
-        return asyncio.run(COMMANDS[args.command](args))
+        return stoppable.run(COMMANDS[args.command](args))
     except UsageError as exc:
         print(f"heliform gcs {args.command}: {exc}", file=sys.stderr)
         return 2
@@ -477,7 +478,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f"udp {getattr(args, 'host', '127.0.0.1')}:{port}: " if port is not None else ""
         print(f"heliform gcs {args.command}: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, stoppable.Terminated):  # stopped as asked: its clean-up ran
         with contextlib.suppress(Exception):
             sys.stdout.flush()
         return 0

@@ -329,7 +329,7 @@ class FleetClient:
             return s, Refusal(text, reason=code if reason else None)
 
         results = await asyncio.gather(*(one(s) for s in sysids))
-        return {s: e for s, e in results if e}
+        return {s: e for s, e in results if e is not None}
 
     async def offer(
         self,

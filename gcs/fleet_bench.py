@@ -22,7 +22,6 @@ every run's row. On a shared machine one size's deadline misses vary by several 
 
 from __future__ import annotations
 
-import asyncio
 import json
 import logging
 import math
@@ -36,6 +35,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from gcs import stoppable
 from gcs.agents import is_angle, zenoh_peers
 from gcs.capacity import fleet_cores
 from gcs.fleet_run import ProcessExit, fleet_up
@@ -126,7 +126,7 @@ def run_size(
     measure it: the size's row and the flight's summary (``summary.json``). ``fork_server``: as ``fleet up
     --fork-server``. The row's real-time factor is relative to ``speed`` (1: the vehicles kept it)."""
     mission = loads(mission_text(n, flight_s))
-    doc = asyncio.run(
+    doc = stoppable.run(
         fleet_up(mission, run_dir, flight_s, speed=speed, status=False, fork_server=fork_server)
     )
     rtf = [f / speed for f in realtime_factors(run_dir / "gcs.tlog")]

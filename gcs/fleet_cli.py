@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import logging
 import shutil
@@ -14,6 +13,8 @@ from typing import Any
 
 from heliform_core import jsondoc
 from heliform_core.cliargs import port_number, positive_int, positive_s, speed, speed_or_auto
+
+from . import stoppable
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -197,7 +198,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     if args.command == "bench":
-        return _bench(args)
+        try:
+            return _bench(args)
+        except stoppable.Terminated:
+            print("heliform fleet bench: terminated (SIGTERM); every process stopped", file=sys.stderr)
+            return stoppable.TERMINATED_EXIT
     from mission.load import load_file_advised
     from mission.model import MissionError
 
@@ -269,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         if impaired is None:
-            doc = asyncio.run(
+            doc = stoppable.run(
                 fleet_up(
                     mission,
                     run_dir,
@@ -285,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
         else:
-            doc = asyncio.run(
+            doc = stoppable.run(
                 impaired_fleet_up(
                     mission,
                     run_dir,
@@ -308,6 +313,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("heliform fleet: interrupted; every process stopped", file=sys.stderr)
         return 130
+    except stoppable.Terminated:
+        print("heliform fleet: terminated (SIGTERM); every process stopped", file=sys.stderr)
+        return stoppable.TERMINATED_EXIT
     print(json.dumps({h: v["final_error"] for h, v in doc["vehicles"].items()}, indent=1))
     print(f"min separation {doc['min_separation_m']:.2f} m; run directory {run_dir}")
     for line in status_warnings(doc):

@@ -10,9 +10,9 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import importlib.util
 import logging
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -52,13 +52,18 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
 
+    from gcs import stoppable
     from gcs.fleet_run import fleet_up
     from mission.load import load_file
 
     mission = load_file(args.mission)
     duration = mission.simulation.duration_s if mission.simulation and mission.simulation.duration_s else 35.0
     sitl = args.run_dir / "sitl"
-    doc = asyncio.run(fleet_up(mission, sitl, duration, fork_server=True))  # as `fleet up` does
+    try:
+        doc = stoppable.run(fleet_up(mission, sitl, duration, fork_server=True))  # as `fleet up` does
+    except stoppable.Terminated:
+        print("heliform demo: terminated (SIGTERM); every process stopped", file=sys.stderr)
+        return stoppable.TERMINATED_EXIT
     print()
     print(f"SITL fleet {doc['scenario']}: final formation errors (m / rad) after {duration:g} s")
     for hid, v in doc["vehicles"].items():

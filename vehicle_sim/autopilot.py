@@ -61,7 +61,6 @@ ACK_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
 
 #: Messages MAV_CMD_REQUEST_MESSAGE can produce (besides the streams).
 _REQUESTABLE_EXTRA = {
-    mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
     mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
     tm.PROTOCOL_VERSION.msg_id,
 }

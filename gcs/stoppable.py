@@ -1,0 +1,53 @@
+"""Run a ground-station coroutine so that SIGTERM stops it as Ctrl-C does (the process's only I/O here).
+
+``asyncio.run`` cancels the main task on SIGINT, so the fleet's clean-up (``finally``: stop every vehicle,
+agent and relay it started) runs; SIGTERM — what ``kill``, ``timeout``, a CI runner's cancel, a service
+manager and ``Popen.terminate`` send — would end the interpreter at once and orphan every one of them
+(found by a test fixture whose ``terminate()`` left a fleet's four processes running). :func:`run` makes
+SIGTERM cancel the main task too; the caller sees :class:`Terminated`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+from collections.abc import Coroutine
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+#: Exit status of a command stopped by SIGTERM (128 + the signal's number, as a shell reports it).
+TERMINATED_EXIT = 128 + signal.SIGTERM
+
+
+class Terminated(Exception):
+    """The coroutine was stopped by SIGTERM (after its clean-up ran)."""
+
+
+def run(coro: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run(coro)``, with SIGTERM cancelling it as SIGINT does; raises :class:`Terminated` then."""
+    terminated = False
+
+    async def main() -> T:
+        nonlocal terminated
+        task = asyncio.current_task()
+        assert task is not None
+        loop = asyncio.get_running_loop()
+
+        def on_sigterm() -> None:
+            nonlocal terminated
+            terminated = True
+            task.cancel()
+
+        loop.add_signal_handler(signal.SIGTERM, on_sigterm)
+        try:
+            return await coro
+        finally:
+            loop.remove_signal_handler(signal.SIGTERM)
+
+    try:
+        return asyncio.run(main())
+    except asyncio.CancelledError:
+        if terminated:
+            raise Terminated() from None
+        raise
