@@ -39,6 +39,7 @@ from gcs import stoppable
 from gcs.agents import is_angle, zenoh_peers
 from gcs.capacity import fleet_cores
 from gcs.fleet_run import ProcessExit, fleet_up
+from gcs.overload import machine_times_s
 from heliform_core.jsondoc import num
 from mission.load import loads
 
@@ -119,6 +120,20 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q / 100 * len(xs)))] if xs else float("nan")
 
 
+#: Before each size's bring-up the machine's busy share is measured for this long [s], nothing of the bench
+#: running: the other processes' load, set beside the size's figures (``background_busy_pct``).
+BACKGROUND_S = 1.0
+
+
+def background_busy_pct(window_s: float = BACKGROUND_S) -> float:
+    """The share of all cores [%] busy over the next ``window_s`` seconds (what else runs on the machine)."""
+    busy0, _steal = machine_times_s()
+    t0 = time.monotonic()
+    time.sleep(window_s)  # a measurement window, not a wait for a condition
+    busy1, _steal = machine_times_s()
+    return 100 * (busy1 - busy0) / ((time.monotonic() - t0) * (os.cpu_count() or 1))
+
+
 def run_size(
     n: int, flight_s: float, run_dir: Path, fork_server: bool = False, speed: float = 1.0
 ) -> tuple[dict[str, float], dict[str, Any]]:
@@ -126,6 +141,7 @@ def run_size(
     measure it: the size's row and the flight's summary (``summary.json``). ``fork_server``: as ``fleet up
     --fork-server``. The row's real-time factor is relative to ``speed`` (1: the vehicles kept it)."""
     mission = loads(mission_text(n, flight_s))
+    background_pct = background_busy_pct()
     doc = stoppable.run(
         fleet_up(mission, run_dir, flight_s, speed=speed, status=False, fork_server=fork_server)
     )
@@ -161,6 +177,9 @@ def run_size(
         "estimated_busy_pct": 100 * fleet_cores(n, speed) / (os.cpu_count() or 1),
         # Of all cores, the most the hypervisor took from this VM in one window (a shared host's noise).
         "machine_steal_pct": 100 * float(doc.get("machine_steal_share_peak") or 0.0),
+        # Of all cores, busy in the second before the bring-up: other processes sharing the machine (an
+        # earlier fleet left running once took a real-time 16 to 1.9 % misses at 94 % busy).
+        "background_busy_pct": background_pct,
         # Zenoh links per agent as fleet up lays them out (its mesh only; N - 1 for a full mesh).
         "zenoh_links_per_agent": statistics.mean(
             len(p) for p in zenoh_peers({t.sysid: list(t.leaders) for t in mission.topology}).values()
@@ -172,6 +191,9 @@ def run_size(
 #: Host steal [% of the cores, peak 5 s window] from which a failed real-time verdict names it: the same
 #: fleet missed 0.05 % with ≤ 0.3 % stolen and 0.9-1.3 % with 26-29 % stolen (docs/scale.md).
 STEAL_NOTE_PCT = 5.0
+#: Background busy share [% of the cores, the second before the bring-up] from which a failed real-time
+#: verdict names it (an idle machine here: 0.5-2 %).
+BACKGROUND_NOTE_PCT = 5.0
 
 
 def failures(row: dict[str, float], summary: dict[str, Any], named: int = 4) -> list[str]:
@@ -189,6 +211,12 @@ def failures(row: dict[str, float], summary: dict[str, Any], named: int = 4) -> 
             if steal >= STEAL_NOTE_PCT
             else ""
         )
+        background = row.get("background_busy_pct", 0.0)
+        if background >= BACKGROUND_NOTE_PCT:
+            host += (
+                f"; the machine was {background:.1f} % busy before the fleet started: other processes "
+                "share it, fly it again without them"
+            )
         out.append(f"not real time (factor {rtf:.3f}, misses {miss:.2f} %{host})")
     out += [ProcessExit.from_doc(e).describe() for e in summary.get("process_exits", [])]
     bad = []

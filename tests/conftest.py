@@ -49,6 +49,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.fleet)
         if item.get_closest_marker("fleet") is not None:
             item.add_marker(pytest.mark.xdist_group("fleet"))
+    # The fleet group first (a stable sort: every module's tests stay together, in order): it is the
+    # longest unit of work, ~9 of the CI's ~12 minutes on one worker, and xdist hands units out in
+    # collection order, so placed where its first module sorts it started ~2 minutes in and the other
+    # worker sat idle at the end.
+    items.sort(key=lambda item: item.get_closest_marker("fleet") is None)
 
 
 def run_log_tails(root: Path, lines: int = 10, limit_chars: int = 8000) -> str:

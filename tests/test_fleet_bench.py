@@ -80,6 +80,7 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     assert summary["vehicles"]["1"]["crashes"] == summary["vehicles"]["2"]["crashes"] == []
     assert 0 < row["machine_busy_pct"] == 100 * summary["machine_busy_share_peak"] <= 100.5
     assert 0 <= row["machine_steal_pct"] == 100 * summary["machine_steal_share_peak"] <= 100.5
+    assert 0 <= row["background_busy_pct"] <= 100.5
     # The ground station ran in this process: its link, status feed and tlog cost something, not a core.
     assert 0 < row["gcs_cpu_pct"] == summary["gcs_cpu_pct_flight"] < 100
     assert row["estimated_busy_pct"] == pytest.approx(100 * 2 * (0.024 + 0.061 * 2) / (os.cpu_count() or 1))

@@ -82,6 +82,9 @@ def test_failures_name_the_helicopter_and_output_over_the_tolerance() -> None:
     assert "steal" not in failures(_row(16, misses_pct=1.3), _summary(GOOD))[0]
     stolen = {**_row(16, misses_pct=1.3), "machine_steal_pct": 25.7}
     assert "the hypervisor took 25.7 % of the cores (steal)" in failures(stolen, _summary(GOOD))[0]
+    shared = {**_row(16, misses_pct=1.9), "background_busy_pct": 8.4}
+    assert "the machine was 8.4 % busy before the fleet started" in failures(shared, _summary(GOOD))[0]
+    assert "before the fleet" not in failures({**shared, "background_busy_pct": 1.2}, _summary(GOOD))[0]
     # Angles against 0.1 rad, lengths against 10 cm; NaN and a missing error are failures too.
     assert failures(_row(4), _summary({"2": {"l12": 0.09, "alpha12": 0.11}})) == [
         "helicopter 2: alpha12 +0.11 rad"
