@@ -39,7 +39,10 @@ def run(coro: Coroutine[Any, Any, T]) -> T:
             terminated = True
             task.cancel()
 
-        loop.add_signal_handler(signal.SIGTERM, on_sigterm)
+        try:
+            loop.add_signal_handler(signal.SIGTERM, on_sigterm)
+        except (ValueError, RuntimeError):  # not the main thread: SIGTERM is its main thread's to handle
+            return await coro
         try:
             return await coro
         finally:

@@ -70,3 +70,20 @@ def test_sigterm_stops_the_fleet_and_every_process_it_started(tmp_path: Path) ->
             if _alive(p):
                 os.kill(p, signal.SIGKILL)
         log.close()
+
+
+def test_run_off_the_main_thread_leaves_sigterm_to_the_main_thread() -> None:
+    import asyncio
+    import threading
+
+    from gcs import stoppable
+
+    async def answer() -> int:
+        await asyncio.sleep(0.01)
+        return 7
+
+    out: list[int] = []
+    worker = threading.Thread(target=lambda: out.append(stoppable.run(answer())))
+    worker.start()
+    worker.join(timeout=10)
+    assert out == [7] and stoppable.run(answer()) == 7
