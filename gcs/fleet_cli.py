@@ -142,7 +142,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 #: ``fleet up --strict``'s exit status for a flight that flew to its end with warnings (1: it failed to fly,
-#: 2: bad arguments or mission, 130: interrupted).
+#: 2: bad arguments or mission, 130: interrupted, 143: terminated).
 STRICT_EXIT = 3
 
 

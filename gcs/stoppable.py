@@ -1,10 +1,11 @@
-"""Run a ground-station coroutine so that SIGTERM stops it as Ctrl-C does (the process's only I/O here).
+"""Run a ground-station coroutine so that SIGTERM stops it as Ctrl-C does.
 
 ``asyncio.run`` cancels the main task on SIGINT, so the fleet's clean-up (``finally``: stop every vehicle,
 agent and relay it started) runs; SIGTERM — what ``kill``, ``timeout``, a CI runner's cancel, a service
 manager and ``Popen.terminate`` send — would end the interpreter at once and orphan every one of them
 (found by a test fixture whose ``terminate()`` left a fleet's four processes running). :func:`run` makes
-SIGTERM cancel the main task too; the caller sees :class:`Terminated`.
+SIGTERM cancel the main task too; the caller sees :class:`Terminated`. (In the main thread only, where
+signals are delivered; elsewhere the coroutine runs as under ``asyncio.run``.)
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ def run(coro: Coroutine[Any, Any, T]) -> T:
     terminated = False
 
     async def main() -> T:
-        nonlocal terminated
         task = asyncio.current_task()
         assert task is not None
         loop = asyncio.get_running_loop()
