@@ -87,10 +87,13 @@ REFUSAL_LOG_S = 3.0
 #: A start applied this late after its instant [simulated s] (every copy lost until then) is a late join:
 #: the rejoin blend from where the helicopter is, not a jump to where its slot has moved by then.
 LATE_START_S = 0.5
-#: Re-sends of an unanswered mission-download request (0.5 s apart) before the download is abandoned (and
-#: started again from the first item at the next ``HF_MIS_ID`` poll). Over a link losing 30 % each way (an
-#: exchange lost half the time; tests/test_core_mission_client.py) 5 lost a 25-item download 154 times in
-#: 400, 10 five times, 15 never; the patience costs nothing on a good link.
+#: Re-sends of an unanswered mission-download request at the full 0.5 s wait (quicker ones first, as the
+#: link's round trip allows: heliform_core.mission_client) before the download is abandoned and started
+#: again from the first item at the next ``HF_MIS_ID`` poll. Over a link losing 30 % each way (an exchange
+#: lost half the time; tests/test_core_mission_client.py) a 25-item download with fixed 0.5 s waits failed
+#: 154 times in 400 with 5 re-sends, 5 times with 10, never with 15; with the link's own waits 38 times
+#: with 5 and never with 10 or 15, in half the time (median 7.4 s against 14.9 s). The patience costs
+#: nothing on a good link.
 DOWNLOAD_RETRIES = 15
 
 

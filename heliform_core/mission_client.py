@@ -1,7 +1,11 @@
 """Client side of the MAVLink mission protocol (download and upload), sans-IO.
 
 Each transfer is a small state machine: ``start(now_s)`` and ``handle(msg, now_s)`` return the messages
-to send; ``poll(now_s)`` re-sends the last request after ``timeout_s`` and gives up after ``retries``.
+to send; ``poll(now_s)`` re-sends an unanswered request and gives up after ``retries`` re-sends at
+``timeout_s``. The wait before a re-send follows the link (RFC 6298's estimator over the exchanges that
+were answered at the first try, Karn's rule): on a fast link a lost request is sent again after a tenth of
+a second, not half a second, doubling on each further loss up to ``timeout_s``; those quick re-sends do not
+count against ``retries``, so a silent vehicle is given up on no sooner than with a fixed wait.
 ``done`` / ``error`` tell how it ended. Items are :class:`~heliform_core.mission_item.MissionItem`
 (MISSION_ITEM_INT's fields), so the same code serves the onboard agent and the ground station.
 """
@@ -15,6 +19,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from .mission_item import MissionItem
 
+#: The granularity of the callers' clocks [s] (an agent reads its link at its 100 Hz tick): the re-send
+#: wait is never closer than this to the smoothed round trip.
+_CLOCK_GRANULARITY_S = 0.01
+
 MISSION_RESULT_NAMES = {
     v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_MISSION_") and isinstance(v, int) and v < 32
 }
@@ -26,36 +34,67 @@ class _Transfer:
     target_component: int = 1
     mission_type: int = 0
     timeout_s: float = 0.5
+    """The longest wait for an answer before a re-send [s] (the backoff's ceiling)."""
     retries: int = 5
+    """Re-sends at ``timeout_s`` before the transfer fails."""
+    min_timeout_s: float = 0.05
+    """The shortest wait before a re-send [s], however fast the link."""
     done: bool = False
     error: str | None = None
     _last: mavlink2.MAVLink_message | None = field(default=None, repr=False)
     _sent_at: float = 0.0
     _tries: int = 0
+    _backoff: int = 0
+    """Re-sends of the current request so far (each doubles the wait)."""
+    _srtt_s: float | None = None
+    _rttvar_s: float = 0.0
 
     @property
     def finished(self) -> bool:
         return self.done or self.error is not None
 
     def _send(self, msg: mavlink2.MAVLink_message, now_s: float, fresh: bool = True) -> list[Any]:
+        if self._last is not None and self._backoff == 0:
+            self._sample_rtt(now_s - self._sent_at)  # the last request's answer came: its round trip
         self._last = msg
         self._sent_at = now_s
         if fresh:
             self._tries = 0
+            self._backoff = 0
         return [msg]
+
+    def _sample_rtt(self, rtt_s: float) -> None:
+        if self._srtt_s is None:
+            self._srtt_s, self._rttvar_s = rtt_s, rtt_s / 2
+        else:
+            self._rttvar_s = 0.75 * self._rttvar_s + 0.25 * abs(self._srtt_s - rtt_s)
+            self._srtt_s = 0.875 * self._srtt_s + 0.125 * rtt_s
+
+    def wait_s(self) -> float:
+        """How long the current request may go unanswered before it is sent again [s]."""
+        if self._srtt_s is None:
+            return self.timeout_s
+        rto = self._srtt_s + max(_CLOCK_GRANULARITY_S, 4 * self._rttvar_s)
+        return min(self.timeout_s, max(self.min_timeout_s, rto) * 2**self._backoff)
 
     def _mine(self, msg: Any) -> bool:
         src = msg.get_srcSystem() if hasattr(msg, "get_srcSystem") else self.target_system
         return src == self.target_system and getattr(msg, "mission_type", 0) == self.mission_type
 
     def poll(self, now_s: float) -> list[Any]:
-        """Re-send the last request on timeout; fail after ``retries`` re-sends."""
-        if self.finished or self._last is None or now_s - self._sent_at < self.timeout_s:
+        """Re-send the last request when its wait (:meth:`wait_s`) is over; fail after ``retries`` re-sends
+        at ``timeout_s``."""
+        if self.finished or self._last is None:
             return []
-        if self._tries >= self.retries:
-            self.error = f"timed out after {self.retries} retries waiting for sysid {self.target_system}"
+        wait_s = self.wait_s()
+        if now_s - self._sent_at < wait_s:
             return []
-        self._tries += 1
+        if wait_s >= self.timeout_s:
+            if self._tries >= self.retries:
+                self.error = f"timed out after {self.retries} retries waiting for sysid {self.target_system}"
+                return []
+            self._tries += 1
+        self._backoff += 1
         self._sent_at = now_s
         return [self._last]
 

@@ -114,10 +114,13 @@ def test_messages_from_other_systems_are_ignored() -> None:
     assert down.handle(parsed, 0.1) == [] and down.count is None
 
 
-def _lossy_download(server: MissionServer, wire: Wire, retries: int, loss: float, seed: int) -> bool:
-    """One download through a link losing ``loss`` of the messages each way; whether it completed."""
+def _lossy_download(
+    server: MissionServer, wire: Wire, loss: float, seed: int, **client: float
+) -> tuple[bool, float]:
+    """One download through a link losing ``loss`` of the messages each way (a round trip of 50 ms):
+    whether it completed, and when it ended [s]."""
     rng = random.Random(seed)
-    down = MissionDownload(target_system=7, retries=retries)
+    down = MissionDownload(target_system=7, **client)  # type: ignore[arg-type]
     now = 0.0
     outbox = list(down.start(now))
     while not down.finished and now < 120.0:
@@ -129,14 +132,44 @@ def _lossy_download(server: MissionServer, wire: Wire, retries: int, loss: float
         inbox += [wire.to_gcs(r) for _o, r in server.tick(now)]
         outbox = [out for r in inbox if rng.random() >= loss for out in down.handle(r, now)]
         outbox += down.poll(now)
-    return down.done and len(down.items) == len(server.items)
+    return down.done and len(down.items) == len(server.items), now
 
 
 def test_the_agents_download_outlasts_a_link_losing_30_percent_each_way() -> None:
     server, wire = MissionServer(7), Wire()
     run_transfer(MissionUpload(target_system=7, items=_items(25)), server, wire)
     seeds = range(200)
-    ours = sum(_lossy_download(server, wire, DOWNLOAD_RETRIES, 0.3, s) for s in seeds)
-    before = sum(_lossy_download(server, wire, 5, 0.3, s) for s in seeds)
-    assert ours >= 198, f"{200 - ours} of 200 downloads failed with the agent's retries"
-    assert before < 170  # the link is lossy enough to matter: the old patience lost many
+    ours = [_lossy_download(server, wire, 0.3, s, retries=DOWNLOAD_RETRIES) for s in seeds]
+    assert sum(ok for ok, _t in ours) >= 198, "downloads failed with the agent's retries"
+    # The link is lossy enough to matter: the patience before (5 re-sends, a fixed 0.5 s) lost many.
+    fixed = [_lossy_download(server, wire, 0.3, s, retries=5, min_timeout_s=0.5) for s in seeds]
+    assert sum(ok for ok, _t in fixed) < 170
+    # Re-sent after the link's own round trip, a lost exchange costs a fraction of the fixed wait.
+    fixed_long = [_lossy_download(server, wire, 0.3, s, retries=50, min_timeout_s=0.5) for s in seeds]
+    ours_s = sorted(t for ok, t in ours if ok)[len(ours) // 2]
+    fixed_s = sorted(t for ok, t in fixed_long if ok)[len(fixed_long) // 2]
+    assert ours_s < 0.5 * fixed_s, (ours_s, fixed_s)
+
+
+def test_the_wait_before_a_re_send_follows_the_link_and_backs_off() -> None:
+    server, wire = MissionServer(7), Wire()
+    run_transfer(MissionUpload(target_system=7, items=_items(6)), server, wire)
+    down = MissionDownload(target_system=7, timeout_s=0.5, retries=2)
+    assert down.wait_s() == 0.5  # nothing measured yet: the full wait
+    run_transfer(down, server, wire)  # every answer one 50 ms step after its request
+    assert down.done and 0.05 <= down.wait_s() < 0.2
+    # A vehicle gone silent: quick re-sends first, each wait twice the last up to 0.5 s, then the
+    # ``retries`` re-sends at 0.5 s; given up on no sooner than with a fixed 0.5 s wait.
+    silent = MissionDownload(target_system=7, timeout_s=0.5, retries=2)
+    silent._sample_rtt(0.05)
+    sends = list(silent.start(0.0))
+    t, times = 0.0, []
+    while not silent.finished and t < 10:
+        t = round(t + 0.01, 2)
+        if silent.poll(t):
+            times.append(t)
+    gaps = [round(b - a, 2) for a, b in zip([0.0, *times], times, strict=False)]  # (polled every 10 ms)
+    assert len(sends) == 1 and len(gaps) == 4 and gaps[0] < 0.2
+    assert gaps[1] == pytest.approx(2 * gaps[0], abs=0.025)  # doubled (to the 10 ms poll)
+    assert gaps[2:] == pytest.approx([0.5, 0.5], abs=0.011)  # capped: the two counted re-sends
+    assert silent.error is not None and t >= 1.5  # given up one full wait after the last
