@@ -29,7 +29,8 @@ RESULT_NAMES = {v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_RES
 OFFER_RETRY_S = 0.3
 """Interval at which :meth:`FleetClient.offer` asks the refusing agents again [wall s]."""
 TRANSFER_RETRIES = 6
-"""Default of :attr:`FleetClient.transfer_retries` (0.5 s apart)."""
+"""Default of :attr:`FleetClient.transfer_retries` (re-sends at the full 0.5 s wait; quicker ones before
+them do not count: :mod:`heliform_core.mission_client`)."""
 NO_ACK = "no COMMAND_ACK"
 """How a command's failure reads when no acknowledgement came back (the link may have lost it)."""
 

@@ -146,10 +146,10 @@ def _bench(args: argparse.Namespace) -> int:
 STRICT_EXIT = 3
 
 
-def exit_status(summary: dict[str, Any], strict: bool) -> int:
-    """``fleet up``'s exit status for a flight that ran to its end: 0, or under ``--strict``
-    :data:`STRICT_EXIT` if :func:`status_warnings` has anything to say."""
-    return STRICT_EXIT if strict and status_warnings(summary) else 0
+def exit_status(warnings: list[str], strict: bool) -> int:
+    """``fleet up``'s exit status for a flight that ran to its end with these :func:`status_warnings`: 0,
+    or under ``--strict`` :data:`STRICT_EXIT` if there are any."""
+    return STRICT_EXIT if strict and warnings else 0
 
 
 def status_warnings(summary: dict[str, Any]) -> list[str]:
@@ -318,8 +318,9 @@ def main(argv: list[str] | None = None) -> int:
         return stoppable.TERMINATED_EXIT
     print(json.dumps({h: v["final_error"] for h, v in doc["vehicles"].items()}, indent=1))
     print(f"min separation {doc['min_separation_m']:.2f} m; run directory {run_dir}")
-    for line in status_warnings(doc):
+    warnings = status_warnings(doc)
+    for line in warnings:
         print(f"warning: {line}", file=sys.stderr)
     if args.json:
         shutil.copy(run_dir / "summary.json", args.json)
-    return exit_status(doc, args.strict)
+    return exit_status(warnings, args.strict)

@@ -50,7 +50,7 @@ log = logging.getLogger("heliform.fleet")
 START_LEAD_S = 10.0
 #: Whole mission transfers tried per vehicle before the run fails.
 UPLOAD_ATTEMPTS = 3
-#: Re-sends of an unanswered mission-protocol request by the GCS (0.5 s apart) over impaired links.
+#: Re-sends of an unanswered mission-protocol request by the GCS at the full 0.5 s wait over impaired links.
 TRANSFER_RETRIES = 12
 
 

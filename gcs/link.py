@@ -143,8 +143,9 @@ class FleetView:
         v.address_heard_s[addr] = now_s
         v.address = addr
         v.on_seq(msg.get_seq())
-        self.crash_watch.on_message(msg, now_s)  # (shown in the tables; fleet up warns of its own)
         kind = msg.get_type()
+        if kind in ("HEARTBEAT", "STATUSTEXT"):  # what tells a crash (shown in the tables)
+            self.crash_watch.on_message(msg, now_s)
         if kind == "HEARTBEAT":
             v.last_heartbeat_s = now_s
             v.mode = int(msg.custom_mode)

@@ -53,14 +53,14 @@ class _Transfer:
     def finished(self) -> bool:
         return self.done or self.error is not None
 
-    def _send(self, msg: mavlink2.MAVLink_message, now_s: float, fresh: bool = True) -> list[Any]:
+    def _send(self, msg: mavlink2.MAVLink_message, now_s: float) -> list[Any]:
+        """A new request (the answer to the last one came, if there was one)."""
         if self._last is not None and self._backoff == 0:
-            self._sample_rtt(now_s - self._sent_at)  # the last request's answer came: its round trip
+            self._sample_rtt(now_s - self._sent_at)  # the last request's round trip (sent once: Karn)
         self._last = msg
         self._sent_at = now_s
-        if fresh:
-            self._tries = 0
-            self._backoff = 0
+        self._tries = 0
+        self._backoff = 0
         return [msg]
 
     def _sample_rtt(self, rtt_s: float) -> None:

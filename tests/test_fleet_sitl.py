@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import subprocess
 import sys
@@ -12,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import alive
 from pymavlink import mavutil
 
 from gcs.fleet_cli import STRICT_EXIT, exit_status, status_warnings
@@ -21,17 +21,6 @@ from mission.scenario import to_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "examples" / "line-4.yaml"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie is gone for our purposes
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 @pytest.fixture(scope="module")
@@ -106,10 +95,11 @@ def test_a_helicopter_that_did_not_fly_its_slot_is_named_at_the_end() -> None:
         "helicopter 8 ended the flight with agent status 'leader(s) 7 stale or missing' (agent-8.log)",
         "helicopter 9 ended the flight with agent status 'leader(s) 8 stale or missing' (agent-9.log)",
     ]
-    assert exit_status(doc, strict=True) == STRICT_EXIT and exit_status(doc, strict=False) == 0
+    warnings = status_warnings(doc)
+    assert exit_status(warnings, strict=True) == STRICT_EXIT and exit_status(warnings, strict=False) == 0
     crashed = {"vehicles": {"1": {"scheme": "leader", "status": "ok", "crashes": [6.25]}}}
     assert status_warnings(crashed) == ["helicopter 1's vehicle crashed at t=6.2 s (vehicle-1.log)"]
-    assert exit_status(crashed, strict=True) == STRICT_EXIT
+    assert exit_status(status_warnings(crashed), strict=True) == STRICT_EXIT
 
 
 def test_the_live_status_table_shows_mode_link_role_and_errors(fleet_run: Path) -> None:
@@ -137,7 +127,7 @@ def test_every_process_is_gone_and_recorded(fleet_run: Path) -> None:
         assert h["agent"]["zenoh_listen"].startswith("tcp/127.0.0.1:")
         pids += [h["vehicle"]["pid"], h["agent"]["pid"]]
     assert len(set(pids)) == 8
-    assert not [p for p in pids if _alive(p)]
+    assert not [p for p in pids if alive(p)]
     for n in range(1, 5):
         assert (fleet_run / f"vehicle-{n}.log").exists() and (fleet_run / f"agent-{n}.log").exists()
 

@@ -10,20 +10,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import wait_until
+from conftest import alive, wait_until
 
 from gcs.stoppable import TERMINATED_EXIT
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"  # a zombie is gone for our purposes
 
 
 def _mentioning(text: str) -> list[int]:
@@ -56,18 +48,18 @@ def test_sigterm_stops_the_fleet_and_every_process_it_started(tmp_path: Path) ->
         assert proc.poll() is None, out.read_text()[-3000:]
         doc = json.loads((run_dir / "fleet.json").read_text())
         pids = [h[p]["pid"] for h in doc["helicopters"] for p in ("vehicle", "agent")]
-        assert len(pids) == 4 and all(_alive(p) for p in pids)
+        assert len(pids) == 4 and all(alive(p) for p in pids)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=60) == TERMINATED_EXIT, out.read_text()[-3000:]
         assert "terminated (SIGTERM); every process stopped" in out.read_text()
-        wait_until(lambda: not any(_alive(p) for p in pids), 10, "the fleet's processes to end")
-        assert [p for p in _mentioning(str(run_dir)) if _alive(p)] == []
+        wait_until(lambda: not any(alive(p) for p in pids), 10, "the fleet's processes to end")
+        assert [p for p in _mentioning(str(run_dir)) if alive(p)] == []
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
         for p in pids + _mentioning(str(run_dir)):
-            if _alive(p):
+            if alive(p):
                 os.kill(p, signal.SIGKILL)
         log.close()
 

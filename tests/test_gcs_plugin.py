@@ -10,6 +10,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+from conftest import alive
+
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
 
@@ -56,17 +58,6 @@ def test_failure_still_tears_down(sitl_fleet):
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def test_sitl_fleet_fixture_flies_changes_formation_and_tears_down(tmp_path: Path) -> None:
     suite = tmp_path / "suite"
     suite.mkdir()
@@ -98,4 +89,4 @@ def test_sitl_fleet_fixture_flies_changes_formation_and_tears_down(tmp_path: Pat
         run_dir = Path(marker.read_text())
         fleet = json.loads((run_dir / "fleet.json").read_text())
         pids = [h[k]["pid"] for h in fleet["helicopters"] for k in ("vehicle", "agent")]
-        assert not [p for p in pids if _alive(p)], f"processes left running: {pids}"
+        assert not [p for p in pids if alive(p)], f"processes left running: {pids}"
