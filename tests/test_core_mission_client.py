@@ -156,7 +156,7 @@ def test_the_wait_before_a_re_send_follows_the_link_and_backs_off() -> None:
     run_transfer(MissionUpload(target_system=7, items=_items(6)), server, wire)
     down = MissionDownload(target_system=7, timeout_s=0.5, retries=2)
     assert down.wait_s() == 0.5  # nothing measured yet: the full wait
-    run_transfer(down, server, wire)  # every answer one 50 ms step after its request
+    run_transfer(down, server, wire)  # answers within the harness's 50 ms step: a round trip of ~0
     assert down.done and 0.05 <= down.wait_s() < 0.2
     # A vehicle gone silent: quick re-sends first, each wait twice the last up to 0.5 s, then the
     # ``retries`` re-sends at 0.5 s; given up on no sooner than with a fixed 0.5 s wait.
