@@ -19,10 +19,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from heliform_core import jsondoc
 from heliform_core.impair import Impairment
 from mission.load import load_file
 
+from .fleet_run import write_summary
 from .impaired import ImpairedFleetRun
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -104,11 +104,7 @@ async def fly_chaos(
         seen.append("modes at the end " + json.dumps(modes))
     finally:
         figures = run.close()
-    doc = run.summary(figures)
-    doc["duration_s"] = flight_s
-    doc["end_modes"] = modes
-    (run_dir / "summary.json").write_text(jsondoc.dumps(doc, indent=1, default=str))
-    return doc, seen
+    return write_summary(run, figures, flight_s, {"end_modes": modes}), seen
 
 
 #: Lengths and heights within 20 cm; angles within 0.04 rad (20 cm at the cube's 5 m links).

@@ -341,17 +341,34 @@ def bench(
                     )
         return row
 
-    for n in sizes:
-        runs = [fly(n, str(n) if repeat == 1 else f"{n}-{k}") for k in range(1, repeat + 1)]
-        row = median_run(runs)
+    def document(interrupted: str | None) -> dict[str, Any]:
+        ok = [int(r["helicopters"]) for r in rows if is_realtime(r)]
+        doc: dict[str, Any] = {"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0, "speed": speed}
         if repeat > 1:
-            repeats[str(n)] = runs
-        rows.append(row)
-        if not is_realtime(row):
-            break  # larger fleets will not do better on the same machine
-    ok = [int(r["helicopters"]) for r in rows if is_realtime(r)]
-    doc: dict[str, Any] = {"sizes": rows, "max_realtime_fleet": max(ok) if ok else 0, "speed": speed}
-    if repeat > 1:
-        doc["repeats"] = repeats
-    doc.update(failed=failed, kept_runs=kept)
-    return doc
+            doc["repeats"] = repeats
+        doc.update(failed=failed, kept_runs=kept, interrupted=interrupted)
+        return doc
+
+    try:
+        for n in sizes:
+            runs = [fly(n, str(n) if repeat == 1 else f"{n}-{k}") for k in range(1, repeat + 1)]
+            row = median_run(runs)
+            if repeat > 1:
+                repeats[str(n)] = runs
+            rows.append(row)
+            if not is_realtime(row):
+                break  # larger fleets will not do better on the same machine
+    except (KeyboardInterrupt, stoppable.Terminated) as exc:
+        # Hours of flights should not be lost to a Ctrl-C in the last size: the sizes done are the result.
+        why = "SIGTERM" if isinstance(exc, stoppable.Terminated) else "Ctrl-C (SIGINT)"
+        raise BenchInterrupted(document(why)) from exc
+    return document(None)
+
+
+class BenchInterrupted(Exception):
+    """The bench was stopped (Ctrl-C, SIGTERM) in a flight; :attr:`doc` is its document of the sizes
+    flown to their end, its ``interrupted`` naming what stopped it (the size in flight is not in it)."""
+
+    def __init__(self, doc: dict[str, Any]) -> None:
+        super().__init__(f"fleet bench interrupted ({doc['interrupted']}) after {len(doc['sizes'])} sizes")
+        self.doc = doc

@@ -129,16 +129,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from .fleet_bench import bench, kept_lines, table
+    from .fleet_bench import BenchInterrupted, bench, kept_lines, table
 
     speed = args.speed
     sizes = [n for n in (4, 8, 16, 32, 64, 128, 254) if n <= args.max] or [args.max]
-    doc = bench(sizes, args.flight_s, args.keep_runs, args.repeat, fork_server=args.fork_server, speed=speed)
+    status = 0
+    try:
+        doc = bench(
+            sizes, args.flight_s, args.keep_runs, args.repeat, fork_server=args.fork_server, speed=speed
+        )
+    except BenchInterrupted as exc:
+        doc = exc.doc
+        terminated = doc["interrupted"] == "SIGTERM"
+        status = stoppable.TERMINATED_EXIT if terminated else 130
+        said = "terminated (SIGTERM)" if terminated else "interrupted"
+        print(
+            f"heliform fleet bench: {said}; every process stopped; the {len(doc['sizes'])} sizes flown to "
+            "their end follow",
+            file=sys.stderr,
+        )
     print(table(doc["sizes"]))
     print("\n".join(kept_lines(doc)))
     if args.json:
         args.json.write_text(jsondoc.dumps(doc, indent=1))
-    return 0
+    return status
 
 
 #: ``fleet up --strict``'s exit status for a flight that flew to its end with warnings (1: it failed to fly,
@@ -194,15 +208,26 @@ def _preflight(args: argparse.Namespace, impaired: bool) -> str | None:
     return None
 
 
+def _cut_short(run_dir: Path, json_copy: Path | None) -> str:
+    """For a flight that ended early: where its summary is (copied to ``--json`` too), or ''."""
+    summary = run_dir / "summary.json"
+    if not summary.exists():  # ended before the start: nothing was flown
+        return ""
+    try:
+        at_s = json.loads(summary.read_text())["interrupted"]["at_mission_s"]
+    except (ValueError, KeyError, TypeError):
+        at_s = None
+    if json_copy:
+        shutil.copy(summary, json_copy)
+    when = f" at mission time {at_s:.1f} s" if isinstance(at_s, float | int) else ""
+    return f"; the flight's summary{when}: {summary}"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     if args.command == "bench":
-        try:
-            return _bench(args)
-        except stoppable.Terminated:
-            print("heliform fleet bench: terminated (SIGTERM); every process stopped", file=sys.stderr)
-            return stoppable.TERMINATED_EXIT
+        return _bench(args)
     from mission.load import load_file_advised
     from mission.model import MissionError
 
@@ -308,13 +333,15 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
     except (RuntimeError, TimeoutError) as exc:
-        print(f"heliform fleet: {exc} (logs in {run_dir})", file=sys.stderr)
+        print(f"heliform fleet: {exc} (logs in {run_dir}){_cut_short(run_dir, args.json)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("heliform fleet: interrupted; every process stopped", file=sys.stderr)
+        cut = _cut_short(run_dir, args.json)
+        print(f"heliform fleet: interrupted; every process stopped{cut}", file=sys.stderr)
         return 130
     except stoppable.Terminated:
-        print("heliform fleet: terminated (SIGTERM); every process stopped", file=sys.stderr)
+        cut = _cut_short(run_dir, args.json)
+        print(f"heliform fleet: terminated (SIGTERM); every process stopped{cut}", file=sys.stderr)
         return stoppable.TERMINATED_EXIT
     print(json.dumps({h: v["final_error"] for h, v in doc["vehicles"].items()}, indent=1))
     print(f"min separation {doc['min_separation_m']:.2f} m; run directory {run_dir}")

@@ -28,7 +28,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import initial_velocity_mps
 
+from . import stoppable
 from .agents import AgentStatusFeed, zenoh_connects, zenoh_peers
 from .clock_faults import ClockFaults
 from .crashes import CrashWatch
@@ -57,6 +58,8 @@ AGENT_WAVE = 8
 """Agents started together by :meth:`FleetRun.start_agents_in_waves`."""
 AGENT_WAVE_TIMEOUT_S = 30.0
 """The longest wait for a wave's agents before the next wave starts anyway [s]."""
+START_LEAD_S = 5.0
+"""How far ahead [wall s] the fleet's start instant lies when it is first sent (:meth:`FleetRun.start`)."""
 STUCK_AGENT_S = 20.0
 """An agent that has given one answered refusal of the start this long [s], while another agent has
 accepted it, is restarted, once (:meth:`FleetRun.start`, :class:`gcs.stuck.StuckAgents`)."""
@@ -619,7 +622,7 @@ class FleetRun:
         self.uploaded = True
         log.info("mission uploaded to %d vehicles (%d items)", len(ids), len(items))
 
-    async def start(self, lead_s: float = 5.0, timeout_s: float = 60.0) -> int:
+    async def start(self, lead_s: float = START_LEAD_S, timeout_s: float = 60.0) -> int:
         """A fleet-wide start at one instant (returned, fleet time [simulated ns]); the instant lies
         ``lead_s`` wall seconds ahead when it is first sent (the commands' trip is network time).
 
@@ -891,18 +894,23 @@ class FleetRun:
         snap["vehicles"] = [r for r in snap["vehicles"] if r["sysid"] in self.members]
         return f"t={t_s:6.1f}s  min separation {self.min_separation_m:.2f} m\n" + render_table(snap)
 
-    def summary(self, figures: dict[int, dict[str, dict[str, float]]]) -> dict[str, Any]:
+    def summary(
+        self, figures: dict[int, dict[str, dict[str, float]]], end_s: float | None = None
+    ) -> dict[str, Any]:
+        """summary.json's document; the errors are those at mission time ``end_s`` (default: the end of
+        the flight asked for)."""
+        at_s = self.duration_s if end_s is None else end_s
         vehicles: dict[str, Any] = {}
         achieved = self.speed_achieved()
         for s, m in self.members.items():
             stats_path = self.run_dir / f"agent-{s}.json"
             stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
-            err = _error_at(stats, self.duration_s) if m.role != "leader" else {}
+            err = _error_at(stats, at_s) if m.role != "leader" else {}
             vehicles[str(s)] = {
                 "scheme": m.role,
                 "leaders": m.leaders,
                 "final_error": err,
-                "tracking_error": _error_at(stats, self.duration_s) if m.role == "leader" else {},
+                "tracking_error": _error_at(stats, at_s) if m.role == "leader" else {},
                 "status": stats.get("status"),
                 # The fleet-clock instant its agent took as mission time 0: the fleet's start_ns, or later
                 # for one that could not fly from the start.
@@ -930,6 +938,7 @@ class FleetRun:
             "mode": "sitl",
             "lalpha_frame": self.mission.control.lalpha_frame,
             "duration_s": None,
+            "interrupted": None,
             "start_ns": self.started_at_ns,
             "speed": self.speed,
             "speed_achieved_min": min(achieved.values()) if achieved else None,
@@ -993,13 +1002,58 @@ async def fleet_up(
     run = FleetRun(mission, run_dir, speed=speed, signing_key_file=signing_key_file, clocks=clocks)
     run.restart_agents = restart_agents
     run.use_fork_server = fork_server
-    figures: dict[int, dict[str, dict[str, float]]] = {}
+    return await fly_and_summarise(run, duration_s, status, gcs_port, forward)
+
+
+def ended_by(exc: BaseException) -> str:
+    """What cut a flight short, in words for summary.json's ``interrupted.reason``."""
+    if isinstance(exc, asyncio.CancelledError):
+        return "SIGTERM" if exc.args and exc.args[0] == stoppable.CANCELLED_BY_SIGTERM else "Ctrl-C (SIGINT)"
+    if isinstance(exc, KeyboardInterrupt):
+        return "Ctrl-C (SIGINT)"
+    return f"{type(exc).__name__}: {exc}"
+
+
+async def fly_and_summarise(
+    run: FleetRun,
+    duration_s: float,
+    status: bool = True,
+    gcs_port: int = 0,
+    forward: Sequence[str] = (),
+    extra: Callable[[], dict[str, Any]] = dict,
+) -> dict[str, Any]:
+    """Bring ``run`` up, fly ``duration_s``, stop every process and write summary.json (with ``extra()``'s
+    sections) — also for a flight cut short once started (Ctrl-C, SIGTERM, a failure): then its errors are
+    those at the mission time reached, ``duration_s`` is that time and ``interrupted`` says what ended it.
+    The exception goes on up either way."""
+    (run.run_dir / "summary.json").unlink(missing_ok=True)  # a reused run directory's is not this flight's
     try:
         await run.bring_up(gcs_port, forward, upload_first=True)
         await run.fly(duration_s, status)
-    finally:
+    except BaseException as exc:
+        flown_s = run.mission_time_s()
         figures = run.close()
-    doc = run.summary(figures)
-    doc["duration_s"] = duration_s
-    (run_dir / "summary.json").write_text(jsondoc.dumps(doc, indent=1, default=str))
+        if run.started_at_ns is not None:
+            try:
+                cut = {"reason": ended_by(exc), "at_mission_s": flown_s}
+                write_summary(run, figures, flown_s, extra(), cut)
+            except Exception:  # the flight's own failure is the one to report
+                log.exception("no summary.json of the interrupted flight")
+        raise
+    return write_summary(run, run.close(), duration_s, extra())
+
+
+def write_summary(
+    run: FleetRun,
+    figures: dict[int, dict[str, dict[str, float]]],
+    end_s: float,
+    extra: Mapping[str, Any],
+    interrupted: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``run``'s summary at mission time ``end_s``, written to its run directory's summary.json."""
+    doc = run.summary(figures, end_s)
+    doc["duration_s"] = end_s
+    doc["interrupted"] = interrupted
+    doc.update(extra)
+    (run.run_dir / "summary.json").write_text(jsondoc.dumps(doc, indent=1, default=str))
     return doc

@@ -20,6 +20,9 @@ T = TypeVar("T")
 #: Exit status of a command stopped by SIGTERM (128 + the signal's number, as a shell reports it).
 TERMINATED_EXIT = 128 + signal.SIGTERM
 
+#: The message of the cancellation SIGTERM makes (asyncio's Ctrl-C cancels with none).
+CANCELLED_BY_SIGTERM = "SIGTERM"
+
 
 class Terminated(Exception):
     """The coroutine was stopped by SIGTERM (after its clean-up ran)."""
@@ -37,7 +40,7 @@ def run(coro: Coroutine[Any, Any, T]) -> T:
         def on_sigterm() -> None:
             nonlocal terminated
             terminated = True
-            task.cancel()
+            task.cancel(CANCELLED_BY_SIGTERM)  # so that the clean-up can tell it from Ctrl-C
 
         try:
             loop.add_signal_handler(signal.SIGTERM, on_sigterm)

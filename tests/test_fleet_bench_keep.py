@@ -6,13 +6,14 @@ summary (`tests/test_fleet_bench.py` flies a real fleet): these are the bookkeep
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from gcs import fleet_bench
+from gcs import fleet_bench, fleet_cli, stoppable
 from gcs.fleet_bench import bench, failures, kept_lines
 
 RUN_FILES = ("fleet.json", "summary.json", "gcs.tlog", "agent-2.log", "vehicle-2.log", "agent-2.json")
@@ -191,3 +192,39 @@ def test_a_repeated_size_is_judged_by_its_median_run(tmp_path: Path, monkeypatch
     )
     with pytest.raises(ValueError, match="repeat"):
         bench([4], 1.0, repeat=0)
+
+
+@pytest.mark.parametrize(
+    ("stop", "reason", "status"),
+    [
+        (stoppable.Terminated(), "SIGTERM", stoppable.TERMINATED_EXIT),
+        (KeyboardInterrupt(), "Ctrl-C (SIGINT)", 130),
+    ],
+)
+def test_a_stopped_bench_keeps_the_sizes_it_flew(
+    in_tmp: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    stop: BaseException,
+    reason: str,
+    status: int,
+) -> None:
+    fake = FakeFlights({4: (_row(4), _summary(GOOD)), 8: (_row(8), _summary(GOOD)), 16: stop})
+    monkeypatch.setattr(fleet_bench, "run_size", fake)
+    out = in_tmp / "bench.json"
+    assert fleet_cli.main(["bench", "--max", "32", "--json", str(out)]) == status
+    doc = json.loads(out.read_text())
+    assert doc["interrupted"] == reason and [r["helicopters"] for r in doc["sizes"]] == [4, 8]
+    assert (
+        doc["max_realtime_fleet"] == 8 and "16" in doc["kept_runs"]
+    )  # the size cut short is kept to look at
+    said = capsys.readouterr()
+    assert "every process stopped; the 2 sizes flown to their end follow" in said.err
+    assert said.out.count("\n") >= 3  # the table of the two sizes
+
+
+def test_a_bench_flown_to_its_end_says_it_was_not_interrupted(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setattr(fleet_bench, "run_size", FakeFlights({4: (_row(4), _summary(GOOD))}))
+    assert bench([4], 1.0, keep_runs=tmp_path)["interrupted"] is None
