@@ -34,20 +34,38 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from heliform_core import jsondoc
 from heliform_core.impair import Impairment, ImpairmentError, parse_impairment_spec
 from mission.model import Mission
 
 from .clock_faults import ClockFaults
-from .fleet_run import FleetRun, Member, Process, free_tcp_port
+from .fleet_run import START_LEAD_S, FleetRun, Member, Process, fly_and_summarise, free_tcp_port
 
 log = logging.getLogger("heliform.fleet")
 
-#: Lead of the fleet-wide start [s]. A start command crosses two lossy links each way (GCS relay, vehicle,
-#: links relay, agent) and FleetClient.command tries 4 times 1 s apart: the ready agents get ~9 s of
-#: copies of the instant before the GCS stops waiting for their acknowledgements (at 20 % loss per hop
-#: every copy is lost to one agent about once in 3000; it then joins the flying fleet at that start).
-START_LEAD_S = 10.0
+#: Chance per agent that every copy of the fleet's start instant is lost on the way to it, which the start's
+#: lead is chosen for (:func:`start_lead_s`); such an agent joins the flying fleet at that instant.
+START_MISS_CHANCE = 1e-4
+#: The least lead of the fleet-wide start [s]: FleetRun's, over unimpaired links.
+MIN_START_LEAD_S = START_LEAD_S
+#: The most [s]: past ~40 % loss per hop the fleet waits no longer, and an agent whose copies were all lost
+#: joins the flying fleet at the instant (the ground station goes on offering it).
+MAX_START_LEAD_S = 30.0
+
+
+def start_lead_s(loss: float, hops: int) -> float:
+    """Lead of the fleet-wide start [wall s] over ``hops`` links (the GCS's, the agent's to its vehicle)
+    that each lose ``loss`` of the packets. Until its acknowledgement is back, an agent is sent a copy of
+    the instant about once a second (FleetClient.command's 1 s wait, then the offer's retry) up to a second
+    before it, so a lead of n + 1 s gives it n copies, each lost with q = 1 - (1 - loss)^hops: n is the
+    least with q^n <= :data:`START_MISS_CHANCE`. On both hops 10 % loss: 7 s; 20 %: 11 s; 30 %: 15 s
+    (the lead was 10 s for any impairment)."""
+    q = 1.0 - (1.0 - min(max(loss, 0.0), 0.9)) ** hops
+    if q <= 0.0:
+        return MIN_START_LEAD_S
+    copies = math.ceil(math.log(START_MISS_CHANCE) / math.log(q))
+    return min(MAX_START_LEAD_S, max(MIN_START_LEAD_S, copies + 1.0))
+
+
 #: Whole mission transfers tried per vehicle before the run fails.
 UPLOAD_ATTEMPTS = 3
 #: Re-sends of an unanswered mission-protocol request by the GCS at the full 0.5 s wait over impaired links.
@@ -231,8 +249,11 @@ class ImpairedFleetRun(FleetRun):
         self.client.transfer_retries = TRANSFER_RETRIES
         await super().upload(attempts)
 
-    async def start(self, lead_s: float = START_LEAD_S, timeout_s: float = 90.0) -> int:
-        """FleetRun's start with a lead long enough for every agent's acknowledgement to survive loss."""
+    async def start(self, lead_s: float | None = None, timeout_s: float = 90.0) -> int:
+        """FleetRun's start with a lead long enough for a copy of the instant to reach every agent through
+        the impaired command links (:func:`start_lead_s`; ``lead_s`` to choose another)."""
+        if lead_s is None:
+            lead_s = start_lead_s(self.impairment.loss, len(self.links & {"gcs", "onboard"}))
         return await super().start(lead_s, timeout_s)
 
     def stuck_window_s(self) -> float:
@@ -288,28 +309,24 @@ async def impaired_fleet_up(
     run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed, links=links, clocks=clocks)
     run.restart_agents = restart_agents
     run.use_fork_server = fork_server
-    figures: dict[int, dict[str, dict[str, float]]] = {}
     log.info(
         "impairment on every link: %s (simulated time; on the wire %s)",
         impairment.describe(),
         run.wire.describe(),
     )
-    try:
-        await run.bring_up(gcs_port, forward, upload_first=True)
-        await run.fly(duration_s, status)
-    finally:
-        figures = run.close()
-    doc = run.summary(figures)
-    doc["duration_s"] = duration_s
-    doc["impairment"] = {
-        **asdict(impairment),
-        "on_wire": asdict(run.wire),
-        "seed": seed,
-        "links": sorted(links),
-        "relays": run.relay_counters,
-    }
-    (run_dir / "summary.json").write_text(jsondoc.dumps(doc, indent=1, default=str))
-    return doc
+
+    def extra() -> dict[str, Any]:
+        return {
+            "impairment": {
+                **asdict(impairment),
+                "on_wire": asdict(run.wire),
+                "seed": seed,
+                "links": sorted(links),
+                "relays": run.relay_counters,
+            }
+        }
+
+    return await fly_and_summarise(run, duration_s, status, gcs_port, forward, extra)
 
 
 def max_follower_error_m(doc: dict[str, Any]) -> float:

@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 
 import pytest
+from conftest import LINE4_ONE_CHANGE_S
 
 from gcs.impaired import LINKS, impaired_fleet_up
 from heliform_core.impair import Impairment
@@ -30,7 +31,7 @@ OVERLOADED_AGE_P99_MS = 70.0
 
 def test_line4_converges_with_loss_and_jitter_on_every_link(tmp_path: Path) -> None:
     mission = load_file(MISSION)
-    duration = float(mission.simulation.duration_s if mission.simulation else 35.0)
+    duration = LINE4_ONE_CHANGE_S
     doc = asyncio.run(
         impaired_fleet_up(mission, tmp_path, duration, IMPAIRMENT, seed=1, status=False, fork_server=True)
     )
@@ -67,3 +68,17 @@ def test_line4_converges_with_loss_and_jitter_on_every_link(tmp_path: Path) -> N
     assert not crashed, f"vehicles {crashed} crashed under {IMPAIRMENT.describe()}"
     assert not bad, f"line-4 did not converge under {IMPAIRMENT.describe()}: {bad}"
     assert doc["min_separation_m"] > 2.5
+
+
+@pytest.mark.parametrize("hops", [1, 2])
+def test_the_start_s_lead_gives_every_agent_enough_copies_of_the_instant(hops: int) -> None:
+    from gcs.impaired import MAX_START_LEAD_S, MIN_START_LEAD_S, START_MISS_CHANCE, start_lead_s
+
+    leads = [start_lead_s(p / 100, hops) for p in range(0, 101, 5)]
+    assert leads == sorted(leads) and leads[0] == MIN_START_LEAD_S and leads[-1] == MAX_START_LEAD_S
+    for p in (0.1, 0.2, 0.3):
+        q = 1 - (1 - p) ** hops
+        copies = start_lead_s(p, hops) - 1  # about one a second, up to a second before the instant
+        # Enough copies that all are lost to an agent once in 10⁴, and not one more than that needs.
+        assert q**copies <= START_MISS_CHANCE < q ** (copies - 1) or copies + 1 == MIN_START_LEAD_S
+    assert start_lead_s(0.3, 0) == MIN_START_LEAD_S  # the impairment on the Zenoh links only

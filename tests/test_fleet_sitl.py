@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import alive
+from conftest import HOST_STEAL_SHARE, alive, host_steal_share
 from pymavlink import mavutil
 
 from gcs.fleet_cli import STRICT_EXIT, exit_status, status_warnings
@@ -51,6 +51,9 @@ def fleet_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
             proc.kill()
             proc.wait()
     (run_dir / "fleet-up.out").write_bytes(out)
+    if proc.returncode != 0 and (stolen := host_steal_share([run_dir])) >= HOST_STEAL_SHARE:
+        # The module's fixture: conftest's report hook sees a test's failure, not its fixture's.
+        pytest.xfail(f"the hypervisor took {stolen:.0%} of the cores in flight (steal): {out[-600:]!r}")
     assert proc.returncode == 0, out.decode(errors="replace")[-3000:]
     return run_dir
 

@@ -1,4 +1,5 @@
-"""Several hosts on one machine: network namespaces joined by veth pairs and a bridge fly line-4.
+"""Several hosts on one machine: network namespaces joined by veth pairs and a bridge fly line-4 through
+its first formation change (trail → echelon, `conftest.LINE4_ONE_CHANGE_S`).
 
 Hosts (one network namespace each, unique names with a random suffix):
 
@@ -36,6 +37,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import LINE4_ONE_CHANGE_S
 
 from gcs.fleet_run import FleetRun
 from mission.load import load_file
@@ -178,13 +180,14 @@ GCS_SCRIPT = textwrap.dedent(
     from pathlib import Path
     from gcs.fleet import FleetClient
     from gcs.fleet_run import FleetRun
+    from gcs.impaired import start_lead_s
     from mission.load import load_file
 
     class Run(FleetRun):
-        async def start(self, lead_s=10.0, timeout_s=90.0):
-            # A lead longer than FleetClient's 4 tries 1 s apart: over a lossy link no agent may start
-            # at an instant the GCS then re-times (see gcs.impaired.START_LEAD_S).
-            return await super().start(lead_s, timeout_s)
+        async def start(self, lead_s=None, timeout_s=90.0):
+            # Long enough for a copy of the instant to reach every agent through the GCS namespace's relay
+            # (10 % loss on that one hop in the impaired variant).
+            return await super().start(start_lead_s(0.1, 1), timeout_s)
 
     async def main(mission, bind, run_dir, duration):
         run_dir = Path(run_dir)
@@ -206,7 +209,7 @@ GCS_SCRIPT = textwrap.dedent(
 
 def fly_across_namespaces(run_dir: Path, impaired: bool) -> dict:
     mission = load_file(MISSION)
-    duration = float(mission.simulation.duration_s if mission.simulation else 35.0)
+    duration = LINE4_ONE_CHANGE_S
     v0 = initial_velocity_mps(mission)
     with lan() as ns:
         procs = Procs(run_dir)
