@@ -946,6 +946,7 @@ class FleetRun:
             "fleet_cpu_share_peak": round(self.overload.peak_fleet_share, 3),
             "machine_steal_share_peak": round(self.overload.peak_steal_share, 3),
             "machine_saturated": self.overload.warned,
+            "machine_stolen": self.overload.steal_warned,
             # The ground station (this process, all its threads) during the flight, % of one core.
             "gcs_cpu_pct_flight": self.gcs_cpu_pct,
             "min_separation_m": self.min_separation_m,

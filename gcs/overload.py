@@ -25,6 +25,10 @@ class OverloadConfig:
     """Share of all cores busy over a window that counts as saturated."""
     windows: int = 2
     """Consecutive saturated windows before the warning (one can be a start-up transient)."""
+    steal_share: float = 0.25
+    """Share of all cores the hypervisor takes over one window that is warned of on its own, busy or not: it
+    starves the agents (a 4-helicopter fleet, under a third of the cores, crashed two followers at 42-78 %
+    stolen, the machine never 95 % busy two windows running). Idle hosts here steal under 1 %."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,9 @@ class OverloadWatch:
         self._last: Sample | None = None
         self._run = 0
         self.warned = False
+        """Warned of saturation (summary ``machine_saturated``)."""
+        self.steal_warned = False
+        """Warned of the hypervisor's share (:attr:`OverloadConfig.steal_share`; ``machine_stolen``)."""
         self.peak_busy_share = 0.0
         """Highest share of all cores busy over one window so far."""
         self.peak_fleet_share = 0.0
@@ -79,20 +86,33 @@ class OverloadWatch:
         self.peak_fleet_share = max(self.peak_fleet_share, fleet)
         self.peak_steal_share = max(self.peak_steal_share, steal)
         self._run = self._run + 1 if busy >= self.cfg.busy_share else 0
-        if self.warned or self._run < self.cfg.windows:
-            return None
-        self.warned = True
-        stolen = f", {steal:.0%} taken by the hypervisor (steal)" if steal >= 0.05 else ""
-        slower = self.speed / 2
+        if not self.warned and self._run >= self.cfg.windows:
+            self.warned = True
+            self.steal_warned = self.steal_warned or steal >= self.cfg.steal_share  # said here too
+            stolen = f", {steal:.0%} taken by the hypervisor (steal)" if steal >= 0.05 else ""
+            return (
+                f"this machine is saturated: {busy:.0%} of its {self.cores} cores busy over the last "
+                f"{self.cfg.window_s * self.cfg.windows:g} s, {fleet:.0%} by this fleet's processes{stolen}; "
+                f"the agents miss control deadlines and the formation may break up — fly it slower "
+                f"(--speed {self._slower():g}) or on more cores"
+            )
+        if not self.steal_warned and steal >= self.cfg.steal_share:
+            self.steal_warned = True
+            return (
+                f"the hypervisor took {steal:.0%} of this machine's {self.cores} cores over the last "
+                f"{self.cfg.window_s:g} s (steal; this fleet's processes used {fleet:.0%}): the agents get "
+                f"less CPU than they need, miss control deadlines and the formation may break up — fly it "
+                f"slower (--speed {self._slower():g}) or on a quieter host"
+            )
+        return None
+
+    def _slower(self) -> float:
+        """The speed a warning suggests: what ``gcs.capacity`` estimates to fit if slower, else half."""
         if self.helicopters:
             fit = fitting_speed(self.helicopters, self.cores)
-            slower = fit if fit is not None and fit < self.speed else slower
-        return (
-            f"this machine is saturated: {busy:.0%} of its {self.cores} cores busy over the last "
-            f"{self.cfg.window_s * self.cfg.windows:g} s, {fleet:.0%} by this fleet's processes{stolen}; "
-            f"the agents miss control deadlines and the formation may break up — fly it slower "
-            f"(--speed {slower:g}) or on more cores"
-        )
+            if fit is not None and fit < self.speed:
+                return fit
+        return self.speed / 2
 
 
 def machine_times_s(stat: Path = Path("/proc/stat")) -> tuple[float, float]:

@@ -26,7 +26,8 @@ def saturation_note(summary: dict[str, Any], mission: Path) -> str | None:
     """What to make of the table when the machine was saturated in flight (``fleet up``'s load watch):
     the agents then miss control deadlines and the errors are the machine's, not the controller's. None
     when it was not."""
-    if not summary.get("machine_saturated"):
+    saturated, starved = summary.get("machine_saturated"), summary.get("machine_stolen")
+    if not (saturated or starved):
         return None
     misses = max(
         (v.get("deadline_miss_fraction") or 0.0 for v in summary.get("vehicles", {}).values()), default=0.0
@@ -34,8 +35,13 @@ def saturation_note(summary: dict[str, Any], mission: Path) -> str | None:
     busy = summary.get("machine_busy_share_peak") or 1.0
     steal = summary.get("machine_steal_share_peak") or 0.0
     stolen = f", {steal:.0%} of them taken by the hypervisor (steal)" if steal >= 0.05 else ""
+    what = (
+        f"saturated in flight (up to {busy:.0%} of its cores busy{stolen})"
+        if saturated
+        else f"starved in flight (the hypervisor took up to {steal:.0%} of its cores)"
+    )
     return (
-        f"  note: this machine was saturated in flight (up to {busy:.0%} of its cores busy{stolen}); the "
+        f"  note: this machine was {what}; the "
         f"agents missed up to {misses:.0%} of their control deadlines, so these errors are the machine's, "
         "not the formation law's. Run it again on a quieter host, or slower: "
         f"heliform fleet up {mission} --speed 0.5"

@@ -26,3 +26,16 @@ def test_a_flight_that_fit_the_machine_needs_no_note() -> None:
     assert saturation_note(quiet, Path("m.yaml")) is None
     no_steal = {"machine_saturated": True, "machine_busy_share_peak": 0.99, "vehicles": {}}
     assert "hypervisor" not in (saturation_note(no_steal, Path("m.yaml")) or "")
+
+
+def test_a_flight_starved_by_the_hypervisor_is_explained_too() -> None:
+    doc = {
+        "machine_saturated": False,
+        "machine_stolen": True,
+        "machine_busy_share_peak": 0.87,
+        "machine_steal_share_peak": 0.42,
+        "vehicles": {"4": {"deadline_miss_fraction": 0.34}},
+    }
+    note = saturation_note(doc, Path("examples/line-4.yaml"))
+    assert note is not None and "starved in flight (the hypervisor took up to 42% of its cores)" in note
+    assert "missed up to 34% of their control deadlines" in note

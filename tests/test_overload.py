@@ -98,7 +98,8 @@ def test_process_cpu_counts_live_processes_and_skips_gone_ones() -> None:
 def test_the_hypervisor_s_share_is_named_when_it_is_large() -> None:
     watch = OverloadWatch(2)
     watch.sample(Sample(0.0, 0.0, {1: 0.0}, 0.0))
-    assert watch.sample(Sample(5.0, 9.9, {1: 4.0}, 4.0)) is None
+    first = watch.sample(Sample(5.0, 9.9, {1: 4.0}, 4.0))  # 40 % stolen: warned of at once, on its own
+    assert first is not None and first.startswith("the hypervisor took 40%")
     warning = watch.sample(Sample(10.0, 19.8, {1: 8.0}, 8.0))
     assert warning is not None and "40% taken by the hypervisor (steal)" in warning
     assert watch.peak_steal_share == pytest.approx(0.4)
@@ -107,3 +108,30 @@ def test_the_hypervisor_s_share_is_named_when_it_is_large() -> None:
     quiet.sample(Sample(5.0, 9.9, {1: 9.0}, 0.1))
     text = quiet.sample(Sample(10.0, 19.8, {1: 18.0}, 0.2))
     assert text is not None and "steal" not in text  # 1 % stolen: not worth a mention
+
+
+def _steal_windows(watch: OverloadWatch, windows: list[tuple[float, float]]) -> list[str | None]:
+    """5 s windows on ``watch.cores`` cores, each (busy, stolen share); the fleet uses 30 % of the cores."""
+    out = [watch.sample(Sample(0.0, 0.0, {1: 0.0}, 0.0))]
+    busy = steal = fleet = 0.0
+    for k, (b, st) in enumerate(windows, start=1):
+        span = 5.0 * watch.cores
+        busy, steal, fleet = busy + b * span, steal + st * span, fleet + 0.3 * span
+        out.append(watch.sample(Sample(5.0 * k, busy, {1: fleet}, steal)))
+    return out
+
+
+def test_a_host_that_takes_a_quarter_of_the_cores_is_warned_of_once_busy_or_not() -> None:
+    watch = OverloadWatch(2, speed=1.0)
+    out = _steal_windows(watch, [(0.5, 0.1), (0.87, 0.42), (0.9, 0.6), (0.6, 0.3)])
+    assert out[:2] == [None, None] and out[3:] == [None, None]  # 10 % is noise; then once only
+    assert out[2] is not None and "the hypervisor took 42% of this machine's 2 cores" in out[2]
+    assert "this fleet's processes used 30%" in out[2] and "--speed 0.5" in out[2]
+    assert watch.steal_warned and not watch.warned
+
+
+def test_a_saturation_warning_that_names_the_steal_is_not_repeated_as_a_steal_warning() -> None:
+    watch = OverloadWatch(2, speed=1.0)
+    out = _steal_windows(watch, [(0.97, 0.3), (0.98, 0.3), (0.99, 0.5)])
+    assert out[2] is not None and "saturated" in out[2] and "30% taken by the hypervisor" in out[2]
+    assert out[3] is None and watch.warned and watch.steal_warned
