@@ -177,6 +177,10 @@ class AgentConfig:
         return host, int(port), kind == "udpin"
 
 
+#: Status documents (2 Hz) over which ``late_pct`` counts the deadline misses: the last ~5 s.
+RECENT_STATUSES = 11
+
+
 @dataclass
 class LoopStats:
     ticks: int = 0
@@ -197,6 +201,16 @@ class LoopStats:
     started_wall: float = field(default_factory=time.monotonic)
     speed: float = 1.0
     """Simulated seconds per wall second (the rates below are per simulated second)."""
+    _recent: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=RECENT_STATUSES))
+
+    def recent_miss_pct(self) -> float | None:
+        """Deadline misses [%] among the ticks since the oldest of the last :data:`RECENT_STATUSES` calls
+        (one per status document: its ``late_pct`` covers ~5 s); None before a tick between two calls."""
+        self._recent.append((self.ticks, self.misses))
+        ticks0, misses0 = self._recent[0]
+        if self.ticks <= ticks0:
+            return None
+        return round(100.0 * (self.misses - misses0) / (self.ticks - ticks0), 1)
 
     def summary(self, rate_hz: float) -> dict[str, Any]:
         """Loop figures. Rates per *simulated* second (``achieved_rate_wall_hz`` per wall second); tick
@@ -699,6 +713,9 @@ class Agent:
             "t0_ns": ctl.t0_ns if ctl else None,
             "rejoined": self.rejoined,
             "clock": self.clock.status(),
+            # Late ticks over the last ~5 s: a starved agent (a busy host, hypervisor steal) shows in the
+            # ground station's table before its formation breaks up.
+            "late_pct": self.stats.recent_miss_pct(),
         }
         if ctl is not None:
             doc["role"] = ctl.slot.scheme

@@ -1,4 +1,5 @@
-"""A live warning when a SITL fleet saturates its machine (the agents then miss their deadlines).
+"""A live warning when a SITL fleet saturates its machine, or the host takes the machine's CPU from it
+(hypervisor steal): the agents then miss their deadlines.
 
 A fleet that does not fit the machine's cores in real time still flies — the vehicles' compiled loops keep
 their real-time factor near 1 — but the agents fall behind, and a formation can break up without any

@@ -27,6 +27,7 @@ Snapshot keys (``schema`` = 1)::
       errors            {output name: error} (m or rad, see gcs.agents) or null
       agent_status      the agent's status text or null
       agent_age_s       seconds since the agent's last status or null
+      late_pct          the agent's control ticks that missed their deadline over its last ~5 s [%], or null
       crashes           crashes heard since listening began (gcs.crashes: a CRITICAL "Crash:" STATUSTEXT,
                         or armed -> STANDBY)
       last_crash_age_s  seconds since the newest of them, or null
@@ -53,10 +54,17 @@ MODE_NAMES = {
     6: "LAND",
 }
 """HEARTBEAT custom_mode names (vehicle_sim.modes.Mode; 1 is ARMED_IDLE, shown as HOLD)."""
+#: An agent late on this share of its ticks [%] or more is flagged in the table (a quiet machine: under 0.5).
+LATE_SHOWN_PCT = 5.0
 
 
 def _finite(v: float) -> float | None:
     return round(v, 3) if math.isfinite(v) else None
+
+
+def _num(v: Any) -> float | None:
+    """A finite number from an agent's status document, else None (it is another process's JSON)."""
+    return _finite(float(v)) if isinstance(v, int | float) and not isinstance(v, bool) else None
 
 
 def snapshot(
@@ -98,6 +106,7 @@ def snapshot(
                 "errors": st.errors if st else None,
                 "agent_status": st.doc.get("status") if st else None,
                 "agent_age_s": round(now_s - st.received_s, 3) if st else None,
+                "late_pct": _num(st.doc.get("late_pct")) if st else None,
                 "crashes": len(crashes),
                 "last_crash_age_s": round(now_s - crashes[-1], 3) if crashes else None,
             }
@@ -138,6 +147,8 @@ def render_table(snap: dict[str, Any]) -> str:
             f"{age_s:>7} {r['loss_percent']:5.1f}% {r['role'] or unknown:<8} "
             f"{r['formation'] or unknown:<10} {err_s}"
         )
+        if (late := r.get("late_pct")) is not None and late >= LATE_SHOWN_PCT:
+            line += f"  LATE {late:.0f}% of ticks"
         if r["crashes"]:
             times = "" if r["crashes"] == 1 else f" {r['crashes']} times"
             line += f"  CRASHED{times}, {r['last_crash_age_s']:.0f} s ago"

@@ -284,3 +284,34 @@ def test_tlog_holds_both_directions_in_order_and_mavlogdump_reads_it(tmp_path) -
         got.append((m.get_srcSystem(), m.get_type()))
     log.close()
     assert got == [(7, "HEARTBEAT"), (255, "COMMAND_LONG"), (255, "MISSION_REQUEST_LIST")]
+
+
+def test_an_agent_late_on_its_ticks_is_flagged_in_the_table() -> None:
+    view = FleetView()
+    for s in (2, 3):
+        view.on_message(_decode(_vehicle(s), _hb(mode=2)), A, now_s=0.0)
+    agents = AgentStatusTable()
+    for s, late in ((2, 34.0), (3, 0.4)):
+        doc = {"sysid": s, "role": "l-alpha", "formation": "trail", "late_pct": late, "error": {}}
+        agents.on_sample(f"heliform/sitl/{s}/status", json.dumps(doc).encode(), 0.9)
+    agents.on_sample("heliform/sitl/4/status", json.dumps({"sysid": 4, "late_pct": "lots"}).encode(), 0.9)
+    view.on_message(_decode(_vehicle(4), _hb(mode=2)), A, now_s=0.0)
+    snap = snapshot(view, agents, 1.0, port=1, fleet="sitl", listened_s=2.0, datagrams=3, bad_frames=0)
+    assert [r["late_pct"] for r in snap["vehicles"]] == [34.0, 0.4, None]  # not a number: unknown
+    lines = render_table(snap).splitlines()
+    assert lines[2].endswith("LATE 34% of ticks") and "LATE" not in lines[3] + lines[4]
+
+
+def test_the_late_share_counts_the_misses_of_the_last_statuses_only() -> None:
+    from agent.runner import RECENT_STATUSES, LoopStats
+
+    stats = LoopStats()
+    assert stats.recent_miss_pct() is None  # no tick yet
+    for _ in range(RECENT_STATUSES - 1):  # ~5 s of 50 ticks each, 10 of them late
+        stats.ticks, stats.misses = stats.ticks + 50, stats.misses + 10
+        late = stats.recent_miss_pct()
+    assert late == 20.0
+    for _ in range(RECENT_STATUSES - 1):  # then on time: the late ticks leave the window
+        stats.ticks += 50
+        late = stats.recent_miss_pct()
+    assert late == 0.0 and stats.misses / stats.ticks == 0.1
