@@ -18,6 +18,8 @@ import pytest
 from hypothesis import HealthCheck, settings
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.overload import OverloadConfig
+
 REPO = Path(__file__).resolve().parents[1]
 
 # No per-example time limit: it is a timed assertion, and on a shared 2-core machine an example that
@@ -124,7 +126,7 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
 #: ``machine_steal_share_peak``, the most over one 5 s window of the flight) is reported XFAIL, with the
 #: figure and the failure: such a host starves the agents, not this code (seen on fresh CI machines: 42-78 %,
 #: the agents at 50 Hz with 100 ms gaps, followers 23 cm off or crashed). Idle hosts here steal under 1 %.
-HOST_STEAL_SHARE = 0.25
+HOST_STEAL_SHARE = OverloadConfig().steal_share  # the share `fleet up` warns of (0.25)
 
 
 def host_steal_share(roots: list[Path]) -> float:
