@@ -229,6 +229,8 @@ class FleetRun:
         self._exit_seen: set[Process] = set()  # the objects, not pids: a pid may be reused
         self._log_names: dict[int, str] = {}
         self._restarts: dict[int, int] = {}
+        self.param_retries = 3
+        """Re-sends of an unanswered PARAM_SET (the wind's start time) before the run fails."""
         self.use_fork_server = False
         """Fork every vehicle and agent from one warmed interpreter (:mod:`gcs.forkserver`) instead of
         starting each afresh: shared compiled code and imports, less CPU per tick and start-up."""
@@ -856,7 +858,7 @@ class FleetRun:
         for s, (t_sim, t_wall) in boot.items():
             if s in self.members:
                 t0 = t_sim + (start_wall_s - t_wall) * self.speed
-                await self.client.set_param(s, "HF_WIND_T0", t0)
+                await self.client.set_param(s, "HF_WIND_T0", t0, retries=self.param_retries)
 
     def status_endpoints(self) -> tuple[str, list[str]]:
         """Zenoh mode and endpoints through which the ground station hears the agents' status: a peer

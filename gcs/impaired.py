@@ -130,6 +130,9 @@ class ImpairedFleetRun(FleetRun):
         self.relay_counters: dict[str, Any] = {}
         self.router: Process | None = None
         self.router_listen = ""
+        # A PARAM_SET and its PARAM_VALUE cross the lossy GCS hop: at 10 % each way FleetRun's 4 tries all
+        # fail about once in 800 per vehicle, which failed a CI chaos flight of 8 (vehicle 7's wind start).
+        self.param_retries = TRANSFER_RETRIES
 
     async def _start_relay(
         self, name: str, udp: Sequence[str], tcp: Sequence[str], seed_offset: int
