@@ -151,6 +151,15 @@ def _drive_the_page(
             page.wait_for_selector(f"#{view}-marker-{s}", state="attached")
     assert page.locator("#status tbody tr").count() == 2
     assert page.locator("#status tbody tr[data-sysid='2'] td").nth(5).inner_text() == "l-alpha"
+    # An agent late on its ticks is marked in its mode cell (drawn and read in one go: frames keep coming).
+    cells = page.evaluate(
+        "() => { const f = window.heliform.frame;"
+        " drawTable({...f, vehicles: f.vehicles.map(r => ({...r, late_pct: r.sysid === 2 ? 34 : 0.4}))});"
+        " const mode = (s) => document.querySelector(`#status tbody tr[data-sysid='${s}'] td:nth-child(2)`);"
+        " return [1, 2].map(mode).map(td => [td.textContent, td.className]); }"
+    )
+    assert cells[1][0].endswith(" · late 34 %") and cells[1][1] == "late", cells
+    assert "late" not in cells[0][0] and cells[0][1] == "", cells
 
     # live: >= 10 Hz frames, and the markers move as the helicopters fly (1 m/s north)
     f0, t0 = page.evaluate("[window.heliform.frames, performance.now()]")

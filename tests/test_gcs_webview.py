@@ -191,3 +191,14 @@ def test_the_web_views_pure_part_imports_no_io() -> None:
     names |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     forbidden = ("aiohttp", "asyncio", "socket", "zenoh", "time", "threading")
     assert not {m for m in names if m.split(".")[0] in forbidden}, names
+
+
+def test_the_page_marks_late_agents_at_the_tables_threshold() -> None:
+    import re
+    from pathlib import Path
+
+    from gcs.status import LATE_SHOWN_PCT
+
+    js = (Path(__file__).resolve().parents[1] / "gcs" / "web_static" / "app.js").read_text()
+    (value,) = re.findall(r"const LATE_SHOWN_PCT = ([0-9.]+);", js)
+    assert float(value) == LATE_SHOWN_PCT  # the page and the text tables flag the same agents

@@ -4,6 +4,7 @@
 const SVGNS = "http://www.w3.org/2000/svg";
 const COLORS = ["#1971c2", "#e8590c", "#2f9e44", "#9c36b5", "#c2255c", "#0c8599", "#f08c00", "#5c940d"];
 const W = 480, H = 360, PAD = 28, MIN_SPAN_M = 20;
+const LATE_SHOWN_PCT = 5;  // gcs.status.LATE_SHOWN_PCT (tests/test_gcs_webview.py keeps them equal)
 const token = new URLSearchParams(location.hash.slice(1)).get("token");
 const state = { frame: null, frames: 0, connected: false, formations: "", lastEvent: 0 };
 window.heliform = state; // for tests and the curious: the newest frame and a frame count
@@ -126,14 +127,18 @@ function drawTable(frame) {
     const tr = document.createElement("tr");
     tr.dataset.sysid = r.sysid;
     const errs = r.errors ? Object.entries(r.errors).map(([k, v]) => `${k}=${fmt(v, 2)}`).join(" ") : "–";
+    // An agent late on LATE_SHOWN_PCT of its ticks or more (gcs.status): starved, its formation at risk.
+    const late = r.late_pct !== null && r.late_pct !== undefined && r.late_pct >= LATE_SHOWN_PCT;
+    let mode = r.crashes ? `${r.mode_name} · crashed${r.crashes > 1 ? ` ×${r.crashes}` : ""}` : r.mode_name;
+    if (late) mode += ` · late ${fmt(r.late_pct, 0)} %`;
     const cells = [
-      r.sysid, r.crashes ? `${r.mode_name} · crashed${r.crashes > 1 ? ` ×${r.crashes}` : ""}` : r.mode_name, r.link, r.heartbeat_age_s === null ? "–" : `${fmt(r.heartbeat_age_s, 1)} s`,
+      r.sysid, mode, r.link, r.heartbeat_age_s === null ? "–" : `${fmt(r.heartbeat_age_s, 1)} s`,
       `${fmt(r.loss_percent, 1)} %`, r.role || "–", (r.leaders || []).join(", ") || "–", r.formation || "–", errs,
     ];
     cells.forEach((c, i) => {
       const td = document.createElement("td");
       td.textContent = String(c);
-      if (i === 1 && r.crashes) td.className = "crashed";
+      if (i === 1 && (r.crashes || late)) td.className = r.crashes ? "crashed" : "late";
       if (i === 2) td.className = `link-${r.link}`;
       if (i === 8) td.className = "errors";
       tr.appendChild(td);
