@@ -185,9 +185,9 @@ GCS_SCRIPT = textwrap.dedent(
 
     class Run(FleetRun):
         async def start(self, lead_s=None, timeout_s=90.0):
-            # Long enough for a copy of the instant to reach every agent through the GCS namespace's relay
-            # (10 % loss on that one hop in the impaired variant).
-            return await super().start(start_lead_s(0.1, 1), timeout_s)
+            # By default long enough for a copy of the instant to reach every agent through the GCS
+            # namespace's relay (10 % loss on that one hop in the impaired variant).
+            return await super().start(start_lead_s(0.1, 1) if lead_s is None else lead_s, timeout_s)
 
     async def main(mission, bind, run_dir, duration):
         run_dir = Path(run_dir)
