@@ -60,6 +60,12 @@ AGENT_WAVE_TIMEOUT_S = 30.0
 """The longest wait for a wave's agents before the next wave starts anyway [s]."""
 START_LEAD_S = 5.0
 """How far ahead [wall s] the fleet's start instant lies when it is first sent (:meth:`FleetRun.start`)."""
+COMMAND_LEAD_S = 1.0
+"""How far ahead [wall s] of its instant a timed formation command (``simulation.commands``) is first
+sent over unimpaired links (:attr:`FleetRun.command_lead_s`; an impaired run gives it the start's lead)."""
+COMMAND_LATE_S = 3.0
+"""How long after its instant [wall s] a timed formation command is still offered to an agent that has not
+acknowledged it: one that hears it late switches late (a step into the transition), not never."""
 STUCK_AGENT_S = 20.0
 """An agent that has given one answered refusal of the start this long [s], while another agent has
 accepted it, is restarted, once (:meth:`FleetRun.start`, :class:`gcs.stuck.StuckAgents`)."""
@@ -231,6 +237,11 @@ class FleetRun:
         self._restarts: dict[int, int] = {}
         self.param_retries = 3
         """Re-sends of an unanswered PARAM_SET (the wind's start time) before the run fails."""
+        self.command_lead_s = COMMAND_LEAD_S
+        """How far ahead of its instant [wall s] a timed formation command is first sent; it is offered
+        again to each agent that has not acknowledged it until :data:`COMMAND_LATE_S` after the instant."""
+        self.command_tasks: set[asyncio.Task[None]] = set()
+        """The timed formation commands still being offered (beside the flight loop, never blocking it)."""
         self.use_fork_server = False
         """Fork every vehicle and agent from one warmed interpreter (:mod:`gcs.forkserver`) instead of
         starting each afresh: shared compiled code and imports, less CPU per tick and start-up."""
@@ -583,6 +594,8 @@ class FleetRun:
         """Stop every process and close the GCS link and forwarder (safe to call more than once)."""
         if self.late_start is not None:
             self.late_start.cancel()  # its loop is this one's (it runs while the flight does)
+        for task in self.command_tasks:
+            task.cancel()
         figures = self.stop_all()
         if self.fork_server is not None:
             self.fork_server.close()
@@ -702,6 +715,21 @@ class FleetRun:
         else:
             log.info("late start acknowledged by %s", ", ".join(map(str, sysids)))
 
+    async def _offer_command(self, cmd: fc.FleetCommand, sysids: list[int], what: str) -> None:
+        """A timed formation command to every agent, offered again to each that has not acknowledged it
+        (its copy or the acknowledgement lost) until :data:`COMMAND_LATE_S` after its instant."""
+        assert self.client is not None
+        until_wall_ns = self.time.to_wall_ns(cmd.at_ns) + int(COMMAND_LATE_S * 1e9)
+        failed = await self.client.offer(cmd, sysids, until_wall_ns)
+        if failed:
+            log.warning(
+                "command %s not acknowledged by %s",
+                what,
+                "; ".join(f"helicopter {s}: {why}" for s, why in sorted(failed.items())),
+            )
+        else:
+            log.info("command %s acknowledged by every agent", what)
+
     def stuck_window_s(self) -> float:
         """How long an agent may give one refusal, with another ready, before it is restarted [s]."""
         return STUCK_AGENT_S
@@ -793,9 +821,9 @@ class FleetRun:
         next_load = 0.0
         next_watch = 0.0
         while (now_mission := self.mission_time_s()) < duration_s:
-            # Sent a wall second early, effective exactly at the scheduled mission time (as the simulation
+            # Sent command_lead_s early, effective exactly at the scheduled mission time (as the simulation
             # has it).
-            while commands and commands[0][0] - self.time.sim_s(1.0) <= now_mission:
+            while commands and commands[0][0] - self.time.sim_s(self.command_lead_s) <= now_mission:
                 t_cmd, label = commands.pop(0)
                 entry = next((e for e in self.mission.timeline if e.on_command == label), None)
                 if entry is not None:
@@ -805,13 +833,11 @@ class FleetRun:
                         names.index(entry.formation),
                         entry.transition_s,
                     )
-                    failed = await client.fleet_command_all(cmd, ids)
-                    log.info(
-                        "command %s (formation %s) sent%s",
-                        label,
-                        entry.formation,
-                        f"; not acknowledged by {sorted(failed)}" if failed else "",
+                    task = asyncio.create_task(
+                        self._offer_command(cmd, ids, f"{label} (formation {entry.formation})")
                     )
+                    self.command_tasks.add(task)
+                    task.add_done_callback(self.command_tasks.discard)
             self._track_separation()
             if time.monotonic() >= next_watch:
                 next_watch = time.monotonic() + PROCESS_WATCH_S

@@ -133,6 +133,8 @@ class ImpairedFleetRun(FleetRun):
         # A PARAM_SET and its PARAM_VALUE cross the lossy GCS hop: at 10 % each way FleetRun's 4 tries all
         # fail about once in 800 per vehicle, which failed a CI chaos flight of 8 (vehicle 7's wind start).
         self.param_retries = TRANSFER_RETRIES
+        # A timed formation command crosses the same hops as the start: the same lead, as many copies.
+        self.command_lead_s = start_lead_s(impairment.loss, len(self.links & {"gcs", "onboard"}))
 
     async def _start_relay(
         self, name: str, udp: Sequence[str], tcp: Sequence[str], seed_offset: int

@@ -40,9 +40,12 @@ class CutOffFirstAgent2(FleetRun):
         return [*base, "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--zenoh-gossip", "off"]
 
 
-async def _fly(kind: type[R], run_dir: Path, duration_s: float) -> tuple[dict, R]:
-    """Fly tests/data/gcs-pair.yaml as a ``kind`` for ``duration_s``; (summary, the run)."""
-    run = kind(load_file(ROOT / "tests" / "data" / "gcs-pair.yaml"), run_dir)
+PAIR = ROOT / "tests" / "data" / "gcs-pair.yaml"
+
+
+async def _fly(kind: type[R], run_dir: Path, duration_s: float, mission: Path = PAIR) -> tuple[dict, R]:
+    """Fly ``mission`` (tests/data/gcs-pair.yaml) as a ``kind`` for ``duration_s``; (summary, the run)."""
+    run = kind(load_file(mission), run_dir)
     figures = {}
     try:
         await run.bring_up(upload_first=True)
@@ -110,4 +113,58 @@ def test_a_lost_start_instant_is_never_re_timed_late_agents_join_the_fleet_at_it
         assert doc["vehicles"][str(s)]["t0_ns"] == start_ns
     assert doc["vehicles"]["2"]["crashes"] == [] and doc["vehicles"]["1"]["crashes"] == []
     err = doc["vehicles"]["2"]["final_error"]
+    assert err and all(abs(e) < 0.1 for e in err.values()), err
+
+
+class LoseTheFirstCopies(FleetRun):
+    """Every copy of the timed formation command to helicopter 2 is lost for :attr:`LOST_S` after the
+    first was sent (each lost one answered after an acknowledgement's wait), with the command sent 3 s
+    ahead of its instant."""
+
+    LOST_S = 1.5
+
+    def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(*args, **kwargs)
+        self.command_lead_s = 3.0
+        self.copies: list[tuple[int, int, int, bool]] = []
+        """(wall ns sent, wall ns of the command's instant, sysid, acknowledged) per copy."""
+
+    async def bring_up(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        await super().bring_up(*args, **kwargs)
+        client = self.client
+        assert client is not None
+        sent = client.fleet_command_all
+        first_ns: dict[int, int] = {}
+
+        async def lossy(cmd: fc.FleetCommand, sysids, until_wall_ns=None):  # type: ignore[no-untyped-def]
+            if cmd.action != fc.ACTION_FORMATION:
+                return await sent(cmd, sysids, until_wall_ns)
+            now = time.time_ns()
+            since_first_ns = now - first_ns.setdefault(cmd.at_ns, now)
+            lost = {s for s in sysids if s == 2 and since_first_ns < self.LOST_S * 1e9}
+            kept = [s for s in sysids if s not in lost]
+            failed = await sent(cmd, kept, until_wall_ns) if kept else {}
+            if lost:
+                await asyncio.sleep(0.5)  # a lost copy's wait for its acknowledgement
+            failed = {**failed, **{s: "no COMMAND_ACK (lost by the test)" for s in lost}}
+            instant_ns = self.time.to_wall_ns(cmd.at_ns)
+            self.copies += [(now, instant_ns, s, s not in failed) for s in sysids]
+            return failed
+
+        client.fleet_command_all = lossy  # type: ignore[method-assign]
+
+
+def test_a_timed_formation_command_lost_at_first_is_offered_again_before_its_instant(tmp_path: Path) -> None:
+    mission = tmp_path / "pair.yaml"
+    text = PAIR.read_text()
+    assert "simulation:\n  duration_s: 30\n" in text
+    mission.write_text(text.replace("simulation:\n", "simulation:\n  commands: {regroup: 4}\n"))
+    doc, run = asyncio.run(_fly(LoseTheFirstCopies, tmp_path / "run", 14.0, mission))
+    to_2 = [c for c in run.copies if c[2] == 2]
+    assert [ok for *_, ok in to_2][:2] == [False, False], to_2  # the first copies were lost ...
+    acked = [(sent_ns, instant_ns) for sent_ns, instant_ns, _s, ok in to_2 if ok]
+    assert acked and acked[0][0] < acked[0][1], to_2  # ... and a later one acknowledged before the instant
+    assert all(ok for _t, _i, s, ok in run.copies if s == 1)
+    assert "formation change to echelon over 4.0 s" in (tmp_path / "run" / "agent-2.log").read_text()
+    err = doc["vehicles"]["2"]["final_error"]  # against echelon's slot (3.8 m from trail's): flown there
     assert err and all(abs(e) < 0.1 for e in err.values()), err
