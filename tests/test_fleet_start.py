@@ -1,5 +1,7 @@
-"""A fleet start that an agent keeps refusing: the ground station restarts that agent once and the fleet
-flies (real vehicle and agent processes, MAVLink, Zenoh)."""
+"""The fleet's commands when they do not get through at first (real vehicle and agent processes, MAVLink,
+Zenoh): a start that an agent keeps refusing (the ground station restarts that agent once and the fleet
+flies), a start instant lost (never re-timed: late agents join at it), a timed formation command lost at
+first (offered again, acknowledged before its instant)."""
 
 from __future__ import annotations
 
