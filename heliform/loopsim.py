@@ -22,7 +22,10 @@ one deterministic discrete-event simulation that flies a 35 s mission in seconds
 
 Faults: an agent can be killed and restarted (:class:`AgentOutage`): its vehicle then goes to
 FAILSAFE_HOLD after the setpoint timeout and the restarted agent rejoins the mission as
-``agent.runner`` does (:meth:`FormationController.rejoin`).
+``agent.runner`` does (:meth:`FormationController.rejoin`). Agents can be starved of CPU
+(:class:`Starvation`: ticks lost in gaps, the vehicle holding the last setpoint meanwhile;
+``benchmarks/bench_starvation.py``), and :attr:`LoopConfig.bridge_after_s` studies a vehicle that bridges
+such gaps with its built-in controller.
 
 Pure: time is simulated, randomness comes from the seed. Results: per follower the formation error at
 the end, the largest error over the last second, whether it converged, crashes, failsafes and the
@@ -64,7 +67,7 @@ from vehicle_sim.config import WindProfile
 from vehicle_sim.flight import ACCEPTED as FLIGHT_ACCEPTED
 from vehicle_sim.flight import FlightManager
 from vehicle_sim.modes import Mode
-from vehicle_sim.sim import Simulator
+from vehicle_sim.sim import Simulator, Source
 
 #: Vehicle wake period [s] (vehicle_sim's default wake rate, 100 Hz) and ODOMETRY at every wake (100 Hz).
 #: A setpoint takes effect at its arrival, inside the physics batch, as the vehicle's kernel receive
@@ -113,6 +116,18 @@ class AgentOutage:
 
 
 @dataclass(frozen=True)
+class Starvation:
+    """Agents starved of CPU, as on an overloaded host: at each tick, with chance ``chance``, an agent
+    gets its core back only ``gap_s`` later; that tick runs then and the ticks in between are missed
+    (``agent.runner`` does not catch up). Meanwhile its vehicle applies the last setpoint it received."""
+
+    chance: float
+    gap_s: float
+    sysids: tuple[int, ...] | None = None
+    """The starved agents (None: every one)."""
+
+
+@dataclass(frozen=True)
 class LoopConfig:
     """One modelled flight. The agent-side defaults are ``agent.runner``'s."""
 
@@ -151,6 +166,13 @@ class LoopConfig:
     outages: tuple[AgentOutage, ...] = ()
     tick_jitter_s: float = 0.0
     """Agents' scheduling lateness, uniform in [0, tick_jitter_s] per tick (CPU load) [s]."""
+    starvation: Starvation | None = None
+    """Agents' ticks lost to gaps (:class:`Starvation`)."""
+    bridge_after_s: float = math.inf
+    """A study of the vehicle, not what ``vehicle_sim`` does: in OFFBOARD_FORMATION, once the newest
+    setpoint is this old [s], the built-in controller holds the helicopter's velocity of that moment
+    until the next setpoint (inf: the last setpoint is applied until the setpoint timeout, as
+    ``vehicle_sim`` and PX4 do)."""
 
     def __post_init__(self) -> None:
         if self.predictor not in ("replay", "last-command"):
@@ -192,6 +214,10 @@ class HeliResult:
     mode: str
     """The vehicle's mode at the end (OFFBOARD_FORMATION unless something went wrong)."""
     converged: bool
+    bridges: int = 0
+    """Stale setpoints its vehicle bridged (:attr:`LoopConfig.bridge_after_s`)."""
+    commands: int = 0
+    """Setpoints its (last) agent sent: its control ticks that ran."""
 
 
 @dataclass
@@ -261,6 +287,8 @@ class _Vehicle:
     crashed: bool = False
     announced: Mode | None = None
     """The mode its last HEARTBEAT told."""
+    bridges: int = 0
+    """Stale setpoints bridged by the built-in controller (:attr:`LoopConfig.bridge_after_s`)."""
 
 
 @dataclass
@@ -393,7 +421,20 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                     ok = v.flight.set_mode(int(Mode.OFFBOARD_FORMATION), v.sim.t_s) == FLIGHT_ACCEPTED
                     for r in links_down[sysid].send(t, 13):  # the COMMAND_ACK tells the agent
                         agents[sysid].down.put(r, ("ack", int(Mode.OFFBOARD_FORMATION) if ok else None))
-            v.sim.advance_to(t - v.phase_s)
+            t_sim = t - v.phase_s
+            last = v.flight.last_setpoint_s
+            if (
+                math.isfinite(cfg.bridge_after_s)
+                and v.flight.mode == Mode.OFFBOARD_FORMATION
+                and last is not None
+                and t_sim - last > cfg.bridge_after_s
+                and v.sim.source == Source.EXTERNAL
+            ):
+                # The physics up to the bridge's start on the last setpoint, then its velocity held.
+                v.sim.advance_to(last + cfg.bridge_after_s)
+                v.sim.set_builtin(v.sim.hold_reference(tuple(v.sim.control_point()[1])))
+                v.bridges += 1
+            v.sim.advance_to(t_sim)
             was_fs = v.flight.mode == Mode.FAILSAFE_HOLD
             v.flight.update(v.sim.t_s)
             if v.flight.mode == Mode.FAILSAFE_HOLD and not was_fs:
@@ -415,6 +456,15 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
             push(t + WAKE_S, 0, sysid)
         elif kind == 1:
             a = agents[sysid]
+            starve = cfg.starvation
+            if (
+                starve is not None
+                and payload is None
+                and (starve.sysids is None or sysid in starve.sysids)
+                and rng.random() < starve.chance
+            ):
+                push(t + starve.gap_s, 1, sysid, "starved")  # this tick, late; the grid goes on from it
+                continue
             push(t + period, 1, sysid)
             o = outages.get(sysid)
             t_mission = t - START_S
@@ -545,6 +595,8 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                 )
             )
         )
-        results[s] = HeliResult(s, scheme, final, worst, v.crashed, v.failsafes, v.flight.mode.name, ok)
+        results[s] = HeliResult(
+            s, scheme, final, worst, v.crashed, v.failsafes, v.flight.mode.name, ok, v.bridges, a.commands
+        )
     converged = all(h.converged for h in results.values())
     return LoopResult(results, min_sep, converged, series)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from heliform.loopsim import VARIANTS, AgentOutage, LinkImpairments, LoopConfig, run
+from heliform.loopsim import VARIANTS, AgentOutage, LinkImpairments, LoopConfig, Starvation, run
 from heliform_core.impair import Impairment
 from mission.load import load_file
 
@@ -79,3 +79,19 @@ def test_followers_fly_around_a_restarted_leader_until_it_has_rejoined() -> None
 def test_a_bad_predictor_name_is_refused() -> None:
     with pytest.raises(ValueError, match="predictor 'smith'"):
         LoopConfig(predictor="smith")
+
+
+def test_a_starved_agent_loses_its_ticks_and_a_bridging_vehicle_flies_its_gaps() -> None:
+    mission = load_file(ROOT / "examples" / "line-4.yaml")
+    base = run(mission, LoopConfig(duration_s=14.0))
+    starve = Starvation(chance=0.1, gap_s=0.1, sysids=(4,))  # a 100 ms gap at a tenth of its ticks
+    held = run(mission, LoopConfig(duration_s=14.0, starvation=starve))
+    bridged = run(mission, LoopConfig(duration_s=14.0, starvation=starve, bridge_after_s=0.03))
+    for r in (held, bridged):
+        # Each gap costs 9 ticks: 0.9 / 1.9 of them lost (47 %); the other agents tick as before.
+        assert 0.42 < r.helicopters[4].commands / base.helicopters[4].commands < 0.64, r.helicopters[4]
+        assert all(abs(r.helicopters[s].commands - base.helicopters[s].commands) <= 2 for s in (1, 2, 3))
+        assert r.converged and not any(h.crashed or h.failsafes for h in r.helicopters.values())
+    assert held.series[4] != base.series[4]  # the gaps are flown, not skipped
+    assert all(h.bridges == 0 for h in held.helicopters.values())  # vehicle_sim's way: the last setpoint held
+    assert bridged.helicopters[4].bridges > 20 and all(bridged.helicopters[s].bridges == 0 for s in (1, 2, 3))
