@@ -2,8 +2,8 @@
 
 Sources: ``--paper grid|cube`` (the Sec. 5.3 formations), ``--file F`` (a JSON/YAML formation
 description, see :mod:`heliform_core.formation_doc`), ``--mission F [--formation NAME]`` (a formation of
-a mission file, by default its initial one). Mesh-rule violations print one line naming the helicopter
-and the rule and exit with status 2.
+a mission file, by default its initial one; ``--all``: every one). Mesh-rule violations print one line
+naming the helicopter and the rule and exit with status 2.
 """
 
 from __future__ import annotations
@@ -41,10 +41,30 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--paper", choices=("grid", "cube"), help="the paper's Sec. 5.3 planar grid or cube")
     src.add_argument("--file", type=Path, help="a JSON or YAML formation description (see README)")
     src.add_argument("--mission", type=Path, help="a mission file (its initial formation or --formation)")
-    show.add_argument("--formation", help="name of the formation inside --mission (default: its initial one)")
+    which = show.add_mutually_exclusive_group()
+    which.add_argument(
+        "--formation", help="name of the formation inside --mission (default: its initial one)"
+    )
+    which.add_argument(
+        "--all",
+        action="store_true",
+        help="every formation of --mission, in the file's order (with --out X.png: X-<name>.png each)",
+    )
     show.add_argument("--out", type=Path, help="write the picture to this PNG file")
     show.add_argument("--yaw", type=float, default=0.0, help="virtual-leader heading [deg] (default 0)")
     return p
+
+
+def load_formations(args: argparse.Namespace) -> list[Formation]:
+    """The formations the arguments name: one, or with ``--all`` every formation of ``--mission``.
+    Raises FormationDocError/ValueError with a one-line message."""
+    if not args.all:
+        return [load_formation(args)]
+    if not args.mission:
+        raise ValueError("--all shows every formation of --mission (give --mission FILE)")
+    from mission.load import load_file
+
+    return [mission_formation(args.mission, f.name) for f in load_file(args.mission).formations]
 
 
 def load_formation(args: argparse.Namespace) -> Formation:
@@ -202,18 +222,28 @@ def draw(formation: Formation, shape: dict[str, np.ndarray], out: Path) -> Path:
 
 
 def show(args: argparse.Namespace) -> int:
+    shown: list[tuple[Formation, dict[str, np.ndarray]]] = []
     try:
-        formation = load_formation(args)
-        shape = validate(formation) if args.yaw == 0.0 else _yawed(formation, args.yaw)
-    except FormationError as exc:
-        print(f"heliform formation: invalid formation: {exc}", file=sys.stderr)
-        return 2
+        for formation in load_formations(args):
+            try:
+                shape = validate(formation) if args.yaw == 0.0 else _yawed(formation, args.yaw)
+            except FormationError as exc:
+                named = f"formation {formation.name}: " if args.all else ""
+                print(f"heliform formation: invalid formation: {named}{exc}", file=sys.stderr)
+                return 2
+            shown.append((formation, shape))
     except (FormationDocError, ValueError) as exc:
         print(f"heliform formation: {exc}", file=sys.stderr)
         return 2
-    print(table(formation, shape))
+    print("\n\n".join(table(f, shape) for f, shape in shown))
     if args.out:
-        log.info("wrote %s", draw(formation, shape, args.out))
+        for formation, shape in shown:
+            out = (
+                args.out.with_name(f"{args.out.stem}-{formation.name}{args.out.suffix}")
+                if args.all
+                else args.out
+            )
+            log.info("wrote %s", draw(formation, shape, out))
     return 0
 
 

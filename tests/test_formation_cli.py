@@ -113,3 +113,20 @@ def test_unreadable_or_invalid_files(tmp_path: Path, capsys) -> None:  # type: i
     assert "bad.yaml" in capsys.readouterr().err  # the mission check's findings, by file
     assert main(["show", "--file", str(tmp_path / "missing.json")]) == 2
     assert "missing.json" in capsys.readouterr().err
+
+
+def test_every_formation_of_a_mission(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    line4 = Path(__file__).resolve().parents[1] / "examples" / "line-4.yaml"
+    out = tmp_path / "shape.png"
+    assert main(["show", "--mission", str(line4), "--all", "--out", str(out)]) == 0
+    trail, echelon = capsys.readouterr().out.split("\n\nformation ")  # the file's order, a table each
+    assert trail.startswith("formation trail: 4 helicopters") and echelon.startswith("echelon: 4 helicopters")
+    rows = {ln.split()[0]: ln.split() for ln in echelon.splitlines()[3:]}
+    assert rows["2"][-4:] == ["-3.54", "3.54", "0.00", "0.00"]  # 5 m behind-right of the lead (135°)
+    for name in ("trail", "echelon"):
+        assert (tmp_path / f"shape-{name}.png").read_bytes()[:8] == PNG
+    assert not out.exists()
+    assert main(["show", "--paper", "grid", "--all"]) == 2
+    assert "--all shows every formation of --mission" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # one formation or all of them
+        main(["show", "--mission", str(line4), "--all", "--formation", "trail"])
