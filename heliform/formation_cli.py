@@ -232,6 +232,9 @@ def show(args: argparse.Namespace) -> int:
                 print(f"heliform formation: invalid formation: {named}{exc}", file=sys.stderr)
                 return 2
             shown.append((formation, shape))
+    except FormationError as exc:  # (a ValueError too) raised while a formation is built
+        print(f"heliform formation: invalid formation: {exc}", file=sys.stderr)
+        return 2
     except (FormationDocError, ValueError) as exc:
         print(f"heliform formation: {exc}", file=sys.stderr)
         return 2
