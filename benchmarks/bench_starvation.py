@@ -43,6 +43,15 @@ CASES = [
 BRIDGE_AFTER_MS = (30, 60, 150)
 
 
+#: Output names of angles (rad); the rest are lengths (m).
+ANGLES = ("alpha", "psi", "beta")
+
+
+def _size(v: float) -> float:
+    """|v|, a non-finite error counted as infinite."""
+    return abs(v) if math.isfinite(v) else math.inf
+
+
 def _lost_pct(chance: float, gap_s: float, period_s: float) -> float:
     """Expected share of a starved agent's ticks lost [%]: each gap costs ``gap/period - 1`` ticks."""
     lost = chance * max(0.0, gap_s / period_s - 1.0)
@@ -80,24 +89,18 @@ def main() -> None:
                     mission, loopsim.LoopConfig(seed=seed, starvation=starve, bridge_after_s=bridge)
                 )
                 ok += r.converged
+                final = max(final, r.worst()[0])  # the followers' largest final length error
                 for h in r.helicopters.values():
                     crashed += h.crashed
                     failsafes += h.failsafes
                     bridges += h.bridges
                     if h.scheme == "leader":
                         continue
-                    for name, v in h.final_error.items():
-                        if not name.startswith(("alpha", "psi", "beta")):
-                            final = max(final, abs(v) if math.isfinite(v) else math.inf)
-                    names = [n for n in h.final_error if not n.startswith(("alpha", "psi", "beta"))]
-                    idx = [i for i, n in enumerate(h.final_error) if n in names]
-                    for row in r.series.get(h.sysid, []):
-                        for i in idx:
-                            v = row[1 + i]
-                            peak = max(peak, abs(v) if math.isfinite(v) else math.inf)
-                    for name, v in h.max_error_last_s.items():
-                        if not name.startswith(("alpha", "psi", "beta")):
-                            last_s = max(last_s, abs(v) if math.isfinite(v) else math.inf)
+                    lengths = [i for i, n in enumerate(h.final_error) if not n.startswith(ANGLES)]
+                    rows = r.series.get(h.sysid, [])  # (t, outputs in final_error's order)
+                    peak = max([peak, *(_size(row[1 + i]) for row in rows for i in lengths)])
+                    last = (v for n, v in h.max_error_last_s.items() if not n.startswith(ANGLES))
+                    last_s = max([last_s, *(_size(v) for v in last)])
             print(
                 f"{who:<8} {chance:>6.2f} {gap_s * 1e3:>6.0f} {_lost_pct(chance, gap_s, period_s):>6.1f} "
                 f"{variant:<7} {ok:>5}/{args.seeds:<3} {crashed:>7} {peak:>8.3g} {final:>8.3g} "

@@ -814,8 +814,6 @@ class FleetRun:
         live: LiveTable | None,
         feed: AgentStatusFeed | None,
     ) -> None:
-        client = self.client
-        assert client is not None
         ids = sorted(self.members)
         next_status = 0.0
         next_load = 0.0

@@ -135,6 +135,7 @@ class ImpairedFleetRun(FleetRun):
         self.param_retries = TRANSFER_RETRIES
         # A timed formation command crosses the same hops as the start: the same lead, as many copies.
         self.command_lead_s = start_lead_s(impairment.loss, len(self.links & {"gcs", "onboard"}))
+        """The start's lead too (:func:`start_lead_s` over the impaired command hops) [wall s]."""
 
     async def _start_relay(
         self, name: str, udp: Sequence[str], tcp: Sequence[str], seed_offset: int
@@ -256,10 +257,9 @@ class ImpairedFleetRun(FleetRun):
 
     async def start(self, lead_s: float | None = None, timeout_s: float = 90.0) -> int:
         """FleetRun's start with a lead long enough for a copy of the instant to reach every agent through
-        the impaired command links (:func:`start_lead_s`; ``lead_s`` to choose another)."""
-        if lead_s is None:
-            lead_s = start_lead_s(self.impairment.loss, len(self.links & {"gcs", "onboard"}))
-        return await super().start(lead_s, timeout_s)
+        the impaired command links (:attr:`command_lead_s`, from :func:`start_lead_s`; ``lead_s`` to choose
+        another)."""
+        return await super().start(self.command_lead_s if lead_s is None else lead_s, timeout_s)
 
     def stuck_window_s(self) -> float:
         """FleetRun's, stretched by the chance that a round's answer survives the four lossy hops of a

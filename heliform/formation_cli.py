@@ -63,8 +63,10 @@ def load_formations(args: argparse.Namespace) -> list[Formation]:
     if not args.mission:
         raise ValueError("--all shows every formation of --mission (give --mission FILE)")
     from mission.load import load_file
+    from mission.scenario import to_formation
 
-    return [mission_formation(args.mission, f.name) for f in load_file(args.mission).formations]
+    mission = load_file(args.mission)  # read and checked once, not once per formation
+    return [to_formation(spec, mission.min_separation_m) for spec in mission.formations]
 
 
 def load_formation(args: argparse.Namespace) -> Formation:
