@@ -517,7 +517,13 @@ class Agent:
             now = time.monotonic()
             if now >= self._refusals_logged.get(reason, -math.inf):  # at most every REFUSAL_LOG_S per reason
                 self._refusals_logged[reason] = now + REFUSAL_LOG_S
-                detail = f" ({self.clock.unsynced_reason()})" if reason == fc.REFUSED_CLOCK else ""
+                detail = ""
+                if reason == fc.REFUSED_CLOCK:
+                    detail = f" ({self.clock.unsynced_reason()})"
+                elif reason == fc.REFUSED_INSTANT:
+                    detail = (
+                        f" (at {(cmd.at_ns - self.clock.now_ns()) * 1e-9:+.0f} s on this agent's fleet clock)"
+                    )
                 log.info("refused a %s command: %s%s", fc.ACTIONS[cmd.action], fc.REFUSALS[reason], detail)
             return
         self._refusals_logged.clear()
@@ -534,6 +540,10 @@ class Agent:
         ``cmd`` now, else None."""
         if self.controller is None:
             return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_NO_MISSION
+        # An instant far off our clock is a sender at another --speed: taken, it would pend for months, or
+        # land as a step (a formation change's transition long over; a start, a year into the mission).
+        if abs(cmd.at_ns - self.clock.now_ns()) * 1e-9 > fc.INSTANT_WINDOW_S:
+            return mavlink2.MAV_RESULT_DENIED, fc.REFUSED_INSTANT
         if cmd.action == fc.ACTION_FORMATION:
             if cmd.formation_index >= len(self.controller.plan.formations):
                 return mavlink2.MAV_RESULT_DENIED, fc.REFUSED_NO_FORMATION

@@ -187,6 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--rate-hz", type=positive_hz, default=10.0, help="push rate of the live view (default 10)"
     )
     w.add_argument("--duration", type=positive_s, help="seconds to serve (default: until Ctrl-C)")
+    _speed(w)
     return p
 
 
@@ -309,24 +310,36 @@ def _speed(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--speed",
         type=speed,
-        default=1.0,
         metavar="X",
-        help="the fleet's --speed (default 1): the instant is sent as simulated fleet time",
+        help="the fleet's --speed: the instant is sent as simulated fleet time (default: the vehicles' "
+        "HF_SIM_SPEED parameter; 1 for autopilots without it)",
     )
 
 
-def _fleet_ns(args: argparse.Namespace, wall_ns: int) -> int:
-    """The fleet-time instant [ns] at wall instant ``wall_ns`` for a fleet at ``--speed``."""
+async def _fleet_speed(client: FleetClient, ids: Sequence[int], args: argparse.Namespace) -> float:
+    """``--speed``, or else the speed the vehicles ``ids`` simulate at (1 if none says)."""
+    if args.speed is not None:
+        return float(args.speed)
+    try:
+        got = await client.fleet_speed(ids)
+    except FleetError as exc:
+        raise UsageError(f"{exc}; give --speed") from None
+    return 1.0 if got is None else got
+
+
+def _fleet_ns(speed: float, wall_ns: int) -> int:
+    """The fleet-time instant [ns] at wall instant ``wall_ns`` for a fleet at ``speed``."""
     from heliform_core.simtime import SimTime
 
-    return SimTime(args.speed).from_wall_ns(wall_ns)
+    return SimTime(speed).from_wall_ns(wall_ns)
 
 
 async def cmd_start(args: argparse.Namespace) -> int:
     async with await FleetClient.open(args.host, args.port) as client:
         ids = await _targets_of(client, args)
+        fleet_speed = await _fleet_speed(client, ids, args)
         start_wall_ns = time.time_ns() + int(args.lead_s * 1e9)
-        cmd = fc.FleetCommand(fc.ACTION_START, _fleet_ns(args, start_wall_ns))
+        cmd = fc.FleetCommand(fc.ACTION_START, _fleet_ns(fleet_speed, start_wall_ns))
         # The same instant to the refusing agents again until half the lead time (at most 1 s) is left.
         margin_ns = int(min(1.0, args.lead_s / 2) * 1e9)
         failed = await client.offer(cmd, ids, start_wall_ns - margin_ns)
@@ -365,7 +378,9 @@ async def cmd_formation(args: argparse.Namespace) -> int:
         if names_of and all(args.name not in ns for ns in names_of.values()):
             known = (n for ns in names_of.values() for n in ns)
             raise UsageError(f"on the vehicles' missions: {UnknownFormation(args.name, known)}")
-        at_ns = _fleet_ns(args, time.time_ns() + int(args.lead_s * 1e9))
+        fleet_speed = await _fleet_speed(client, ids, args)
+        at_wall_ns = time.time_ns() + int(args.lead_s * 1e9)
+        at_ns = _fleet_ns(fleet_speed, at_wall_ns)
         dur = math.nan if args.transition_s is None else float(args.transition_s)
         send: dict[int, fc.FleetCommand] = {}
         for s, ns in names_of.items():
@@ -373,12 +388,8 @@ async def cmd_formation(args: argparse.Namespace) -> int:
                 send[s] = fc.FleetCommand(fc.ACTION_FORMATION, at_ns, ns.index(args.name), dur)
             else:
                 failed[s] = f"its mission has no formation {args.name!r} (it has {', '.join(ns)})"
-
-        async def one(s: int) -> None:
-            r = await client.fleet_command_all(send[s], [s])
-            failed.update(r)
-
-        await asyncio.gather(*(one(s) for s in send))
+        # Offered again to an agent whose copy or acknowledgement was lost, until after the instant.
+        failed.update(await client.change_formation(send, at_wall_ns))
     return _report(f"formation {args.name}", ids, failed)
 
 
@@ -448,6 +459,7 @@ async def cmd_web(args: argparse.Namespace) -> int:
         zenoh_mode=args.zenoh_mode,
         rate_hz=args.rate_hz,
         mission=args.mission,
+        speed=args.speed,
     )
     return await serve(cfg, args.gcs_host, args.gcs_port, new_token(), args.token_file, args.duration)
 

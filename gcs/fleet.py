@@ -28,9 +28,15 @@ from .link import GcsLink
 RESULT_NAMES = {v: k for k, v in vars(mavlink2).items() if k.startswith("MAV_RESULT_") and isinstance(v, int)}
 OFFER_RETRY_S = 0.3
 """Interval at which :meth:`FleetClient.offer` asks the refusing agents again [wall s]."""
+COMMAND_LATE_S = 3.0
+"""How long after its instant [wall s] a formation change is still offered to an agent that has not
+acknowledged it (:meth:`FleetClient.change_formation`): one that hears it late switches late (a step into
+the transition), not never."""
 TRANSFER_RETRIES = 6
 """Default of :attr:`FleetClient.transfer_retries` (re-sends at the full 0.5 s wait; quicker ones before
 them do not count: :mod:`heliform_core.mission_client`)."""
+SIM_SPEED_PARAM = "HF_SIM_SPEED"
+"""The simulated vehicle's read-only speed factor (:meth:`FleetClient.fleet_speed`)."""
 NO_ACK = "no COMMAND_ACK"
 """How a command's failure reads when no acknowledgement came back (the link may have lost it)."""
 
@@ -39,16 +45,22 @@ class Refusal(str):
     """Why one agent did not accept a fleet command (:meth:`FleetClient.fleet_command_all`): the text, as
     every report shows it, and what a program decides on (:mod:`gcs.stuck`) — ``lost``: no COMMAND_ACK
     came (the command or its acknowledgement was lost, or the vehicle is not known), ``reason``: the
-    ``REFUSED_*`` code the agent answered with (:mod:`heliform_core.fleet_commands`; None: it gave none).
+    ``REFUSED_*`` code the agent answered with (:mod:`heliform_core.fleet_commands`; None: it gave none),
+    ``final``: the agent answered other than TEMPORARILY_REJECTED (DENIED: no such formation, not a valid
+    command, an instant off its clock), so asking again is pointless.
     A string, so that the reports, the JSON answers and the logs that print it need nothing new."""
 
     lost: bool
     reason: int | None
+    final: bool
 
-    def __new__(cls, text: str, *, lost: bool = False, reason: int | None = None) -> Refusal:
+    def __new__(
+        cls, text: str, *, lost: bool = False, reason: int | None = None, final: bool = False
+    ) -> Refusal:
         self = super().__new__(cls, text)
         self.lost = lost
         self.reason = reason
+        self.final = final
         return self
 
 
@@ -253,6 +265,26 @@ class FleetClient:
         self, sysid: int, name: str, value: float, timeout_s: float = 1.0, retries: int = 3
     ) -> float:
         """PARAM_SET a REAL32 parameter and wait for the vehicle's PARAM_VALUE; returns the value it holds."""
+        msg = mavlink2.MAVLink_param_set_message(
+            sysid, 1, name.encode(), float(value), mavlink2.MAV_PARAM_TYPE_REAL32
+        )
+        got = await self._param_exchange(sysid, name, msg, timeout_s, retries)
+        if got is None:
+            raise FleetError("parameter set", {sysid: f"no PARAM_VALUE for {name}"})
+        return got
+
+    async def get_param(
+        self, sysid: int, name: str, timeout_s: float = 0.5, retries: int = 2
+    ) -> float | None:
+        """PARAM_REQUEST_READ ``name``: the value the vehicle holds, or None if no PARAM_VALUE came back
+        (an autopilot without that parameter stays silent, as PX4's and ArduPilot's do)."""
+        msg = mavlink2.MAVLink_param_request_read_message(sysid, 1, name.encode(), -1)
+        return await self._param_exchange(sysid, name, msg, timeout_s, retries)
+
+    async def _param_exchange(
+        self, sysid: int, name: str, msg: Any, timeout_s: float, retries: int
+    ) -> float | None:
+        """Send ``msg`` up to ``retries`` + 1 times until ``sysid`` answers with PARAM_VALUE ``name``."""
         fut: asyncio.Future[float] = asyncio.get_running_loop().create_future()
 
         def on_msg(m: Any, _addr: tuple[str, int]) -> None:
@@ -260,9 +292,6 @@ class FleetClient:
             if ok and not fut.done():
                 fut.set_result(float(m.param_value))
 
-        msg = mavlink2.MAVLink_param_set_message(
-            sysid, 1, name.encode(), float(value), mavlink2.MAV_PARAM_TYPE_REAL32
-        )
         self.link.listeners.append(on_msg)
         try:
             for _ in range(retries + 1):
@@ -271,9 +300,25 @@ class FleetClient:
                     return await asyncio.wait_for(asyncio.shield(fut), timeout_s)
                 except TimeoutError:
                     continue
-            raise FleetError("parameter set", {sysid: f"no PARAM_VALUE for {name}"})
+            return None
         finally:
             self.link.listeners.remove(on_msg)
+
+    async def fleet_speed(self, sysids: Iterable[int]) -> float | None:
+        """The speed factor the vehicles simulate at [simulated s per wall s]: their ``HF_SIM_SPEED``
+        (heliform's ``vehicle_sim``; the fleet's ``--speed``), read to 6 significant digits (a REAL32
+        holds 0.3 as 0.30000001, which would move a fleet instant by ~0.4 s). None when no vehicle has
+        the parameter (real autopilots: fleet time is the wall clock). :class:`FleetError` naming every
+        vehicle's speed when they disagree."""
+        ids = sorted(set(sysids))
+        got = await asyncio.gather(*(self.get_param(s, SIM_SPEED_PARAM) for s in ids))
+        speeds = {s: float(f"{v:.6g}") for s, v in zip(ids, got, strict=True) if v is not None}
+        if len(set(speeds.values())) > 1:
+            raise FleetError(
+                "fleet speed (the vehicles disagree)",
+                {s: f"{SIM_SPEED_PARAM} = {v:g}" for s, v in speeds.items()},
+            )
+        return next(iter(speeds.values()), None)
 
     async def command_all(
         self, command: int, params: Sequence[float], sysids: Iterable[int], component: int = 1
@@ -327,7 +372,8 @@ class FleetClient:
             code = int(getattr(ack, "result_param2", 0))
             reason = fc.REFUSALS.get(code)
             text = RESULT_NAMES.get(r, str(r)) + (f" ({reason})" if reason else "")
-            return s, Refusal(text, reason=code if reason else None)
+            final = r != mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+            return s, Refusal(text, reason=code if reason else None, final=final)
 
         results = await asyncio.gather(*(one(s) for s in sysids))
         return {s: e for s, e in results if e is not None}
@@ -339,26 +385,46 @@ class FleetClient:
         until_wall_ns: int,
         each_round: Callable[[list[int], dict[int, Refusal]], Awaitable[None]] | None = None,
     ) -> dict[int, Refusal]:
-        """``cmd`` to every agent, and again to each that refused it (or whose acknowledgement was lost)
-        :data:`OFFER_RETRY_S` after its answer, until all have accepted or the wall clock reaches
-        ``until_wall_ns`` (one try each at least, no retry sent after it); returns the refusals left. Each
-        agent is asked on its own cycle, so one that is ready is asked again at once, not after the
-        slowest agent's retries on a lossy link. Agents refuse a start until they hold the mission and
-        their fleet clock is synced (TEMPORARILY_REJECTED), so one instant is offered again while it is
-        still ahead. ``each_round(asked, refusals)`` is awaited after every answer (``asked`` one agent).
+        """``cmd`` to every agent, and again to each that refused it for now (TEMPORARILY_REJECTED) or
+        whose acknowledgement was lost, :data:`OFFER_RETRY_S` after its answer, until all have accepted or
+        the wall clock reaches ``until_wall_ns`` (one try each at least, no retry sent after it); returns
+        the refusals left. A final refusal (:attr:`Refusal.final`) is not asked again. Each agent is asked
+        on its own cycle, so one that is ready is asked again at once, not after the slowest agent's
+        retries on a lossy link. Agents refuse a start until they hold the mission and their fleet clock
+        is synced, so one instant is offered again while it is still ahead. ``each_round(asked,
+        refusals)`` is awaited after every answer (``asked`` one agent).
         """
+        return await self.offer_each(dict.fromkeys(sorted(set(sysids)), cmd), until_wall_ns, each_round)
+
+    async def offer_each(
+        self,
+        sends: Mapping[int, fc.FleetCommand],
+        until_wall_ns: int,
+        each_round: Callable[[list[int], dict[int, Refusal]], Awaitable[None]] | None = None,
+    ) -> dict[int, Refusal]:
+        """:meth:`offer` with a command per agent (``sends``: sysid -> command), e.g. a formation change,
+        whose index is each agent's own mission's."""
 
         async def one(s: int) -> tuple[int, Refusal | None]:
             while True:
-                failed = await self.fleet_command_all(cmd, [s], until_wall_ns)
+                failed = await self.fleet_command_all(sends[s], [s], until_wall_ns)
                 if each_round is not None:
                     await each_round([s], failed)
-                if not failed or time.time_ns() >= until_wall_ns:
-                    return s, failed.get(s)
+                why = failed.get(s)
+                if why is None or why.final or time.time_ns() >= until_wall_ns:
+                    return s, why
                 await asyncio.sleep(OFFER_RETRY_S)
 
-        results = await asyncio.gather(*(one(s) for s in sorted(set(sysids))))
+        results = await asyncio.gather(*(one(s) for s in sorted(sends)))
         return {s: why for s, why in results if why is not None}
+
+    async def change_formation(
+        self, sends: Mapping[int, fc.FleetCommand], at_wall_ns: int, late_s: float = COMMAND_LATE_S
+    ) -> dict[int, Refusal]:
+        """Formation changes (``sends``: sysid -> command, all for one instant, which the wall clock reaches
+        at ``at_wall_ns``) offered as :meth:`offer_each` does until ``late_s`` [wall s] after it: an agent
+        that hears its copy late switches late (a step into the transition), not never."""
+        return await self.offer_each(sends, at_wall_ns + int(late_s * 1e9))
 
 
 def _key(i: MissionItem) -> tuple[Any, ...]:

@@ -63,9 +63,6 @@ START_LEAD_S = 5.0
 COMMAND_LEAD_S = 1.0
 """How far ahead [wall s] of its instant a timed formation command (``simulation.commands``) is first
 sent over unimpaired links (:attr:`FleetRun.command_lead_s`; an impaired run gives it the start's lead)."""
-COMMAND_LATE_S = 3.0
-"""How long after its instant [wall s] a timed formation command is still offered to an agent that has not
-acknowledged it: one that hears it late switches late (a step into the transition), not never."""
 STUCK_AGENT_S = 20.0
 """An agent that has given one answered refusal of the start this long [s], while another agent has
 accepted it, is restarted, once (:meth:`FleetRun.start`, :class:`gcs.stuck.StuckAgents`)."""
@@ -239,7 +236,8 @@ class FleetRun:
         """Re-sends of an unanswered PARAM_SET (the wind's start time) before the run fails."""
         self.command_lead_s = COMMAND_LEAD_S
         """How far ahead of its instant [wall s] a timed formation command is first sent; it is offered
-        again to each agent that has not acknowledged it until :data:`COMMAND_LATE_S` after the instant."""
+        again to each agent that has not acknowledged it until :data:`gcs.fleet.COMMAND_LATE_S` after
+        the instant."""
         self.command_tasks: set[asyncio.Task[None]] = set()
         """The timed formation commands still being offered (beside the flight loop, never blocking it)."""
         self.use_fork_server = False
@@ -717,10 +715,11 @@ class FleetRun:
 
     async def _offer_command(self, cmd: fc.FleetCommand, sysids: list[int], what: str) -> None:
         """A timed formation command to every agent, offered again to each that has not acknowledged it
-        (its copy or the acknowledgement lost) until :data:`COMMAND_LATE_S` after its instant."""
+        (its copy or the acknowledgement lost) until :data:`gcs.fleet.COMMAND_LATE_S` after its instant."""
         assert self.client is not None
-        until_wall_ns = self.time.to_wall_ns(cmd.at_ns) + int(COMMAND_LATE_S * 1e9)
-        failed = await self.client.offer(cmd, sysids, until_wall_ns)
+        failed = await self.client.change_formation(
+            dict.fromkeys(sysids, cmd), self.time.to_wall_ns(cmd.at_ns)
+        )
         if failed:
             log.warning(
                 "command %s not acknowledged by %s",

@@ -160,13 +160,16 @@ class SitlFleet:
 
     async def formation(self, name: str, lead_s: float = 1.0, transition_s: float = math.nan) -> int:
         """Change every agent to formation ``name`` ``lead_s`` wall seconds from now (the commands' trip);
-        returns the instant (fleet time [simulated ns]). ``transition_s`` is simulated time."""
+        returns the instant (fleet time [simulated ns]). ``transition_s`` is simulated time. An agent whose
+        copy or acknowledgement is lost is asked again until :data:`gcs.fleet.COMMAND_LATE_S` after it."""
         names = [f.name for f in self.mission.formations]
         if name not in names:
             raise ValueError(str(UnknownFormation(name, names)))
-        at_ns = self.run.fleet_ns(time.time_ns() + int(lead_s * 1e9))
-        cmd = fc.FleetCommand(fc.ACTION_FORMATION, at_ns, names.index(name), transition_s)
-        failed = await self.client.fleet_command_all(cmd, self.sysids)
+        at_wall_ns = time.time_ns() + int(lead_s * 1e9)
+        cmd = fc.FleetCommand(
+            fc.ACTION_FORMATION, self.run.fleet_ns(at_wall_ns), names.index(name), transition_s
+        )
+        failed = await self.client.change_formation(dict.fromkeys(self.sysids, cmd), at_wall_ns)
         if failed:
             raise FleetError(f"formation {name}", failed)
         return cmd.at_ns

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -32,6 +33,7 @@ from typing import Any
 from aiohttp import WSMsgType, web
 
 from heliform_core import fleet_commands as fc
+from heliform_core.simtime import SimTime
 
 from .agents import AgentStatusFeed, AgentStatusTable
 from .fleet import FleetClient, FleetError
@@ -70,6 +72,9 @@ class WebConfig:
     rate_hz: float = 10.0
     mission: Path | None = None
     """Take formation names from this mission file instead of downloading the vehicles' mission."""
+    speed: float | None = None
+    """The fleet's ``--speed``: a formation change's instant is sent as simulated fleet time (None: the
+    vehicles' ``HF_SIM_SPEED``, read at the first command; 1 for autopilots without it)."""
 
 
 def _static(name: str) -> bytes:
@@ -283,18 +288,37 @@ class WebServer:
             {"ok": not failed, "sysids": ids, "failed": {str(k): v for k, v in failed.items()}}
         )
 
+    async def fleet_speed(self, ids: Sequence[int]) -> float:
+        """The configured speed, else the vehicles' (kept once one says; 1 while none does)."""
+        if self.cfg.speed is None:
+            got = await self.client.fleet_speed(ids)
+            if got is None:
+                return 1.0
+            self.cfg = dataclasses.replace(self.cfg, speed=got)
+            log.info("the vehicles simulate at speed %g", got)
+        assert self.cfg.speed is not None
+        return self.cfg.speed
+
     async def execute(self, cmd: WebCommand, ids: Sequence[int]) -> dict[int, str]:
         """Send ``cmd`` to ``ids``; logs it and every vehicle that did not accept it as events."""
         now = time.monotonic()
         what = f"formation {cmd.formation}" if cmd.action == "formation" else cmd.action
         self.commands_sent += 1
         failed: dict[int, str] = {}
+        speed: float | None = None
         if cmd.action == "hold":
             failed = await self.client.set_mode_all(1, ids)
         elif cmd.action == "land":
             failed = await self.client.land_all(ids)
         else:
-            at_ns = time.time_ns() + int(COMMAND_LEAD_S * 1e9)
+            try:
+                speed = await self.fleet_speed(ids)
+            except FleetError as exc:  # the vehicles disagree on their speed: no instant fits them all
+                failed = {s: f"{why} (the vehicles disagree on the speed)" for s, why in exc.failed.items()}
+                speed = None
+        if cmd.action == "formation" and speed is not None:
+            at_wall_ns = time.time_ns() + int(COMMAND_LEAD_S * 1e9)
+            at_ns = SimTime(speed).from_wall_ns(at_wall_ns)
             sends: dict[int, fc.FleetCommand] = {}
             for s in ids:
                 names = self.formation_names.get(s) or self.mission_names
@@ -304,11 +328,7 @@ class WebServer:
                     )
                 else:
                     failed[s] = f"formation {cmd.formation!r} not known for this vehicle"
-
-            async def one(s: int) -> None:
-                failed.update(await self.client.fleet_command_all(sends[s], [s]))
-
-            await asyncio.gather(*(one(s) for s in sends))
+            failed.update(await self.client.change_formation(sends, at_wall_ns))
         ok = [s for s in ids if s not in failed]
         if ok:
             self.model.add_event(now, "command", f"{what}: accepted by {', '.join(map(str, ok))}")

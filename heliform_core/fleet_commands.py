@@ -16,7 +16,10 @@ x, y    fleet-clock instant the action takes effect: x = whole seconds since the
 
 The agent's COMMAND_ACK says why it refused in ``result_param2`` (:data:`REFUSALS`): 1 = no mission
 loaded, 2 = its fleet clock is not synced (a start's instant is on that clock), 3 = the mission has not
-started (a formation change), 4 = no such formation, 5 = not a valid fleet command.
+started (a formation change), 4 = no such formation, 5 = not a valid fleet command, 6 = the instant is
+more than :data:`INSTANT_WINDOW_S` off the agent's fleet clock, ahead or behind: the sender maps the
+wall clock at another ``--speed`` than the fleet's. 4 to 6 come with MAV_RESULT_DENIED (asking again
+changes nothing), 1 to 3 with TEMPORARILY_REJECTED.
 
 Hold and land are the autopilot's business: the GCS sends DO_SET_MODE / NAV_LAND to component 1.
 """
@@ -39,12 +42,19 @@ REFUSED_CLOCK = 2
 REFUSED_NOT_STARTED = 3
 REFUSED_NO_FORMATION = 4
 REFUSED_INVALID = 5
+REFUSED_INSTANT = 6
+INSTANT_WINDOW_S = 3600.0
+"""How far [simulated s] a fleet command's instant may lie from the agent's fleet clock, ahead or behind.
+Far wider than any lead, readiness hold or late copy, and far narrower than what a ground station at a
+wrong ``--speed`` sends: fleet time is ``epoch + (wall - epoch) * speed`` from 2026-01-01
+(:mod:`heliform_core.simtime`), so a speed off by 0.001 moves the instant by hours already."""
 REFUSALS = {
     REFUSED_NO_MISSION: "no mission loaded",
     REFUSED_CLOCK: "fleet clock not synced",
     REFUSED_NOT_STARTED: "mission not started",
     REFUSED_NO_FORMATION: "no such formation",
     REFUSED_INVALID: "not a valid fleet command",
+    REFUSED_INSTANT: "instant more than 1 h off the fleet clock: is the sender's --speed the fleet's?",
 }
 """Why an agent refused a fleet command: COMMAND_ACK ``result_param2`` -> text."""
 

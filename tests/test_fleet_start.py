@@ -14,6 +14,7 @@ from typing import TypeVar
 import pytest
 
 import gcs.fleet_run as fleet_run
+from gcs.fleet import Refusal
 from gcs.fleet_run import FleetRun, free_tcp_port
 from heliform_core import fleet_commands as fc
 from mission.load import load_file
@@ -96,7 +97,7 @@ class LoseTheInstant(FleetRun):
             lost = {s for s in sysids if s == 2 or (s == 1 and late)}
             failed = await sent(cmd, [s for s in sysids if s not in lost], until_wall_ns)
             await asyncio.sleep(0.2)  # a lost round takes time too
-            return {**failed, **{s: "no COMMAND_ACK (lost by the test)" for s in lost}}
+            return {**failed, **{s: Refusal("no COMMAND_ACK (lost by the test)", lost=True) for s in lost}}
 
         client.fleet_command_all = lossy  # type: ignore[method-assign]
 
@@ -148,7 +149,7 @@ class LoseTheFirstCopies(FleetRun):
             failed = await sent(cmd, kept, until_wall_ns) if kept else {}
             if lost:
                 await asyncio.sleep(0.5)  # a lost copy's wait for its acknowledgement
-            failed = {**failed, **{s: "no COMMAND_ACK (lost by the test)" for s in lost}}
+            failed = {**failed, **{s: Refusal("no COMMAND_ACK (lost by the test)", lost=True) for s in lost}}
             instant_ns = self.time.to_wall_ns(cmd.at_ns)
             self.copies += [(now, instant_ns, s, s not in failed) for s in sysids]
             return failed

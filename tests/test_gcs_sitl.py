@@ -161,13 +161,51 @@ def test_log_writes_a_tlog_that_mavlogdump_reads(fleet: Fleet, tmp_path: Path) -
     assert sum("LOCAL_POSITION_NED" in ln for ln in lines) >= 10
 
 
-def test_formation_change_by_name_reaches_every_agent(
-    fleet: Fleet, capsys: pytest.CaptureFixture[str]
+def _count_copies(monkeypatch: pytest.MonkeyPatch, lose_to_2: int = 0) -> list[tuple[int, bool]]:
+    """Wraps every FleetClient's fleet_command_all: returns the (sysid, lost by the test) of each formation
+    command's copy, the first ``lose_to_2`` to helicopter 2 lost (never sent; no acknowledgement)."""
+    from gcs.fleet import FleetClient, Refusal
+    from heliform_core import fleet_commands as fc
+
+    copies: list[tuple[int, bool]] = []
+    sent = FleetClient.fleet_command_all
+
+    async def counted(self, cmd, sysids, until_wall_ns=None):  # type: ignore[no-untyped-def]
+        if cmd.action != fc.ACTION_FORMATION:
+            return await sent(self, cmd, sysids, until_wall_ns)
+        lost = {s for s in sysids if s == 2 and sum(c == (2, True) for c in copies) < lose_to_2}
+        copies.extend((s, s in lost) for s in sysids)
+        kept = [s for s in sysids if s not in lost]
+        failed = await sent(self, cmd, kept, until_wall_ns) if kept else {}
+        return {**failed, **{s: Refusal("no COMMAND_ACK (lost by the test)", lost=True) for s in lost}}
+
+    monkeypatch.setattr(FleetClient, "fleet_command_all", counted)
+    return copies
+
+
+def test_a_formation_change_at_another_speed_is_refused_once_naming_the_speed(
+    fleet: Fleet, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    rc = cli.main(fleet.gcs("formation", "echelon", "--lead-s", "0.5", "--transition-s", "3"))
+    copies = _count_copies(monkeypatch)
+    # The fleet flies at speed 1: at 0.5 the instant, as fleet time, lies months in the past.
+    rc = cli.main(fleet.gcs("formation", "echelon", "--speed", "0.5", "--lead-s", "0.5"))
+    out, err = capsys.readouterr()
+    assert rc == 1, out
+    assert "is the sender's --speed the fleet's?" in err and "vehicle 1" in err and "vehicle 2" in err, err
+    assert sorted(copies) == [(1, False), (2, False)], copies  # DENIED is final: not asked again
+    rows = {r["sysid"]: r for r in _status(fleet, capsys, 1.0)["vehicles"]}
+    assert rows[2]["formation"] == "trail", rows
+
+
+def test_formation_change_by_name_reaches_every_agent_when_its_first_copies_are_lost(
+    fleet: Fleet, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    copies = _count_copies(monkeypatch, lose_to_2=2)
+    rc = cli.main(fleet.gcs("formation", "echelon", "--lead-s", "1.5", "--transition-s", "3"))
     out, err = capsys.readouterr()
     assert rc == 0, err
     assert "formation echelon: ok for vehicle(s) 1, 2" in out
+    assert [lost for s, lost in copies if s == 2] == [True, True, False], copies
     deadline = time.monotonic() + 15
     while True:
         rows = {r["sysid"]: r for r in _status(fleet, capsys, 1.0)["vehicles"]}

@@ -4,6 +4,7 @@ are flagged and refused uploads; a third takes the mission, verified by download
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import signal
@@ -18,7 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import common as m
 
 from gcs import cli
-from gcs.fleet import FleetClient
+from gcs.fleet import FleetClient, FleetError
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
@@ -30,7 +31,7 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _start(tmp: Path, sysid: int, uid: int, port: int) -> subprocess.Popen[bytes]:
+def _start(tmp: Path, sysid: int, uid: int, port: int, *extra: str) -> subprocess.Popen[bytes]:
     ready = tmp / f"ready-{sysid}-{uid}.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     with (tmp / f"vehicle-{sysid}-{uid}.log").open("wb") as out:
@@ -46,6 +47,7 @@ def _start(tmp: Path, sysid: int, uid: int, port: int) -> subprocess.Popen[bytes
                 f"--gcs=udpout:127.0.0.1:{port}",
                 "--onboard=udpin:127.0.0.1:0",
                 f"--ready-file={ready}",
+                *extra,
             ],
             stdout=out,
             stderr=subprocess.STDOUT,
@@ -55,17 +57,16 @@ def _start(tmp: Path, sysid: int, uid: int, port: int) -> subprocess.Popen[bytes
         )
 
 
-@pytest.fixture(scope="module")
-def vehicles(tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
-    """Vehicles 7 (uid 0x7a), 7 (uid 0x7b) and 8 sending to one GCS port (returned)."""
-    tmp = tmp_path_factory.mktemp("gcs-vehicles")
+@contextlib.contextmanager
+def _vehicles(tmp: Path, *specs: tuple[int, int, tuple[str, ...]]) -> Iterator[int]:
+    """Vehicles (sysid, uid, extra arguments) sending to one GCS port (yielded), ready; stopped after."""
     port = _free_udp_port()
     procs = []
     try:
-        for sysid, uid in ((7, 0x7A), (7, 0x7B), (8, 0x80)):
-            procs.append(_start(tmp, sysid, uid, port))
+        for sysid, uid, extra in specs:
+            procs.append(_start(tmp, sysid, uid, port, *extra))
         deadline = time.monotonic() + 90
-        while len(list(tmp.glob("ready-*.json"))) < 3:
+        while len(list(tmp.glob("ready-*.json"))) < len(specs):
             assert all(p.poll() is None for p in procs), "a vehicle exited early"
             assert time.monotonic() < deadline, "vehicles not ready in time"
             time.sleep(0.05)  # polling files; the deadline bounds it
@@ -80,6 +81,15 @@ def vehicles(tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(timeout=5)
+
+
+@pytest.fixture(scope="module")
+def vehicles(tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
+    """Vehicles 7 (uid 0x7a), 7 (uid 0x7b) and 8 sending to one GCS port (returned)."""
+    with _vehicles(
+        tmp_path_factory.mktemp("gcs-vehicles"), (7, 0x7A, ()), (7, 0x7B, ()), (8, 0x80, ())
+    ) as port:
+        yield port
 
 
 def test_status_json_flags_two_vehicles_claiming_one_sysid(
@@ -163,3 +173,24 @@ def test_fleet_client_command_takes_a_prebuilt_command_int_and_refuses_one_addre
                 await client.command(8, cmd, msg=request(8, m.MAV_CMD_COMPONENT_ARM_DISARM))
 
     asyncio.run(run())
+
+
+def test_commands_read_the_fleet_speed_from_the_vehicles_and_refuse_when_they_disagree(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    async def run(port: int) -> None:
+        async with await FleetClient.open("127.0.0.1", port) as client:
+            await client.wait_for_vehicles([9, 10], timeout_s=10)
+            assert await client.fleet_speed([9]) == 0.3  # exactly: the REAL32 (0.30000001) read to 6 digits
+            with pytest.raises(
+                FleetError, match=r"vehicle 9: HF_SIM_SPEED = 0.3; vehicle 10: HF_SIM_SPEED = 0.25"
+            ):
+                await client.fleet_speed([9, 10])
+
+    with _vehicles(tmp_path, (9, 0x90, ("--speed", "0.3")), (10, 0xA0, ("--speed", "0.25"))) as port:
+        asyncio.run(run(port))
+        for argv in (["start"], ["formation", "echelon", "--mission", str(MISSION)]):
+            rc = cli.main([*argv, "--port", str(port), "--sysids", "9", "10"])
+            err = capsys.readouterr().err
+            assert rc == 2, err
+            assert "the vehicles disagree" in err and "HF_SIM_SPEED = 0.25" in err and "give --speed" in err

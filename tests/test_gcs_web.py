@@ -7,9 +7,11 @@ nothing sent) and leave a screenshot in ``test-artifacts/web-view.png``.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import re
 import shutil
+import socket
 import time
 import urllib.error
 import urllib.request
@@ -32,6 +34,12 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def _post(url: str, body: dict[str, Any], token: str | None) -> tuple[int, dict[str, Any]]:
@@ -63,7 +71,7 @@ def test_cli_prints_the_url_with_the_token_and_writes_the_token_file(
     assert bad.value.code == 2 and "argument --rate-hz: must be a positive rate" in capsys.readouterr().err
 
 
-async def _start_web(f: Any, token: str) -> tuple[Any, list[str]]:
+async def _start_web(f: Any, token: str, **cfg: Any) -> tuple[Any, list[str]]:
     from gcs.agents import AgentStatusFeed
     from gcs.fleet import FleetClient
     from gcs.web import WebConfig, WebServer
@@ -81,8 +89,8 @@ async def _start_web(f: Any, token: str) -> tuple[Any, list[str]]:
     try:
         await f.forward_to(client.link.port)
         feed = AgentStatusFeed(f.run.fleet_name, f.zenoh_endpoints)
-        cfg = WebConfig(port=0, fleet=f.run.fleet_name, zenoh_connect=tuple(f.zenoh_endpoints))
-        srv = await WebServer.start(client, cfg, token, feed)
+        config = WebConfig(port=0, fleet=f.run.fleet_name, zenoh_connect=tuple(f.zenoh_endpoints), **cfg)
+        srv = await WebServer.start(client, config, token, feed)
     except BaseException:
         client.link.close()
         if feed is not None:
@@ -95,6 +103,48 @@ async def _stop_web(srv: Any) -> None:
     await srv.close()
     srv.client.link.close()
     srv.feed.close()
+
+
+@pytest.mark.timeout(180)
+def test_formation_commands_at_the_vehicles_speed_are_flown_and_at_another_refused(tmp_path: Path) -> None:
+    from gcs.sitl import SitlFleet
+    from gcs.webview import new_token
+
+    token = new_token()
+    mission = ROOT / "tests" / "data" / "gcs-pair.yaml"
+    echelon = {"action": "formation", "formation": "echelon"}
+
+    async def post_at(f: Any, speed: float | None) -> tuple[int, dict[str, Any]]:
+        srv, _sent = await _start_web(f, token, speed=speed, mission=mission)
+        try:
+            await srv.client.wait_for_vehicles(f.sysids, timeout_s=15)
+            return await asyncio.to_thread(_post, f"http://127.0.0.1:{srv.port}/api/command", echelon, token)
+        finally:
+            await _stop_web(srv)
+
+    async def main() -> None:
+        async with await SitlFleet.up(mission, tmp_path / "fleet", speed=0.5) as f:
+            await f.upload()
+            await f.start(lead_s=1.0)
+            await f.wait_for_formation(tolerance_m=1.0, tolerance_rad=0.3, timeout_s=60, formation="trail")
+            # A view at speed 1 sends the wall clock as the instant: months ahead of this fleet's clock.
+            status, doc = await post_at(f, 1.0)
+            assert status == 200 and doc["ok"] is False, doc
+            assert all("is the sender's --speed the fleet's?" in why for why in doc["failed"].values()), doc
+            assert set(doc["failed"]) == {"1", "2"}, doc
+            assert f.agents().agents[2].doc.get("formation") == "trail"
+            # Without a speed the view reads the vehicles' HF_SIM_SPEED (0.5).
+            status, doc = await post_at(f, None)
+            assert status == 200 and doc["ok"] is True, doc
+            await f.wait_for_formation(tolerance_m=1.0, tolerance_rad=0.3, timeout_s=60, formation="echelon")
+            # So does `heliform gcs formation` (its own event loop: in a thread).
+            port = _free_udp_port()
+            await f.forward_to(port)
+            argv = ["formation", "trail", "--port", str(port), "--sysids", "1", "2", "--lead-s", "1"]
+            assert await asyncio.to_thread(cli.main, argv) == 0
+            await f.wait_for_formation(tolerance_m=1.0, tolerance_rad=0.3, timeout_s=60, formation="trail")
+
+    asyncio.run(main())
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)")
