@@ -35,7 +35,10 @@ class ReferenceSchedule:
             nxt = self.next_s[mid]
             if now >= nxt:
                 out.append(mid)
-                self.next_s[mid] = now + iv if now - nxt > iv else nxt + iv
+                if mid == tm.mavlink2.MAVLINK_MSG_ID_ODOMETRY:
+                    self.next_s[mid] = now + iv if now - nxt > iv else nxt + iv
+                else:  # the first k * iv after now (a hair early: k * iv is not exact in binary)
+                    self.next_s[mid] = (math.floor(now / iv + 1e-6) + 1) * iv - 1e-9
         return out
 
 
@@ -64,6 +67,30 @@ def test_schedule_matches_the_reference(role: str, ops: list, speed: float) -> N
             fast.set_interval(*arg)
             ref.set_interval(*arg)
     assert fast.interval_s == ref.interval_s
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.sampled_from([1] * 40 + [2, 7, 16, 31]), min_size=200, max_size=600))
+def test_streams_of_every_rate_fall_due_together_on_both_links_after_stalls(gaps: list[int]) -> None:
+    """The vehicle's wake-ups (10 ms apart, some late by several periods) on both links' default schedules
+    at speed 1: the wake-ups at which anything but ODOMETRY is due are no more than the 10 Hz instants
+    (simulated time) and whole wall seconds passed — the 5, 2, 1 and 0.5 Hz streams of either link add
+    none of their own, whatever the stalls (each such wake-up is one the compiled steady loop hands back
+    to Python)."""
+    links = [tm.StreamSchedule(tm.DEFAULT_RATES_HZ[r]) for r in ("gcs", "onboard")]
+    odometry = tm.mavlink2.MAVLINK_MSG_ID_ODOMETRY
+    wall0 = 5.0037  # the monotonic clock's origin is not the simulation's
+    step, due_wakes = 10, 0
+    for sched in links:  # the first wake-up: everything is due
+        sched.due(wall0 + 0.01, 0.01)
+    for gap in gaps:
+        step += gap * 10  # physics steps of 1 ms
+        sim, wall = step * 0.001, wall0 + step * 0.001
+        due = [mid for sched in links for mid in sched.due(wall, sim)]  # (every link asked)
+        due_wakes += any(mid != odometry for mid in due)
+    sim_instants = math.floor(step * 0.001 * 10 + 1e-6) - math.floor(0.01 * 10)
+    wall_seconds = math.floor(wall0 + step * 0.001 + 1e-6) - math.floor(wall0 + 0.01)
+    assert due_wakes <= sim_instants + wall_seconds, (due_wakes, sim_instants, wall_seconds)
 
 
 def test_fastest_interval_per_clock() -> None:

@@ -488,6 +488,8 @@ class VehicleRunner:
             clock = SimClock(cfg.speed, now, core.sim.t_s)
             next_wake = now
             load_wall0, load_cpu0 = now, time.process_time()
+            # The load figure on whole seconds: the wake-up that takes it also sends the 1 Hz streams.
+            load_next = tm.grid_after(now, 1.0)
             # Wall time of the work per wake-up (the benchmark reads the summary from the log).
             t_work = 0.0
             max_lag_s = MAX_LAG_S * max(1.0, cfg.speed)
@@ -500,7 +502,7 @@ class VehicleRunner:
                 if steady and core.fast_ok:
                     # Ordinary wake-ups without the interpreter, until one needs it (vehicle_sim.steady).
                     pending, now, next_wake, work = self._steady_run(
-                        clock, next_wake, period, load_wall0 + 1.0, max_lag_s
+                        clock, next_wake, period, load_next, max_lag_s
                     )
                     t_work += work
                     done = int(self._steady.iv[self._steady.S.I_WAKES])  # type: ignore[union-attr]
@@ -534,10 +536,11 @@ class VehicleRunner:
                 next_wake += period
                 if next_wake < now:
                     next_wake = now + period
-                if now - load_wall0 >= 1.0:
+                if now >= load_next:
                     cpu = time.process_time()
                     core.load_permille = int(1000.0 * (cpu - load_cpu0) / (now - load_wall0))
                     load_wall0, load_cpu0 = now, cpu
+                    load_next = tm.grid_after(now, 1.0)
                     self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
             log.info(
                 "loop: %d wake-ups (%d on the fast path, in %d compiled runs), %.1f us of work per"

@@ -390,6 +390,24 @@ DEFAULT_RATES_HZ = {
 }
 
 
+_ODOMETRY_ID = mavlink2.MAVLINK_MSG_ID_ODOMETRY
+GRID_EPS_S = 1e-9
+"""How much earlier than its grid instant a stream is due [s]: k·interval is not exact in binary (3 × 0.1
+is 0.30000000000000004), and a wake-up at 0.3 must find every stream of that instant due at once."""
+
+
+def grid_after(now_s: float, interval_s: float) -> float:
+    """The first instant of the grid ``k · interval_s`` after ``now_s`` (less :data:`GRID_EPS_S`).
+
+    Streams are due on grids anchored at 0 of their clock, not one interval after they last went out,
+    so that the 10, 5, 2 and 1 Hz streams of both links fall due on the same wake-ups: each instant at
+    which something besides ODOMETRY is due is a wake-up the vehicle's compiled steady loop hands back
+    to Python (a fleet's vehicle took 32 such wake-ups a second while the streams drifted apart after a
+    stall or a rate change). A late wake-up skips the instants it missed: no burst after a stall.
+    """
+    return (math.floor(now_s / interval_s + 1e-6) + 1) * interval_s - GRID_EPS_S
+
+
 #: Position of each stream in :data:`STREAM_CLOCK` (several ids due at once come out in this order).
 _STREAM_ORDER = {mid: k for k, mid in enumerate(STREAM_CLOCK)}
 
@@ -458,7 +476,10 @@ class StreamSchedule:
             interval, nexts = self.interval_s, self._next
             for nxt, order, mid in ready:
                 iv = interval[mid]
-                nxt = now + iv if now - nxt > iv else nxt + iv
+                if mid == _ODOMETRY_ID:  # (as the fast paths reschedule it, every wake-up)
+                    nxt = now + iv if now - nxt > iv else nxt + iv
+                else:
+                    nxt = grid_after(now, iv)
                 nexts[mid] = nxt
                 heapq.heappush(heap, (nxt, order, mid))
                 out.append(mid)
