@@ -540,10 +540,6 @@ class Agent:
         ``cmd`` now, else None."""
         if self.controller is None:
             return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_NO_MISSION
-        # An instant far off our clock is a sender at another --speed: taken, it would pend for months, or
-        # land as a step (a formation change's transition long over; a start, a year into the mission).
-        if abs(cmd.at_ns - self.clock.now_ns()) * 1e-9 > fc.INSTANT_WINDOW_S:
-            return mavlink2.MAV_RESULT_DENIED, fc.REFUSED_INSTANT
         if cmd.action == fc.ACTION_FORMATION:
             if cmd.formation_index >= len(self.controller.plan.formations):
                 return mavlink2.MAV_RESULT_DENIED, fc.REFUSED_NO_FORMATION
@@ -551,6 +547,11 @@ class Agent:
                 return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_NOT_STARTED
         if cmd.action == fc.ACTION_START and not self.clock.ready:
             return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, fc.REFUSED_CLOCK  # its instant is on that clock
+        # An instant far off our (synced) clock is a sender at another --speed: taken, it would pend for
+        # months, or land as a step (a formation change's transition long over; a start, a year into the
+        # mission). Checked last: before the sync a host clock may be off by more than the window itself.
+        if abs(cmd.at_ns - self.clock.now_ns()) * 1e-9 > fc.INSTANT_WINDOW_S:
+            return mavlink2.MAV_RESULT_DENIED, fc.REFUSED_INSTANT
         return None
 
     def _ack(self, m: mavlink2.MAVLink_message, result: int, reason: int = 0) -> None:

@@ -98,18 +98,23 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
         out.close()
 
 
-def test_status_shows_modes_link_health_and_the_agents_roles_and_errors(
-    fleet: Fleet, capsys: pytest.CaptureFixture[str]
-) -> None:
+def _flying(fleet: Fleet, capsys: pytest.CaptureFixture[str]) -> tuple[dict, dict]:
+    """Status, once both agents fly the formation (the snapshot and its rows by sysid)."""
     deadline = time.monotonic() + 40
-    while True:  # until both agents fly the formation
+    while True:
         snap = _status(fleet, capsys)
         rows = {r["sysid"]: r for r in snap["vehicles"]}
         if len(rows) == 2 and all(
             r["mode_name"] == "OFFBOARD_FORMATION" and r["errors"] for r in rows.values()
         ):
-            break
+            return snap, rows
         assert time.monotonic() < deadline, snap
+
+
+def test_status_shows_modes_link_health_and_the_agents_roles_and_errors(
+    fleet: Fleet, capsys: pytest.CaptureFixture[str]
+) -> None:
+    snap, rows = _flying(fleet, capsys)
     assert snap["zenoh"] is True and snap["bad_frames"] == 0
     assert rows[1]["role"] == "leader" and rows[2]["role"] == "l-alpha" and rows[2]["leaders"] == [1]
     assert set(rows[2]["errors"]) == {"l12", "alpha12", "z12", "psi2"}
@@ -186,6 +191,7 @@ def _count_copies(monkeypatch: pytest.MonkeyPatch, lose_to_2: int = 0) -> list[t
 def test_a_formation_change_at_another_speed_is_refused_once_naming_the_speed(
     fleet: Fleet, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    _flying(fleet, capsys)  # (a formation change before the start is refused for that)
     copies = _count_copies(monkeypatch)
     # The fleet flies at speed 1: at 0.5 the instant, as fleet time, lies months in the past.
     rc = cli.main(fleet.gcs("formation", "echelon", "--speed", "0.5", "--lead-s", "0.5"))
@@ -200,6 +206,7 @@ def test_a_formation_change_at_another_speed_is_refused_once_naming_the_speed(
 def test_formation_change_by_name_reaches_every_agent_when_its_first_copies_are_lost(
     fleet: Fleet, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    _flying(fleet, capsys)
     copies = _count_copies(monkeypatch, lose_to_2=2)
     rc = cli.main(fleet.gcs("formation", "echelon", "--lead-s", "1.5", "--transition-s", "3"))
     out, err = capsys.readouterr()
