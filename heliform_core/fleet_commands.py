@@ -54,7 +54,9 @@ REFUSALS = {
     REFUSED_NOT_STARTED: "mission not started",
     REFUSED_NO_FORMATION: "no such formation",
     REFUSED_INVALID: "not a valid fleet command",
-    REFUSED_INSTANT: "instant more than 1 h off the fleet clock: is the sender's --speed the fleet's?",
+    REFUSED_INSTANT: (
+        "instant more than 1 h off the fleet clock: the sender's --speed or clock is not the fleet's"
+    ),
 }
 """Why an agent refused a fleet command: COMMAND_ACK ``result_param2`` -> text."""
 

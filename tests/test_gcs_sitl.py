@@ -197,7 +197,8 @@ def test_a_formation_change_at_another_speed_is_refused_once_naming_the_speed(
     rc = cli.main(fleet.gcs("formation", "echelon", "--speed", "0.5", "--lead-s", "0.5"))
     out, err = capsys.readouterr()
     assert rc == 1, out
-    assert "is the sender's --speed the fleet's?" in err and "vehicle 1" in err and "vehicle 2" in err, err
+    assert "the sender's --speed or clock is not the fleet's" in err, err
+    assert "vehicle 1" in err and "vehicle 2" in err, err
     assert sorted(copies) == [(1, False), (2, False)], copies  # DENIED is final: not asked again
     rows = {r["sysid"]: r for r in _status(fleet, capsys, 1.0)["vehicles"]}
     assert rows[2]["formation"] == "trail", rows

@@ -130,7 +130,8 @@ def test_formation_commands_at_the_vehicles_speed_are_flown_and_at_another_refus
             # A view at speed 1 sends the wall clock as the instant: months ahead of this fleet's clock.
             status, doc = await post_at(f, 1.0)
             assert status == 200 and doc["ok"] is False, doc
-            assert all("is the sender's --speed the fleet's?" in why for why in doc["failed"].values()), doc
+            why = "the sender's --speed or clock is not the fleet's"
+            assert all(why in text for text in doc["failed"].values()), doc
             assert set(doc["failed"]) == {"1", "2"}, doc
             assert f.agents().agents[2].doc.get("formation") == "trail"
             # Without a speed the view reads the vehicles' HF_SIM_SPEED (0.5).
