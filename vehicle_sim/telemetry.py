@@ -400,10 +400,10 @@ def grid_after(now_s: float, interval_s: float) -> float:
     """The first instant of the grid ``k · interval_s`` after ``now_s`` (less :data:`GRID_EPS_S`).
 
     Streams are due on grids anchored at 0 of their clock, not one interval after they last went out,
-    so that the 10, 5, 2 and 1 Hz streams of both links fall due on the same wake-ups: each instant at
-    which something besides ODOMETRY is due is a wake-up the vehicle's compiled steady loop hands back
-    to Python (a fleet's vehicle took 32 such wake-ups a second while the streams drifted apart after a
-    stall or a rate change). A late wake-up skips the instants it missed: no burst after a stall.
+    so that the 10, 5, 2 and 1 Hz streams of both links fall due on the same wake-ups, after a stall or a
+    rate change too: each instant at which something besides ODOMETRY is due is a wake-up the vehicle's
+    compiled steady loop hands back to Python (docs/scale.md counts them). A late wake-up skips the
+    instants it missed: no burst after a stall.
     """
     return (math.floor(now_s / interval_s + 1e-6) + 1) * interval_s - GRID_EPS_S
 
