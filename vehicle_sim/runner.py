@@ -60,7 +60,7 @@ from .links import (
     UdpLink,
     unpack_timespec,
 )
-from .steady import R_DONE, R_GENERAL, R_SIGNAL, R_STASH
+from .steady import R_DONE, R_GENERAL, R_SIGNAL, R_STASH, R_WAKE
 from .sysjit import address_of, sockaddr_in
 
 log = logging.getLogger(__name__)
@@ -178,6 +178,8 @@ class VehicleRunner:
         self._steady = _SteadyBuffers(self) if steady and self._fast and steady_available() else None
         """The compiled loop's buffers (:mod:`vehicle_sim.steady`); None: every wake-up from Python."""
         self.steady_runs = 0
+        self.steady_returns = [0] * 6
+        """How the compiled runs ended, by :mod:`vehicle_sim.steady` reason (index R_SIGNAL .. R_DONE)."""
         self.wakes = 0
         """Wake-ups of :meth:`run` so far."""
 
@@ -373,6 +375,7 @@ class VehicleRunner:
             CRC_TABLE,
         )  # fmt: skip
         self.steady_runs += 1
+        self.steady_returns[int(iv[S.I_REASON])] += 1
         # Write back what the wake-ups changed (VehicleCore.fast_tick's and _fast_wake's records).
         steps = int(iv[S.I_STEPS])
         if steps != sim.steps:
@@ -542,12 +545,18 @@ class VehicleRunner:
                     load_wall0, load_cpu0 = now, cpu
                     load_next = tm.grid_after(now, 1.0)
                     self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
+            ret = self.steady_returns
             log.info(
-                "loop: %d wake-ups (%d on the fast path, in %d compiled runs), %.1f us of work per"
-                " wake-up (receive, physics, send); %d messages out",
+                "loop: %d wake-ups (%d on the fast path, in %d compiled runs: %d ended for a stream, the"
+                " clock or another link, %d for a datagram not a setpoint, %d for the general path, %d"
+                " done), %.1f us of work per wake-up (receive, physics, send); %d messages out",
                 self.wakes,
                 self.fast_wakes,
                 self.steady_runs,
+                ret[R_WAKE],
+                ret[R_STASH],
+                ret[R_GENERAL],
+                ret[R_DONE],
                 t_work / max(1, self.wakes) * 1e6,
                 self.messages_out,
             )
