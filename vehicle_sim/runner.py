@@ -72,6 +72,27 @@ STEADY_MAX_WAKES = 50
 """Wake-ups one compiled steady run does at most (0.5 s at 100 Hz: the stop flag is read between runs)."""
 MAX_DATAGRAMS_PER_WAKE = 512
 """Datagrams read per link and wake-up at most (the rest waits for the next one)."""
+PHASE_GUARD = 0.25
+"""How close [fraction of a period] the onboard link's last arrival may fall to a wake-up, either side,
+before the wake-ups move half a period away from the arrivals (:func:`wake_phase_shift`)."""
+
+
+def wake_phase_shift(next_wake_s: float, arrival_s: float, period_s: float) -> float:
+    """How much later [s] to take the next wake-up (0: leave it) so that it falls half a period after the
+    onboard link's arrivals, if the last one (``arrival_s``, monotonic) came within :data:`PHASE_GUARD`
+    of a period of a wake-up (``next_wake_s`` and its grid).
+
+    The agent sends a setpoint per tick on the fleet clock; the vehicle wakes on its own 100 Hz grid,
+    which starts at its own start. Where the two fall together, jitter puts two setpoints in one wake-up
+    and none in the next now and then, and each such wake-up leaves the compiled steady loop for Python
+    (in 4-helicopter fleets up to ~12 a second for one vehicle). The physics does not move with the
+    wake-ups: setpoints apply from their arrival's step.
+    """
+    d = (next_wake_s - arrival_s) % period_s
+    guard = PHASE_GUARD * period_s
+    if guard <= d <= period_s - guard:
+        return 0.0
+    return (period_s / 2 - d) % period_s
 
 
 def _arrival(item: tuple[int, int, object]) -> int:
@@ -178,6 +199,8 @@ class VehicleRunner:
         self._steady = _SteadyBuffers(self) if steady and self._fast and steady_available() else None
         """The compiled loop's buffers (:mod:`vehicle_sim.steady`); None: every wake-up from Python."""
         self.steady_runs = 0
+        self.phase_shifts = 0
+        """Times the wake-ups moved away from the onboard arrivals (:func:`wake_phase_shift`)."""
         self.steady_returns = [0] * 6
         """How the compiled runs ended, by :mod:`vehicle_sim.steady` reason (index R_SIGNAL .. R_DONE)."""
         self.wakes = 0
@@ -545,11 +568,19 @@ class VehicleRunner:
                     load_wall0, load_cpu0 = now, cpu
                     load_next = tm.grid_after(now, 1.0)
                     self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
+                    rx_ns = self.links[1].rx_realtime_ns
+                    if rx_ns:
+                        arrival = (rx_ns - self._realtime_to_mono_ns) * 1e-9
+                        shift = wake_phase_shift(next_wake, arrival, period)
+                        if shift:
+                            next_wake += shift
+                            self.phase_shifts += 1
             ret = self.steady_returns
             log.info(
                 "loop: %d wake-ups (%d on the fast path, in %d compiled runs: %d ended for a stream, the"
                 " clock or another link, %d for a datagram not a setpoint, %d for the general path, %d"
-                " done), %.1f us of work per wake-up (receive, physics, send); %d messages out",
+                " done), %.1f us of work per wake-up (receive, physics, send); %d messages out; wake-ups"
+                " moved off the setpoints' arrivals %d times",
                 self.wakes,
                 self.fast_wakes,
                 self.steady_runs,
@@ -559,6 +590,7 @@ class VehicleRunner:
                 ret[R_DONE],
                 t_work / max(1, self.wakes) * 1e6,
                 self.messages_out,
+                self.phase_shifts,
             )
         finally:
             self.close()
