@@ -75,6 +75,10 @@ MAX_DATAGRAMS_PER_WAKE = 512
 PHASE_GUARD = 0.25
 """How close [fraction of a period] the onboard link's last arrival may fall to a wake-up, either side,
 before the wake-ups move half a period away from the arrivals (:func:`wake_phase_shift`)."""
+PHASE_HITS = 3
+"""Once-a-second checks in a row that must find the last arrival that close before the wake-ups move:
+arrivals that jitter by a period (an impaired link, a loaded host) fall there half the time, and moving
+then gains nothing."""
 
 
 def wake_phase_shift(next_wake_s: float, arrival_s: float, period_s: float) -> float:
@@ -86,7 +90,8 @@ def wake_phase_shift(next_wake_s: float, arrival_s: float, period_s: float) -> f
     which starts at its own start. Where the two fall together, jitter puts two setpoints in one wake-up
     and none in the next now and then, and each such wake-up leaves the compiled steady loop for Python
     (in 4-helicopter fleets up to ~12 a second for one vehicle). The physics does not move with the
-    wake-ups: setpoints apply from their arrival's step.
+    wake-ups: setpoints apply from their arrival's step. The runner moves them after :data:`PHASE_HITS`
+    such checks in a row, and only while its compiled loop flies.
     """
     d = (next_wake_s - arrival_s) % period_s
     guard = PHASE_GUARD * period_s
@@ -516,6 +521,7 @@ class VehicleRunner:
             load_wall0, load_cpu0 = now, time.process_time()
             # The load figure on whole seconds: the wake-up that takes it also sends the 1 Hz streams.
             load_next = tm.grid_after(now, 1.0)
+            runs_at_check, hits = 0, 0  # (wake_phase_shift's: compiled runs seen, checks in a row)
             # Wall time of the work per wake-up (the benchmark reads the summary from the log).
             t_work = 0.0
             max_lag_s = MAX_LAG_S * max(1.0, cfg.speed)
@@ -569,12 +575,19 @@ class VehicleRunner:
                     load_next = tm.grid_after(now, 1.0)
                     self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
                     rx_ns = self.links[1].rx_realtime_ns
-                    if rx_ns:
+                    # Only where the compiled loop flies does a second datagram in a wake-up cost a
+                    # return to Python (a windy flight, a signed link: every wake-up is Python's anyway).
+                    if rx_ns and self.steady_runs != runs_at_check:
                         arrival = (rx_ns - self._realtime_to_mono_ns) * 1e-9
                         shift = wake_phase_shift(next_wake, arrival, period)
-                        if shift:
+                        hits = hits + 1 if shift else 0
+                        if hits >= PHASE_HITS:
                             next_wake += shift
                             self.phase_shifts += 1
+                            hits = 0
+                    else:
+                        hits = 0
+                    runs_at_check = self.steady_runs
             ret = self.steady_returns
             log.info(
                 "loop: %d wake-ups (%d on the fast path, in %d compiled runs: %d ended for a stream, the"
