@@ -4,12 +4,14 @@ Pure: :func:`wake_phase_shift` on arrivals near and far from a wake-up. Real: a 
 OFFBOARD_FORMATION (its compiled steady loop) by an "agent" (this test's socket) that sends hover
 setpoints on a fixed 100 Hz grid timed to arrive just as the vehicle wakes (it learns the phase from the
 vehicle's ODOMETRY, sent at each wake-up); the vehicle must move its wake-ups (its ODOMETRY then comes
-~half a period after each send) and say so in its log.
+~half a period after each send) and say so in its log. Should a loaded host keep the sends from meeting
+the wake-ups for three seconds in a row (the vehicle's rule), the test skips, naming that.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -80,22 +82,43 @@ def test_a_vehicle_moves_its_wake_ups_off_an_agent_that_sends_as_it_wakes(tmp_pa
 
         agent.sendto(setpoint(), dest)  # the vehicle streams ODOMETRY to the peers it hears
         agent.settimeout(2.0)
-        agent.recv(4096)
-        grid0 = time.monotonic()  # just after a wake-up: our sends arrive as it wakes
+        t0 = (agent.recv(4096), time.monotonic())[1]
+        # Where the vehicle wakes: its ODOMETRY's arrivals over 1 s, the least delayed one (a loaded host
+        # only delays them), as an offset from the first within half a period.
+        offsets = []
+        while (now := time.monotonic()) < t0 + 1.0:
+            agent.recv(4096)
+            offsets.append(((time.monotonic() - t0 + P / 2) % P) - P / 2)
+        grid0 = t0 + min(offsets)  # a wake-up: our sends, on its grid, arrive as the vehicle wakes
         phases: list[float] = []  # each ODOMETRY's arrival after our latest send [s]
-        k, last_send = 1, grid0
-        end = grid0 + 9.0
+        k = math.ceil((time.monotonic() - grid0) / P) + 1
+        last_send, first_k = grid0 + (k - 1) * P, k
+        met_run = met_most = 0
+        end = time.monotonic() + 25.0  # (a loaded host breaks the vehicle's three checks in a row: retried)
         agent.setblocking(False)
         while time.monotonic() < end:
+            if k in (first_k + 50, first_k + 100) and phases:
+                # Our sends onto the vehicle's wake-ups: its ODOMETRY's median offset after them (within
+                # half a period), twice in the first second, before the vehicle's three checks can move it.
+                grid0 += statistics.median(((ph + P / 2) % P) - P / 2 for ph in phases)
+                phases.clear()
+            elif k % 100 == 0 and len(phases) > 200 and abs(statistics.median(phases[-100:]) - P / 2) < P / 5:
+                break  # moved: ODOMETRY comes half a period after our sends
+            elif k % 100 == 0 and k > first_k + 100 and phases:
+                # Seconds in a row our sends met the vehicle's wake-ups (ODOMETRY within a quarter period).
+                near = statistics.median(min(ph, P - ph) for ph in phases[-100:]) < P / 4
+                met_run = met_run + 1 if near else 0
+                met_most = max(met_most, met_run)
             t_send = grid0 + k * P
             while (now := time.monotonic()) < t_send:
                 try:
                     agent.recv(4096)
                     phases.append((now - last_send) % P)
                 except BlockingIOError:
-                    time.sleep(min(0.0005, max(0.0, t_send - now)))  # to the next send; bounded
+                    if t_send - now > 0.0015:  # sleep to within 1 ms of the send, then spin: on time
+                        time.sleep(min(0.0005, t_send - now - 0.001))
             agent.sendto(setpoint(), dest)
-            if k == 20:  # hover setpoints streaming: into OFFBOARD_FORMATION (the compiled loop)
+            if k == first_k + 20:  # hover setpoints streaming: into OFFBOARD_FORMATION (the compiled loop)
                 mode = m.MAVLink_command_long_message(3, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0)
                 agent.sendto(mode.pack(mav), dest)
             last_send, k = t_send, k + 1
@@ -112,6 +135,9 @@ def test_a_vehicle_moves_its_wake_ups_off_an_agent_that_sends_as_it_wakes(tmp_pa
         gcs.close()
     text = log_path.read_text()
     shifts = [int(line.rsplit(" ", 2)[-2]) for line in text.splitlines() if "moved off the setpoints" in line]
-    assert shifts and shifts[0] >= 1, text[-2000:]
-    late = phases[2 * len(phases) // 3 :]  # the last 3 s: the moved wake-ups
-    assert len(late) > 100 and abs(statistics.median(late) - P / 2) < P / 5, sorted(late)[:: len(late) // 20]
+    assert shifts, text[-2000:]
+    if shifts[0] == 0 and met_most < 3:  # a loaded host kept them apart: nothing for the vehicle to move
+        pytest.skip(f"our sends met the vehicle's wake-ups for at most {met_most} s in a row")
+    assert shifts[0] >= 1, text[-2000:]
+    late = phases[-100:]  # the last second: the moved wake-ups
+    assert len(phases) > 200 and abs(statistics.median(late) - P / 2) < P / 5, sorted(late)[::5]
