@@ -10,25 +10,19 @@ the wake-ups for three seconds in a row (the vehicle's rule), the test skips, na
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import signal
-import socket
 import statistics
-import subprocess
-import sys
 import time
-from pathlib import Path
+from collections.abc import Callable
 
 import pytest
+from conftest import Vehicle, _stop
 from pymavlink.dialects.v20 import common as m
 
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.trim import trim
 from vehicle_sim.runner import PHASE_GUARD, wake_phase_shift
 
-ROOT = Path(__file__).resolve().parent.parent
 P = 0.01
 
 
@@ -47,93 +41,61 @@ def test_an_arrival_away_from_the_wake_ups_leaves_them(before_s: float) -> None:
     assert wake_phase_shift(100.0, 100.0 - before_s - 7 * P, P) == 0.0  # any earlier period alike
 
 
-def test_a_vehicle_moves_its_wake_ups_off_an_agent_that_sends_as_it_wakes(tmp_path: Path) -> None:
-    agent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    proc = None
-    log_path = tmp_path / "vehicle.log"
-    try:
-        agent.bind(("127.0.0.1", 0))
-        gcs.bind(("127.0.0.1", 0))
-        ready = tmp_path / "ready.json"
-        with log_path.open("wb") as out:
-            proc = subprocess.Popen(
-                [
-                    sys.executable, "-m", "vehicle_sim", "--sysid", "3",
-                    f"--gcs=udpout:127.0.0.1:{gcs.getsockname()[1]}", "--onboard=udpin:127.0.0.1:0",
-                    f"--ready-file={ready}", "--log-level", "INFO", "--init-pos=0,0,-10",
-                ],
-                stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                env=dict(os.environ, PYTHONPATH=str(ROOT)), cwd=ROOT,
-            )  # fmt: skip
-        deadline = time.monotonic() + 90
-        while not ready.exists():
-            assert proc.poll() is None, log_path.read_text()[-2000:]
-            assert time.monotonic() < deadline, "vehicle not ready in time"
-            time.sleep(0.05)  # polling a file; the deadline bounds it
-        host, port = json.loads(ready.read_text())["onboard"].split(":")[1:]
-        dest = (host, int(port))
-        mav = m.MAVLink(None, srcSystem=3, srcComponent=191)
-        _x, u = trim(NOMINAL)
-        controls = [float(u[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)] + [0.0] * 4
+def test_a_vehicle_moves_its_wake_ups_off_an_agent_that_sends_as_it_wakes(
+    vehicle_factory: Callable[..., Vehicle],
+) -> None:
+    v = vehicle_factory(3, "--log-level", "INFO", "--init-pos=0,0,-10")
+    agent, dest, mav = v.onboard.sock, v.onboard.dest, v.onboard.mav  # (sysid 3, component 191)
+    _x, u = trim(NOMINAL)
+    controls = [float(u[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)] + [0.0] * 4
 
-        def setpoint() -> bytes:
-            return bytes(m.MAVLink_set_actuator_control_target_message(0, 0, 3, 1, controls).pack(mav))
+    def setpoint() -> bytes:
+        return bytes(m.MAVLink_set_actuator_control_target_message(0, 0, 3, 1, controls).pack(mav))
 
-        agent.sendto(setpoint(), dest)  # the vehicle streams ODOMETRY to the peers it hears
-        agent.settimeout(2.0)
-        t0 = (agent.recv(4096), time.monotonic())[1]
-        # Where the vehicle wakes: its ODOMETRY's arrivals over 1 s, the least delayed one (a loaded host
-        # only delays them), as an offset from the first within half a period.
-        offsets = []
-        while (now := time.monotonic()) < t0 + 1.0:
-            agent.recv(4096)
-            offsets.append(((time.monotonic() - t0 + P / 2) % P) - P / 2)
-        grid0 = t0 + min(offsets)  # a wake-up: our sends, on its grid, arrive as the vehicle wakes
-        phases: list[float] = []  # each ODOMETRY's arrival after our latest send [s]
-        k = math.ceil((time.monotonic() - grid0) / P) + 1
-        last_send, first_k = grid0 + (k - 1) * P, k
-        met_run = met_most = 0
-        end = time.monotonic() + 25.0  # (a loaded host breaks the vehicle's three checks in a row: retried)
-        agent.setblocking(False)
-        while time.monotonic() < end:
-            if k in (first_k + 50, first_k + 100) and phases:
-                # Our sends onto the vehicle's wake-ups: its ODOMETRY's median offset after them (within
-                # half a period), twice in the first second, before the vehicle's three checks can move it.
-                grid0 += statistics.median(((ph + P / 2) % P) - P / 2 for ph in phases)
-                phases.clear()
-            elif k % 100 == 0 and len(phases) > 200 and abs(statistics.median(phases[-100:]) - P / 2) < P / 5:
-                break  # moved: ODOMETRY comes half a period after our sends
-            elif k % 100 == 0 and k > first_k + 100 and phases:
-                # Seconds in a row our sends met the vehicle's wake-ups (ODOMETRY within a quarter period).
-                near = statistics.median(min(ph, P - ph) for ph in phases[-100:]) < P / 4
-                met_run = met_run + 1 if near else 0
-                met_most = max(met_most, met_run)
-            t_send = grid0 + k * P
-            while (now := time.monotonic()) < t_send:
-                try:
-                    agent.recv(4096)
-                    phases.append((now - last_send) % P)
-                except BlockingIOError:
-                    if t_send - now > 0.0015:  # sleep to within 1 ms of the send, then spin: on time
-                        time.sleep(min(0.0005, t_send - now - 0.001))
-            agent.sendto(setpoint(), dest)
-            if k == first_k + 20:  # hover setpoints streaming: into OFFBOARD_FORMATION (the compiled loop)
-                mode = m.MAVLink_command_long_message(3, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0)
-                agent.sendto(mode.pack(mav), dest)
-            last_send, k = t_send, k + 1
-    finally:
-        if proc is not None:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
+    agent.sendto(setpoint(), dest)  # the vehicle streams ODOMETRY to the peers it hears
+    agent.settimeout(2.0)
+    t0 = (agent.recv(4096), time.monotonic())[1]
+    # Where the vehicle wakes: its ODOMETRY's arrivals over 1 s, the least delayed one (a loaded host
+    # only delays them), as an offset from the first within half a period.
+    offsets = []
+    while time.monotonic() < t0 + 1.0:
+        agent.recv(4096)
+        offsets.append(((time.monotonic() - t0 + P / 2) % P) - P / 2)
+    grid0 = t0 + min(offsets)  # a wake-up: our sends, on its grid, arrive as the vehicle wakes
+    phases: list[float] = []  # each ODOMETRY's arrival after our latest send [s]
+    k = math.ceil((time.monotonic() - grid0) / P) + 1
+    last_send, first_k = grid0 + (k - 1) * P, k
+    met_run = met_most = 0
+    end = time.monotonic() + 25.0  # (a loaded host breaks the vehicle's three checks in a row: retried)
+    agent.setblocking(False)
+    while time.monotonic() < end:
+        if k in (first_k + 50, first_k + 100) and phases:
+            # Our sends onto the vehicle's wake-ups: its ODOMETRY's median offset after them (within
+            # half a period), twice in the first second, before the vehicle's three checks can move it.
+            grid0 += statistics.median(((ph + P / 2) % P) - P / 2 for ph in phases)
+            phases.clear()
+        elif k % 100 == 0 and len(phases) > 200 and abs(statistics.median(phases[-100:]) - P / 2) < P / 5:
+            break  # moved: ODOMETRY comes half a period after our sends
+        elif k % 100 == 0 and k > first_k + 100 and phases:
+            # Seconds in a row our sends met the vehicle's wake-ups (ODOMETRY within a quarter period).
+            near = statistics.median(min(ph, P - ph) for ph in phases[-100:]) < P / 4
+            met_run = met_run + 1 if near else 0
+            met_most = max(met_most, met_run)
+        t_send = grid0 + k * P
+        while (now := time.monotonic()) < t_send:
             try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        agent.close()
-        gcs.close()
-    text = log_path.read_text()
+                agent.recv(4096)
+                phases.append((now - last_send) % P)
+            except BlockingIOError:
+                if t_send - now > 0.0015:  # sleep to within 1 ms of the send, then spin: on time
+                    time.sleep(min(0.0005, t_send - now - 0.001))
+        agent.sendto(setpoint(), dest)
+        if k == first_k + 20:  # hover setpoints streaming: into OFFBOARD_FORMATION (the compiled loop)
+            mode = m.MAVLink_command_long_message(3, 1, m.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0)
+            agent.sendto(mode.pack(mav), dest)
+        last_send, k = t_send, k + 1
+    _stop(v.proc)  # SIGTERM: a clean stop, the loop's summary in the log
+    text = v.log_text()
     shifts = [int(line.rsplit(" ", 2)[-2]) for line in text.splitlines() if "moved off the setpoints" in line]
     assert shifts, text[-2000:]
     if shifts[0] == 0 and met_most < 3:  # a loaded host kept them apart: nothing for the vehicle to move
