@@ -299,13 +299,28 @@ class WebServer:
         assert self.cfg.speed is not None
         return self.cfg.speed
 
+    async def _change_formation(self, name: str, ids: Sequence[int], speed: float) -> dict[int, str]:
+        """Formation ``name`` on every agent of ``ids`` at now + :data:`COMMAND_LEAD_S`, on the fleet
+        clock of ``speed``, by each vehicle's own index of it; the agents that did not accept it."""
+        at_wall_ns = time.time_ns() + int(COMMAND_LEAD_S * 1e9)
+        at_ns = SimTime(speed).from_wall_ns(at_wall_ns)
+        failed: dict[int, str] = {}
+        sends: dict[int, fc.FleetCommand] = {}
+        for s in ids:
+            names = self.formation_names.get(s) or self.mission_names
+            if name in names:
+                sends[s] = fc.FleetCommand(fc.ACTION_FORMATION, at_ns, names.index(name), math.nan)
+            else:
+                failed[s] = f"formation {name!r} not known for this vehicle"
+        failed.update(await self.client.change_formation(sends, at_wall_ns))
+        return failed
+
     async def execute(self, cmd: WebCommand, ids: Sequence[int]) -> dict[int, str]:
         """Send ``cmd`` to ``ids``; logs it and every vehicle that did not accept it as events."""
         now = time.monotonic()
         what = f"formation {cmd.formation}" if cmd.action == "formation" else cmd.action
         self.commands_sent += 1
         failed: dict[int, str] = {}
-        speed: float | None = None
         if cmd.action == "hold":
             failed = await self.client.set_mode_all(1, ids)
         elif cmd.action == "land":
@@ -315,20 +330,8 @@ class WebServer:
                 speed = await self.fleet_speed(ids)
             except FleetError as exc:  # the vehicles disagree on their speed: no instant fits them all
                 failed = {s: f"{why} (the vehicles disagree on the speed)" for s, why in exc.failed.items()}
-                speed = None
-        if cmd.action == "formation" and speed is not None:
-            at_wall_ns = time.time_ns() + int(COMMAND_LEAD_S * 1e9)
-            at_ns = SimTime(speed).from_wall_ns(at_wall_ns)
-            sends: dict[int, fc.FleetCommand] = {}
-            for s in ids:
-                names = self.formation_names.get(s) or self.mission_names
-                if cmd.formation in names:
-                    sends[s] = fc.FleetCommand(
-                        fc.ACTION_FORMATION, at_ns, names.index(cmd.formation), math.nan
-                    )
-                else:
-                    failed[s] = f"formation {cmd.formation!r} not known for this vehicle"
-            failed.update(await self.client.change_formation(sends, at_wall_ns))
+            else:
+                failed = await self._change_formation(str(cmd.formation), ids, speed)
         ok = [s for s in ids if s not in failed]
         if ok:
             self.model.add_event(now, "command", f"{what}: accepted by {', '.join(map(str, ok))}")
