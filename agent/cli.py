@@ -78,6 +78,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulated seconds per wall second, as the fleet's vehicles run (default 1): fleet time, "
         "the control period and every threshold are simulated time; give every agent the same X",
     )
+    p.add_argument(
+        "--wind-tau",
+        type=float,
+        metavar="S",
+        help="time constant of the wind estimate the law's model flies in, from this helicopter's own "
+        "ODOMETRY [simulated s] (default 0.5, heliform_core.windest.TAU_S); 0: none, the paper's "
+        "still-air model",
+    )
     p.add_argument("--duration", type=positive_s, help="exit after this many (simulated) seconds")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -98,8 +106,11 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    if args.wind_tau is not None and not (math.isfinite(args.wind_tau) and args.wind_tau >= 0.0):
+        print(f"heliform agent: --wind-tau must be >= 0 s, got {args.wind_tau}", file=sys.stderr)
+        return 2
     from .plan import plan_from_items
-    from .runner import Agent, AgentConfig
+    from .runner import WIND_TAU_S, Agent, AgentConfig
 
     configure_runtime(RUNTIME_AGENT)  # (before the session opens: Zenoh reads it then)
     try:
@@ -124,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         clock_offset_ns=round(args.clock_offset_ms * 1e6),
         clock_sync=args.clock_sync == "on",
         speed=args.speed,
+        wind_tau_s=WIND_TAU_S if args.wind_tau is None else args.wind_tau,
     )
     if args.signing_key is not None:
         from heliform_core.signing import SigningKeyError, load_key

@@ -31,7 +31,6 @@ from heliform_core.neighbour import FLAG_AWAY, FLAG_REJOINING, MAX_EXTRAPOLATION
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, ActuatorLimits, HelicopterParams
 from heliform_core.smc import ANGLE_MASK, Gains
 
-_ZERO3 = np.zeros(3)
 #: Least horizontal distance [m] to an ancestor a leader-loss fallback flies an l-alpha link to.
 FALLBACK_MIN_L_M = 1.0
 
@@ -182,6 +181,9 @@ class FormationController:
     from its own command: on lossy, jittery links that command is noisy, and each follower of a follower
     would pass the noise on, amplified, down the chain."""
     _ff: dict[int, tuple[int, tuple[float, ...]]] = field(default_factory=dict, repr=False)
+    wind_mps: np.ndarray = field(default_factory=lambda: np.zeros(3), repr=False)
+    """The wind the law's model flies in [m/s; {0}]: zero (the paper's still air), or an estimate's array
+    that its owner updates in place (:class:`heliform_core.windest.WindEstimator`)."""
     _leaders_cache: tuple[Slot | None, tuple[int, ...]] = field(default=(None, ()), init=False, repr=False)
     _formation_cache: tuple[str, Slot | None, tuple[int, ...]] = field(
         default=("", None, ()), init=False, repr=False
@@ -466,12 +468,12 @@ class FormationController:
             recs = [extrapolated(st, tau) for st, tau in zip(states, taus, strict=True)]
             try:
                 if scheme == "leader":
-                    y, yd, _f, _b = tracker_io(x, self._P, _ZERO3)
+                    y, yd, _f, _b = tracker_io(x, self._P, self.wind_mps)
                 elif scheme == "l-alpha":
                     leader = lalpha_leader(recs[0], self._lalpha_frame)
-                    y, yd, _f, _b = lalpha_io(x, leader, self._P, _ZERO3)
+                    y, yd, _f, _b = lalpha_io(x, leader, self._P, self.wind_mps)
                 else:
-                    y, yd, _f, _b = ll_io(x, recs[0], recs[1], self._P, _ZERO3)
+                    y, yd, _f, _b = ll_io(x, recs[0], recs[1], self._P, self.wind_mps)
             except ValueError as exc:
                 return Step(None, f"singular geometry: {exc}")
         if scheme == "leader":
@@ -505,16 +507,18 @@ class FormationController:
         mask, gains = ANGLE_MASK[scheme], self._gains_packed[scheme]
         try:
             if scheme == "leader":
-                code = lawstep.tracker_step(x, ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out)
+                code = lawstep.tracker_step(
+                    x, ref, gains, mask, self._lo, self._hi, self._P, self.wind_mps, out
+                )
             elif scheme == "l-alpha":
                 code = lawstep.lalpha_record_step(
-                    x, states[0], taus[0], ref, gains, mask, self._lo, self._hi, self._P, _ZERO3, out,
-                    self._lalpha_frame,
+                    x, states[0], taus[0], ref, gains, mask, self._lo, self._hi, self._P, self.wind_mps,
+                    out, self._lalpha_frame,
                 )  # fmt: skip
             else:
                 code = lawstep.ll_record_step(
                     x, states[0], taus[0], states[1], taus[1], ref, gains, mask, self._lo, self._hi, self._P,
-                    _ZERO3, out,
+                    self.wind_mps, out,
                 )  # fmt: skip
         except ValueError as exc:
             return Step(None, f"singular geometry: {exc}")

@@ -63,11 +63,13 @@ def replayed_state(
     latency_s: float,
     max_step_s: float = 0.01,
     lead_s: float = 0.0,
+    wind_mps: np.ndarray = _ZERO_WIND,
 ) -> np.ndarray:
     """``state`` (12,), sampled ``sample_age_s`` ago, moved to ``now_s + latency_s + lead_s`` with the
     commands the vehicle applied meanwhile: each ``(t_sent_s, u)`` of ``sent`` (oldest first, same clock
     as ``now_s``) from ``t_sent_s + latency_s`` on. A Smith predictor: the law acts on the state its
-    command will meet. ``lead_s``: how far into its hold the command is aimed (:func:`hold_lead_s`).
+    command will meet. ``lead_s``: how far into its hold the command is aimed (:func:`hold_lead_s`);
+    ``wind_mps``: the wind the model flies in [m/s; {0}] (the agent's estimate, :mod:`heliform_core.windest`).
     """
     t = now_s - sample_age_s
     t_end = min(now_s + latency_s + lead_s, t + MAX_HORIZON_S)
@@ -85,9 +87,7 @@ def replayed_state(
         t_next = sent[k + 1][0] + latency_s if k + 1 < n else t_end
         t_next = min(max(t_next, t), t_end)
         if t < t_next - 1e-9:  # the span's RK4 steps of at most max_step_s, in one compiled call
-            rk4_span(
-                x, np.asarray(sent[k][1], dtype=float), t, t_next, max_step_s, _P_NOMINAL, _ZERO_WIND, out
-            )
+            rk4_span(x, np.asarray(sent[k][1], dtype=float), t, t_next, max_step_s, _P_NOMINAL, wind_mps, out)
             x = out
         if k + 1 < n:
             k += 1

@@ -38,7 +38,10 @@ from heliform_core.mesh import output_names
 from heliform_core.mission_client import MissionDownload
 from heliform_core.mission_item import MissionItem
 from heliform_core.neighbour import FLAG_FAILSAFE, NeighbourState, NeighbourTable, encode, stamp_of
+from heliform_core.params import NOMINAL
 from heliform_core.simtime import check_speed
+from heliform_core.windest import TAU_S as WIND_TAU_S
+from heliform_core.windest import WindEstimator
 
 from .clock import CMSG_SPACE, SO_TIMESTAMPNS, AgentClock, enable_rx_timestamps
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
@@ -49,6 +52,7 @@ from .streams import StreamWatch
 from .zenoh_link import NeighbourLink, ZenohConfig
 
 log = logging.getLogger("heliform.agent")
+_STILL_AIR = np.zeros(3)
 _TIMESPEC = struct.Struct("@qq")  # SO_TIMESTAMPNS's payload (as agent.clock reads it)
 
 MODE_ARMED_IDLE = 1
@@ -164,9 +168,14 @@ class AgentConfig:
     """Agree on the fleet clock with the peers (off: the local clock is taken as the fleet's)."""
     speed: float = 1.0
     """Simulated seconds per wall second: the fleet's (and the vehicle's) ``--speed``."""
+    wind_tau_s: float = WIND_TAU_S
+    """Time constant of the wind estimate the law's model flies in (:mod:`heliform_core.windest`) [simulated
+    s]; 0: none, the paper's still-air model."""
 
     def __post_init__(self) -> None:
         check_speed(self.speed, "AgentConfig.speed")
+        if not (math.isfinite(self.wind_tau_s) and self.wind_tau_s >= 0.0):
+            raise ValueError(f"AgentConfig.wind_tau_s must be >= 0 s, got {self.wind_tau_s!r}")
 
     def vehicle_address(self) -> tuple[str, int, bool]:
         url = self.vehicle or f"udpout:127.0.0.1:{14540 + self.sysid}"
@@ -321,6 +330,8 @@ class Agent:
         self.peer_status: dict[int, dict[str, Any]] = {}
         self.rejoined = False
         self._last_u: np.ndarray | None = None
+        self.wind = WindEstimator(NOMINAL.packed(), cfg.wind_tau_s) if cfg.wind_tau_s > 0.0 else None
+        """The wind estimate the law flies in (None: still air, ``--wind-tau 0``)."""
         self._sent: deque[tuple[float, np.ndarray]] = deque(maxlen=16)
         """(loop time [simulated s], u) of the recent setpoints: what the vehicle applies while we predict."""
         self.series: deque[tuple[float, ...]] = deque(maxlen=36_000)
@@ -396,6 +407,9 @@ class Agent:
             return  # counted by OdometryAge (stats "stale_odometry")
         self.state = state
         self.state_at = arrival
+        if self.wind is not None:  # our command moved it only while the vehicle flies our setpoints
+            applied = self._last_u if self.vehicle_mode == MODE_OFFBOARD else None
+            self.wind.offer(state, time_usec * 1e-6, applied)
         if clock.sync:  # by TIMESYNC: reported (status clock.vehicle), not predicted with (agent.clock)
             clock.odometry_age(time_usec)
 
@@ -464,6 +478,8 @@ class Agent:
         try:
             plan = self.plan_source(d.items)
             ctl = FormationController(self.cfg.sysid, plan, feedforward_tau_s=FEEDFORWARD_TAU_S)
+            if self.wind is not None:
+                ctl.wind_mps = self.wind.wind_mps  # the estimate, updated in place as ODOMETRY comes
         except (ValueError, KeyError) as exc:
             log.error("mission %s unusable: %s", self.mission_id, exc)
             self.status = f"mission unusable: {exc}"
@@ -494,6 +510,10 @@ class Agent:
             return
         u = step.u if step.u is not None else np.zeros(4)
         replayed_state(np.zeros(12), ODOMETRY_AGE_S, [(0.0, u)], 0.01, SETPOINT_LATENCY_S, lead_s=0.005)
+        if self.wind is not None:
+            warm = WindEstimator(self.wind.P, self.wind.tau_s)  # (its own arrays: the estimate untouched)
+            warm.offer(np.zeros(12), 0.0, u)
+            warm.offer(np.zeros(12), 0.01, u)
 
     def _follow(self, ctl: FormationController) -> None:
         """Full-rate records of the direct leaders and of whoever the law flies on now (a leader-loss
@@ -727,6 +747,8 @@ class Agent:
             # Late ticks over the last ~5 s: a starved agent (a busy host, hypervisor steal) shows in the
             # ground station's table before its formation breaks up.
             "late_pct": self.stats.recent_miss_pct(),
+            # The wind the law's model flies in [m/s; {0}] (None: still air, estimate off).
+            "wind_mps": [round(float(w), 2) for w in self.wind.wind_mps] if self.wind is not None else None,
         }
         if ctl is not None:
             doc["role"] = ctl.slot.scheme
@@ -759,6 +781,12 @@ class Agent:
         self.status = step.status
         leaders = ctl.leaders
         if leaders != self._flown_leaders:  # a fallback began or ended, or the formation changed
+            log.info(
+                "flying on leader(s) %s at mission time %.2f s%s",
+                ", ".join(map(str, leaders)) or "(virtual leader)",
+                ctl.mission_time_s(t_ns),
+                f" (around lost {', '.join(map(str, ctl.lost))})" if ctl.lost else "",
+            )
             self._follow(ctl)
         if step.u is None or step.record is None:
             return
@@ -819,6 +847,7 @@ class Agent:
             now,
             SETPOINT_LATENCY_S,
             lead_s=hold_lead_s(1.0 / ctl.plan.rate_hz) if ctl is not None else 0.0,
+            wind_mps=ctl.wind_mps if ctl is not None else _STILL_AIR,
         )
 
     def _odometry_age_s(self, now: float) -> float:

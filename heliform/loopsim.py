@@ -62,6 +62,8 @@ from heliform_core.neighbour import NeighbourTable
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.smc import Gains
 from heliform_core.trim import trim
+from heliform_core.windest import TAU_S as WIND_TAU_S
+from heliform_core.windest import WindEstimator
 from mission.model import Mission, SimulationSpec
 from vehicle_sim.config import WindProfile
 from vehicle_sim.flight import ACCEPTED as FLIGHT_ACCEPTED
@@ -168,6 +170,9 @@ class LoopConfig:
     """Agents' scheduling lateness, uniform in [0, tick_jitter_s] per tick (CPU load) [s]."""
     starvation: Starvation | None = None
     """Agents' ticks lost to gaps (:class:`Starvation`)."""
+    wind_tau_s: float = WIND_TAU_S
+    """The agents' wind estimate's time constant (:mod:`heliform_core.windest`; as ``agent --wind-tau``)
+    [s]; 0: none, the law's model in still air (the paper's)."""
     bridge_after_s: float = math.inf
     """A study of the vehicle, not what ``vehicle_sim`` does: in OFFBOARD_FORMATION, once the newest
     setpoint is this old [s], the built-in controller holds the helicopter's velocity of that moment
@@ -190,11 +195,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "offboard_unanswered_s": math.inf,
         "mode_heartbeat": False,
         "flag_failsafe": False,
+        "wind_tau_s": 0.0,
     },
-    "retry": {"feedforward_tau_s": 0.0, "predictor": "last-command"},
-    "retry+filter": {"predictor": "last-command"},
-    "retry+replay": {"feedforward_tau_s": 0.0},
+    "retry": {"feedforward_tau_s": 0.0, "predictor": "last-command", "wind_tau_s": 0.0},
+    "retry+filter": {"predictor": "last-command", "wind_tau_s": 0.0},
+    "retry+replay": {"feedforward_tau_s": 0.0, "wind_tau_s": 0.0},
     "robust": {},
+    "still-air": {"wind_tau_s": 0.0},
     "robust-stamps": {"age_from_stamps": False},
     "robust+age": {"age_known": True},
     "no-hold-lead": {"hold_lead": False},
@@ -317,6 +324,7 @@ class _AgentIO:
     sent: deque[tuple[float, np.ndarray]] = field(default_factory=lambda: deque(maxlen=16))
     commands_done: set[float] = field(default_factory=set)
     """Mission times of the fleet commands (formation changes) already applied."""
+    wind: WindEstimator | None = None
 
 
 def _wind(mission: Mission, sysid: int, knots_t0_s: float) -> WindProfile:
@@ -349,7 +357,11 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
     def new_agent(sysid: int) -> _AgentIO:
         ctl = FormationController(sysid, plan, feedforward_tau_s=cfg.feedforward_tau_s)
         depth = ctl.depth
-        return _AgentIO(ctl, (3e-3 * depth) % period)
+        io = _AgentIO(ctl, (3e-3 * depth) % period)
+        if cfg.wind_tau_s > 0.0:  # as agent.runner: the estimate's array is the law's wind
+            io.wind = WindEstimator(ctl.params.packed(), cfg.wind_tau_s)
+            ctl.wind_mps = io.wind.wind_mps
+        return io
 
     for f in mission.fleet:
         cond = next((v for v in sim_spec.vehicles if v.sysid == f.sysid), None)
@@ -487,6 +499,10 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                         a.state, a.state_at, a.state_sample_s = msg[1], now, msg[2]
                     elif a.odometry.offer(int(round(msg[2] * 1e6)), msg[3], msg[3] - msg[2]):
                         a.state, a.state_at, a.state_sample_s = msg[1], msg[3], msg[2]
+                    else:
+                        continue
+                    if a.wind is not None:
+                        a.wind.offer(msg[1], msg[2], a.last_u if a.vehicle_mode == 2 else None)
                 else:
                     if msg[0] == "ack":
                         a.offboard_answered = True
@@ -515,7 +531,9 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                 age = now - a.state_at + cfg.assumed_age_s
             if cfg.predictor == "replay":
                 lead_s = hold_lead_s(period) if cfg.hold_lead else 0.0
-                x = replayed_state(a.state, age, a.sent, now, cfg.setpoint_latency_s, lead_s=lead_s)
+                x = replayed_state(
+                    a.state, age, a.sent, now, cfg.setpoint_latency_s, lead_s=lead_s, wind_mps=a.ctl.wind_mps
+                )
             else:
                 x = predicted_state(
                     a.state,

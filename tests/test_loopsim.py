@@ -47,6 +47,22 @@ def test_cube_chaos_formation_reached_with_an_agent_restarted_mid_change(seed: i
     assert r.min_separation_m > 2.0
 
 
+def test_the_wind_estimate_keeps_the_cube_on_its_slots_in_the_wind_through_jitter() -> None:
+    # 14 s in, the paper's wind has risen to 8 m/s across the cube. With the law's model in still air,
+    # leader and follower predicted over different delays disagree by the wind's drag (1.7 m/s²), and the
+    # l-alpha angles settle off their slots; the estimate puts the drag back into the model.
+    mission = load_file(ROOT / "examples" / "paper-cube.yaml")
+
+    def worst_angle(wind_tau_s: float) -> float:
+        r = run(mission, LoopConfig(CHAOS, seed=1, duration_s=14.0, wind_tau_s=wind_tau_s))
+        assert r.converged and r.min_separation_m > 3.0, r.helicopters
+        return r.worst()[1]
+
+    still, estimated = worst_angle(0.0), worst_angle(0.5)
+    assert estimated < 0.01 < still, (estimated, still)
+    assert estimated < 0.3 * still
+
+
 def test_followers_fly_around_a_restarted_leader_until_it_has_rejoined() -> None:
     # Agent 3 of line-4 (leader of 4) dies at 6 s and restarts at 8 s; its new process numbers its records
     # from 0 and is taken at once (later stamps). While it blends back into its slot (5 s) it manoeuvres

@@ -1,0 +1,139 @@
+"""The wind a helicopter flies in, estimated from its own state samples (pure).
+
+The law (Eq. 74), the neighbour records' accelerations and the agent's own-state prediction all use the
+nominal model, whose drag assumes still air. In a steady wind the model is then wrong by the wind's drag
+(1.7 m/s² at the paper's 8 m/s crosswind): the leader's record carries an acceleration it does not have,
+and every prediction over a delay drifts by it. The sliding-mode law rejects the error as a disturbance
+when leader and follower are predicted over the same delay, but on links with jitter they are not, and
+the formation settles off its slots: paper-cube with 10 % loss and 0-20 ms of delay on every link, at
+14 s into the paper's rising wind, had angle errors of 0.01-0.03 rad (``heliform.loopsim``, 6 seeds);
+with the true wind in the agents' model, under 0.0005 rad.
+
+:class:`WindEstimator` takes consecutive state samples (ODOMETRY), the command in force between them and
+the time between them on the vehicle's clock. The acceleration the samples show, minus what the nominal
+model gives at the current estimate, is the drag it is missing; that drag is low-passed over ``tau_s`` and
+turned back into a wind velocity at the helicopter's current velocity (the drag ``-c |v - w| (v - w)``
+inverted for ``w``). What is estimated is the drag, so any steady unmodelled force (a heavier airframe
+than the model's) is absorbed the same way; where the drag is small, the wind it stands for matters as
+little to the model.
+
+Exact state samples (simulation) or a navigation filter's smooth velocity are assumed: a noisy velocity is
+differentiated here, and only ``tau_s`` stands between its noise and the law.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import njit
+from .model import derivatives
+
+#: Time constant of the drag estimate's low-pass [s]: several times the formation loop's settling, so
+#: that the estimate does not chase the law's own transients, and short against the paper's wind ramps
+#: (0 to 10 m/s over 17.5 s).
+TAU_S = 0.5
+#: Samples further apart than this [s] (a lost stretch, a stalled vehicle) are not differentiated.
+MAX_GAP_S = 0.05
+#: Bounds on what is believed [m/s², m/s]: a collision or a bad sample must not steer the law.
+MAX_DRAG_MPS2 = 10.0
+MAX_WIND_MPS = 30.0
+
+
+@njit
+def drag_accel(x: np.ndarray, P: np.ndarray, wind: np.ndarray, out: np.ndarray) -> None:
+    """The model's drag acceleration [m/s²; {0}] at state ``x`` in ``wind`` [m/s; {0}], into ``out``."""
+    vax = x[3] - wind[0]
+    vay = x[4] - wind[1]
+    vaz = x[5] - wind[2]
+    q = -0.5 * P[9] * P[10] * math.sqrt(vax * vax + vay * vay + vaz * vaz) / P[0]
+    out[0] = q * vax
+    out[1] = q * vay
+    out[2] = q * vaz
+
+
+@njit
+def wind_for_drag(v: np.ndarray, drag: np.ndarray, P: np.ndarray, out: np.ndarray) -> None:
+    """The wind [m/s; {0}] in which a helicopter moving at ``v`` [m/s; {0}] meets the drag acceleration
+    ``drag`` [m/s²] of the model (``-c |va| va`` with ``va = v - w``, ``c = rho CdA / (2 m)``), capped at
+    :data:`MAX_WIND_MPS`; into ``out``."""
+    c = 0.5 * P[9] * P[10] / P[0]
+    d = math.sqrt(drag[0] * drag[0] + drag[1] * drag[1] + drag[2] * drag[2])
+    if d <= 0.0 or c <= 0.0:
+        out[0], out[1], out[2] = v[0], v[1], v[2]  # no drag: the air moves with the helicopter
+        return
+    speed = math.sqrt(d / c)  # |va|
+    for i in range(3):
+        out[i] = v[i] + drag[i] / d * speed  # w = v - va, va = -drag/|drag| * |va|
+    w = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    if w > MAX_WIND_MPS:
+        for i in range(3):
+            out[i] *= MAX_WIND_MPS / w
+
+
+@njit
+def wind_step(
+    x0: np.ndarray,
+    x1: np.ndarray,
+    dt_s: float,
+    u: np.ndarray,
+    P: np.ndarray,
+    alpha: float,
+    drag: np.ndarray,
+    wind: np.ndarray,
+) -> bool:
+    """One sample pair: ``drag`` (3,) moved by ``alpha`` toward the drag the samples show, ``wind`` (3,)
+    the wind it stands for at ``x1``'s velocity; both in place. False (nothing changed) for a pair whose
+    figures are not finite."""
+    f0 = derivatives(x0, u, P, wind)
+    f1 = derivatives(x1, u, P, wind)
+    mid = 0.5 * (x0 + x1)
+    model_drag = np.empty(3)
+    drag_accel(mid, P, wind, model_drag)
+    seen = np.empty(3)
+    for i in range(3):
+        # measured minus modelled acceleration (trapezoid over the pair), plus the drag already modelled
+        seen[i] = (x1[3 + i] - x0[3 + i]) / dt_s - 0.5 * (f0[3 + i] + f1[3 + i]) + model_drag[i]
+    if not (np.isfinite(seen).all() and np.isfinite(x1[3:6]).all()):
+        return False
+    n = math.sqrt(seen[0] * seen[0] + seen[1] * seen[1] + seen[2] * seen[2])
+    if n > MAX_DRAG_MPS2:
+        for i in range(3):
+            seen[i] *= MAX_DRAG_MPS2 / n
+    for i in range(3):
+        drag[i] += alpha * (seen[i] - drag[i])
+    wind_for_drag(x1[3:6], drag, P, wind)
+    return True
+
+
+class WindEstimator:
+    """The wind estimate of one helicopter (see the module). ``wind_mps`` (3,) [m/s; {0}] is updated in
+    place, so that a caller may hand the same array to every kernel that takes a wind."""
+
+    def __init__(self, P: np.ndarray, tau_s: float = TAU_S) -> None:
+        if not tau_s > 0.0:
+            raise ValueError(f"wind estimate time constant must be > 0 s, got {tau_s!r}")
+        self.P = P
+        self.tau_s = tau_s
+        self.drag_mps2 = np.zeros(3)
+        self.wind_mps = np.zeros(3)
+        self.updates = 0
+        self._prev: np.ndarray | None = None
+        self._prev_t_s = 0.0
+
+    def offer(self, x: np.ndarray, t_s: float, u: np.ndarray | None) -> None:
+        """A state sample ``x`` (12,) taken at ``t_s`` (vehicle clock [s]) while command ``u`` (4,) was
+        applied since the previous sample (None: not the law's command, e.g. the vehicle's own controller
+        flies; the pair is then skipped and the estimate held)."""
+        prev, dt = self._prev, t_s - self._prev_t_s
+        self._prev, self._prev_t_s = x, t_s
+        if prev is None or u is None or not 0.0 < dt <= MAX_GAP_S:
+            return
+        alpha = dt / (self.tau_s + dt)
+        if wind_step(prev, x, dt, u, self.P, alpha, self.drag_mps2, self.wind_mps):
+            self.updates += 1
+
+    def forget_pair(self) -> None:
+        """The next sample starts a new pair (the command in force meanwhile is not known)."""
+        self._prev = None

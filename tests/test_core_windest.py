@@ -1,0 +1,91 @@
+"""The wind estimate (heliform_core.windest): from exact state samples of the real plant it finds the wind
+the helicopter flies in, holds still air at zero, and refuses what it cannot use."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heliform_core.model import rk4_step
+from heliform_core.params import NOMINAL
+from heliform_core.trim import trim
+from heliform_core.windest import MAX_WIND_MPS, WindEstimator, drag_accel, wind_for_drag
+
+P = NOMINAL.packed()
+
+
+def _fly(wind_mps: tuple[float, float, float], seconds: float, est: WindEstimator, v=(1.0, 0.0, 0.0)) -> None:
+    """The plant trimmed for ``v`` in ``wind_mps``, sampled at 100 Hz (1 kHz RK4 between samples)."""
+    x, u = trim(NOMINAL, velocity_mps=v, wind_mps=wind_mps)
+    w = np.asarray(wind_mps, dtype=float)
+    for k in range(int(seconds * 100)):
+        est.offer(x.copy(), k * 0.01, u)
+        for _ in range(10):
+            x = rk4_step(x, u, 0.001, P, w)
+
+
+@pytest.mark.parametrize("wind", [(0.0, -8.0, 0.0), (3.0, 2.0, 0.0), (-6.0, 0.0, 0.5)])
+def test_finds_the_wind_of_a_steady_flight(wind: tuple[float, float, float]) -> None:
+    est = WindEstimator(P, tau_s=0.5)
+    _fly(wind, 5.0, est)
+    assert est.updates == 499
+    assert np.allclose(est.wind_mps, wind, atol=0.05), est.wind_mps
+    # The estimate's drag is what the plant meets: the model in that wind agrees with the samples.
+    x, _u = trim(NOMINAL, velocity_mps=(1.0, 0.0, 0.0), wind_mps=wind)
+    seen, true = np.empty(3), np.empty(3)
+    drag_accel(x, P, est.wind_mps, seen)
+    drag_accel(x, P, np.asarray(wind), true)
+    assert np.allclose(seen, true, atol=0.01)
+
+
+def test_still_air_stays_still() -> None:
+    est = WindEstimator(P, tau_s=0.5)
+    _fly((0.0, 0.0, 0.0), 3.0, est)
+    assert np.linalg.norm(est.wind_mps) < 0.01, est.wind_mps
+
+
+def test_the_estimate_lags_by_its_time_constant() -> None:
+    slow, fast = WindEstimator(P, tau_s=2.0), WindEstimator(P, tau_s=0.25)
+    _fly((0.0, -8.0, 0.0), 1.0, slow)
+    _fly((0.0, -8.0, 0.0), 1.0, fast)
+    # After 1 s the 0.25 s filter is near the wind, the 2 s one well short of it.
+    assert abs(fast.wind_mps[1] + 8.0) < 0.5 < abs(slow.wind_mps[1] + 8.0)
+
+
+def test_wind_for_drag_inverts_the_models_drag() -> None:
+    x = np.zeros(12)
+    x[3:6] = (1.0, 0.5, -0.2)
+    for wind in ((0.0, -10.0, 0.0), (4.0, 4.0, 1.0), (1.0, 0.5, -0.2)):
+        drag, back = np.empty(3), np.empty(3)
+        drag_accel(x, P, np.asarray(wind), drag)
+        wind_for_drag(x[3:6], drag, P, back)
+        assert np.allclose(back, wind, atol=1e-9)
+
+
+def test_a_storm_is_capped() -> None:
+    back = np.empty(3)
+    wind_for_drag(np.zeros(3), np.array([0.0, 1e4, 0.0]), P, back)
+    assert np.linalg.norm(back) == pytest.approx(MAX_WIND_MPS)
+
+
+def test_what_cannot_be_used_is_skipped_and_the_estimate_held() -> None:
+    est = WindEstimator(P, tau_s=0.5)
+    _fly((0.0, -8.0, 0.0), 3.0, est)
+    held, n = est.wind_mps.copy(), est.updates
+    x, u = trim(NOMINAL, velocity_mps=(1.0, 0.0, 0.0))
+    bad = x.copy()
+    bad[4] = np.nan
+    est.forget_pair()
+    est.offer(x, 10.0, u)
+    est.offer(bad, 10.01, u)  # a non-finite sample
+    est.offer(x, 10.02, u)  # (its pair with the bad one: not finite either)
+    est.offer(x, 10.5, u)  # a gap past MAX_GAP_S
+    est.offer(x, 10.51, None)  # the vehicle's own controller flew meanwhile
+    est.offer(x, 10.51, u)  # not later than the previous sample
+    assert est.updates == n
+    assert np.array_equal(est.wind_mps, held)
+
+
+def test_a_time_constant_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="time constant"):
+        WindEstimator(P, tau_s=0.0)
