@@ -39,6 +39,12 @@ def test_agent_refuses_a_bad_speed(bad: str, capsys: pytest.CaptureFixture[str])
     assert "argument --speed: speed must be" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("bad", ["-1", "nan", "inf"])
+def test_agent_refuses_a_bad_wind_time_constant(bad: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert agent_main(["--sysid", "1", f"--wind-tau={bad}"]) == 2
+    assert f"--wind-tau must be >= 0 s, got {float(bad)}" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv", [["--speed", "0"], ["--speed", "auto"], ["--max", "0"], ["--repeat", "0"]])
 def test_fleet_bench_refuses_a_bad_speed_size_or_count(
     argv: list[str], capsys: pytest.CaptureFixture[str]

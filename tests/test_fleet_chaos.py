@@ -29,6 +29,11 @@ def test_cube_change_with_loss_jitter_and_a_killed_agent(tmp_path: Path) -> None
     stats = json.loads((tmp_path / f"agent-{VICTIM}.json").read_text())
     assert stats["rejoined"] is True and stats["speed"] == SPEED
     assert all(h["agent"]["forked"] and h["vehicle"]["forked"] for h in fleet["helicopters"])
+    # Every agent estimated the wind its model flies in: the mission's −8 m/s (along y) at 14 s, less the
+    # estimate's lag on the rising ramp (0.5 s x 0.57 m/s² ≈ 0.3 m/s).
+    for h in fleet["helicopters"]:
+        wind = json.loads((tmp_path / f"agent-{h['sysid']}.json").read_text())["wind_mps"]
+        assert -8.3 < wind[1] < -7.2 and abs(wind[0]) < 0.5 and abs(wind[2]) < 0.5, (h["sysid"], wind)
     # Its followers took the restarted agent's records at once (numbered from 0 again, later stamps).
     followers = [h["sysid"] for h in fleet["helicopters"] if VICTIM in h["leaders"]]
     assert followers
