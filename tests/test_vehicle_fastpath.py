@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.trim import trim
 from vehicle_sim import kernels as K
 from vehicle_sim.autopilot import COMP_ID, FAST_GENERAL, FAST_REFUSED, VehicleCore
-from vehicle_sim.config import VehicleConfig
+from vehicle_sim.config import VehicleConfig, WindProfile
 from vehicle_sim.modes import Mode
 
 SYS = 4
@@ -141,8 +142,22 @@ def _check_same(ref: Driven, fast: Driven) -> None:
     assert fast.sent[1] == ref.sent[1]
 
 
-def test_ordinary_wakeups_take_the_fast_path_and_match_the_general_one() -> None:
-    ref, fast = pair = _pair()
+#: A changing wind (the paper-cube's kind: knots on a ramp) the kernel moves on by itself; and one of more
+#: knots than it packs, which Python sets each batch (no fast path then).
+GUSTS = WindProfile(
+    base_mps=(0.5, 0.0, 0.0),
+    ramp_mps_per_s=(0.0, -0.5, 0.0),
+    ramp_start_s=0.3,
+    ramp_stop_s=2.5,
+    knots=((0.0, 0.0, 0.0, 0.0), (1.0, 0.0, -6.0, 0.2), (1.0, 1.0, -6.0, 0.2), (3.0, 2.0, -1.0, 0.0)),
+    knots_t0_s=0.4,
+)
+TOO_MANY_KNOTS = WindProfile(knots=tuple((0.1 * i, 0.0, -0.2 * i, 0.0) for i in range(K.MAX_WIND_KNOTS + 1)))
+
+
+@pytest.mark.parametrize("wind", [WindProfile(), GUSTS], ids=["still", "gusts"])
+def test_ordinary_wakeups_take_the_fast_path_and_match_the_general_one(wind: WindProfile) -> None:
+    ref, fast = pair = _pair(wind=wind)
     t = _to_offboard(pair, 0.0)
     rng = np.random.default_rng(1)
     for k in range(400):
@@ -159,6 +174,45 @@ def test_ordinary_wakeups_take_the_fast_path_and_match_the_general_one() -> None
     assert fast.core.mode == Mode.OFFBOARD_FORMATION
     odometry = [f for f in fast.sent[1] if f[7] | (f[8] << 8) == m.MAVLINK_MSG_ID_ODOMETRY]
     assert len(odometry) >= 300  # one per 10 ms of simulated time at most, as on the general path
+
+
+def test_a_wind_of_more_knots_than_the_kernel_packs_stays_on_the_general_path() -> None:
+    ref, fast = pair = _pair(wind=TOO_MANY_KNOTS)
+    t = _to_offboard(pair, 0.0)
+    for _ in range(100):
+        t += PERIOD_S
+        for d in pair:
+            d.wake(t, _setpoint(HOVER), t - 0.002)
+    _check_same(ref, fast)
+    assert fast.fast_wakes == 0
+    assert ref.core.sim._ctx[K.CTX_WIND + 1] == TOO_MANY_KNOTS.at(ref.core.sim.t_s - 0.01)[1]
+
+
+@pytest.mark.parametrize("wind", [GUSTS, TOO_MANY_KNOTS, WindProfile(knots=((2.0, 1.0, 2.0, 3.0),))])
+def test_the_kernels_wind_is_the_profiles_to_the_bit(wind: WindProfile) -> None:
+    core = VehicleCore(VehicleConfig(sysid=SYS, wind=wind), uid=1, link_roles=("gcs", "onboard"))
+    sim = core.sim
+    ctx = sim._ctx.copy()
+    # Packed here as the simulator packs a changing wind (it leaves a constant one and one of too many
+    # knots to Python; cut to what fits, the kernel is tested on them too).
+    wind = replace(wind, knots=wind.knots[: K.MAX_WIND_KNOTS])
+    ctx[K.CTX_WIND_PROFILE] = 1.0
+    ctx[K.CTX_WIND_NKNOTS] = len(wind.knots)
+    for i, k in enumerate(wind.knots):
+        ctx[K.CTX_WIND_KNOTS + 4 * i : K.CTX_WIND_KNOTS + 4 * i + 4] = k
+    edges = [-1.0, 0.0, 0.3, 0.4, 0.9999, 1.0, 1.4, 1.4001, 2.5, 3.0, 3.4, 3.41, 7.0]
+    for t in [*edges, *np.linspace(0, 5, 97)]:
+        K.wind_at(ctx, float(t))
+        assert tuple(ctx[K.CTX_WIND : K.CTX_WIND + 3]) == wind.at(float(t)), t
+
+
+def test_a_new_knot_time_zero_moves_the_kernels_wind() -> None:
+    core = VehicleCore(VehicleConfig(sysid=SYS, wind=GUSTS), uid=1, link_roles=("gcs", "onboard"))
+    sim = core.sim
+    sim.wind_profile = replace(GUSTS, knots_t0_s=5.0)  # as HF_WIND_T0 sets it
+    ctx = sim._ctx.copy()
+    K.wind_at(ctx, 6.0)
+    assert tuple(ctx[K.CTX_WIND : K.CTX_WIND + 3]) == replace(GUSTS, knots_t0_s=5.0).at(6.0) != GUSTS.at(6.0)
 
 
 @pytest.mark.parametrize(

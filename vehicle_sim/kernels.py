@@ -75,7 +75,58 @@ CTX_GROUND_Z = CTX_MASK + 4
 #: becomes ``ctx[CTX_U_NEXT:CTX_U_NEXT + 4]`` (a setpoint that arrived between two wake-ups).
 CTX_SWITCH_STEP = CTX_GROUND_Z + 1
 CTX_U_NEXT = CTX_SWITCH_STEP + 1
-CTX_SIZE = CTX_U_NEXT + 4
+#: A wind that changes (``ctx[CTX_WIND_PROFILE]`` 1.0; 0: ``ctx[CTX_WIND]`` is the wind): :func:`advance`
+#: sets ``ctx[CTX_WIND]`` at each batch's start from the :class:`vehicle_sim.config.WindProfile` packed
+#: here (:func:`wind_at`), so that a windy flight's wake-ups need no Python to move the wind on: base (3),
+#: ramp rate (3), ramp start and stop, knot time 0, the number of knots, then up to
+#: :data:`MAX_WIND_KNOTS` knots ``(t_s, vx, vy, vz)``.
+MAX_WIND_KNOTS = 16
+CTX_WIND_PROFILE = CTX_U_NEXT + 4
+CTX_WIND_BASE = CTX_WIND_PROFILE + 1
+CTX_WIND_RAMP = CTX_WIND_BASE + 3
+CTX_WIND_RAMP_START = CTX_WIND_RAMP + 3
+CTX_WIND_RAMP_STOP = CTX_WIND_RAMP_START + 1
+CTX_WIND_KNOTS_T0 = CTX_WIND_RAMP_STOP + 1
+CTX_WIND_NKNOTS = CTX_WIND_KNOTS_T0 + 1
+CTX_WIND_KNOTS = CTX_WIND_NKNOTS + 1
+CTX_SIZE = CTX_WIND_KNOTS + 4 * MAX_WIND_KNOTS
+
+
+@njit
+def wind_at(ctx: np.ndarray, t_s: float) -> None:
+    """``ctx[CTX_WIND:CTX_WIND + 3]`` = the packed profile's wind at simulated time ``t_s`` [s]: the
+    arithmetic of :meth:`vehicle_sim.config.WindProfile.at`, in its order (the same floats)."""
+    rs = ctx[CTX_WIND_RAMP_START]
+    tau = min(max(t_s - rs, 0.0), ctx[CTX_WIND_RAMP_STOP] - rs)
+    out0 = ctx[CTX_WIND_BASE] + ctx[CTX_WIND_RAMP] * tau
+    out1 = ctx[CTX_WIND_BASE + 1] + ctx[CTX_WIND_RAMP + 1] * tau
+    out2 = ctx[CTX_WIND_BASE + 2] + ctx[CTX_WIND_RAMP + 2] * tau
+    nk = int(ctx[CTX_WIND_NKNOTS])
+    if nk > 0:
+        tk = t_s - ctx[CTX_WIND_KNOTS_T0]
+        k0 = CTX_WIND_KNOTS
+        kl = CTX_WIND_KNOTS + 4 * (nk - 1)
+        if tk <= ctx[k0]:
+            s0, s1, s2 = ctx[k0 + 1], ctx[k0 + 2], ctx[k0 + 3]
+        elif tk >= ctx[kl]:
+            s0, s1, s2 = ctx[kl + 1], ctx[kl + 2], ctx[kl + 3]
+        else:
+            j = 1
+            while ctx[CTX_WIND_KNOTS + 4 * j] < tk:
+                j += 1
+            a = CTX_WIND_KNOTS + 4 * (j - 1)
+            c = a + 4
+            w = (tk - ctx[a]) / (ctx[c] - ctx[a]) if ctx[c] > ctx[a] else 1.0
+            s0 = ctx[a + 1] + w * (ctx[c + 1] - ctx[a + 1])
+            s1 = ctx[a + 2] + w * (ctx[c + 2] - ctx[a + 2])
+            s2 = ctx[a + 3] + w * (ctx[c + 3] - ctx[a + 3])
+        out0 = out0 + s0
+        out1 = out1 + s1
+        out2 = out2 + s2
+    ctx[CTX_WIND] = out0
+    ctx[CTX_WIND + 1] = out1
+    ctx[CTX_WIND + 2] = out2
+
 
 #: Return codes of :func:`advance`.
 AIRBORNE, LANDED, CRASHED = 0, 1, 2
@@ -97,13 +148,16 @@ def advance(
 
     ``u`` (4,) receives the input actually applied (after saturation). ``source`` selects it: motors
     off (zero), ``u_ext`` saturated, or the built-in controller tracking the reference in ``ctx``.
-    If ``0 <= ctx[CTX_SWITCH_STEP] < n_steps``, ``u_ext`` takes the pending input before that step.
+    If ``0 <= ctx[CTX_SWITCH_STEP] < n_steps``, ``u_ext`` takes the pending input before that step. The
+    wind is ``ctx[CTX_WIND]``, or with a profile packed the profile's at each step's start (:func:`wind_at`).
     Returns :data:`LANDED` if the vehicle rests on the ground after the last step, :data:`AIRBORNE`
     otherwise, or :data:`CRASHED` (state restored to the start of the batch) if the state became
     non-finite or |roll| or |pitch| exceeded 80 degrees.
     """
     P_plant = ctx[CTX_P_PLANT : CTX_P_PLANT + N_P]
     P_ctrl = ctx[CTX_P_CTRL : CTX_P_CTRL + N_P]
+    moving = ctx[CTX_WIND_PROFILE] > 0.5
+    step0 = round(t0 / h)  # t0 is a whole number of steps: each step's time as the simulator counts it
     wind = (ctx[CTX_WIND], ctx[CTX_WIND + 1], ctx[CTX_WIND + 2])
     lo = ctx[CTX_LO : CTX_LO + 4]
     hi = ctx[CTX_HI : CTX_HI + 4]
@@ -138,6 +192,9 @@ def advance(
             us = saturate(uc, lo, hi)
             for i in range(4):
                 u[i] = us[i]
+        if moving:  # a changing wind, moved on every step: where a wake-up splits its batches is moot
+            wind_at(ctx, (step0 + k) * h)
+            wind = (ctx[CTX_WIND], ctx[CTX_WIND + 1], ctx[CTX_WIND + 2])
         rk4_inplace(x, u, h, P_plant, wind, work)  # = model.rk4_step without allocations
         ok = abs(x[6]) <= CRASH_ANGLE_RAD and abs(x[7]) <= CRASH_ANGLE_RAD
         for i in range(12):

@@ -93,7 +93,6 @@ class Simulator:
         self.plant = plant
         self.controller = controller
         self.limits = limits
-        self.wind_profile = wind
         self.physics_hz = float(physics_hz)
         self.h_s = 1.0 / self.physics_hz
         self.steps = 0
@@ -113,12 +112,11 @@ class Simulator:
         ctx[K.CTX_GAINS : K.CTX_GAINS + 12] = PRESET_100HZ["leader"].packed().ravel()
         ctx[K.CTX_MASK : K.CTX_MASK + 4] = ANGLE_MASK["leader"]
         ctx[K.CTX_GROUND_Z] = GROUND_Z_M
-        ctx[K.CTX_WIND : K.CTX_WIND + 3] = wind.at(0.0)
         ctx[K.CTX_SWITCH_STEP] = -1.0
         self._ctx = ctx
         self._pending_step = -1  # absolute physics step at which the pending external input applies
         self._P_ctrl = controller.packed()
-        self._wind_constant = wind.constant
+        self.wind_profile = wind
         self.landed = bool(self.x[2] >= GROUND_Z_M - 1e-9)
         if self.landed:
             self.x[2] = GROUND_Z_M
@@ -151,10 +149,36 @@ class Simulator:
         self.source, self._source = Source.EXTERNAL, SOURCE_EXTERNAL
 
     @property
+    def wind_profile(self) -> WindProfile:
+        return self._wind_profile
+
+    @wind_profile.setter
+    def wind_profile(self, wind: WindProfile) -> None:
+        """The wind from now on (a new knot time 0 too: ``HF_WIND_T0``). A changing one of up to
+        :data:`~vehicle_sim.kernels.MAX_WIND_KNOTS` knots is packed for the physics kernel, which moves it
+        on itself (windy wake-ups stay on the fast path); one of more knots is set from Python each batch."""
+        self._wind_profile = wind
+        ctx = self._ctx
+        ctx[K.CTX_WIND : K.CTX_WIND + 3] = wind.at(self.t_s)
+        self._wind_compiled = not wind.constant and len(wind.knots) <= K.MAX_WIND_KNOTS
+        ctx[K.CTX_WIND_PROFILE] = 1.0 if self._wind_compiled else 0.0
+        ctx[K.CTX_WIND_BASE : K.CTX_WIND_BASE + 3] = wind.base_mps
+        ctx[K.CTX_WIND_RAMP : K.CTX_WIND_RAMP + 3] = wind.ramp_mps_per_s
+        ctx[K.CTX_WIND_RAMP_START] = wind.ramp_start_s
+        ctx[K.CTX_WIND_RAMP_STOP] = wind.ramp_stop_s
+        ctx[K.CTX_WIND_KNOTS_T0] = wind.knots_t0_s
+        knots = wind.knots if self._wind_compiled else ()
+        ctx[K.CTX_WIND_NKNOTS] = len(knots)
+        for i, k in enumerate(knots):
+            ctx[K.CTX_WIND_KNOTS + 4 * i : K.CTX_WIND_KNOTS + 4 * i + 4] = k
+        self._wind_steady = wind.constant or self._wind_compiled
+
+    @property
     def external_steady(self) -> bool:
-        """The external input applies, none is pending and the wind is constant: the state in which
-        :func:`vehicle_sim.kernels.offboard_wake` may stand in for :meth:`set_external` and :meth:`step`."""
-        return self._source == SOURCE_EXTERNAL and self._pending_step < 0 and self._wind_constant
+        """The external input applies, none is pending and the kernel moves the wind on by itself (constant,
+        or packed): the state in which :func:`vehicle_sim.kernels.offboard_wake` may stand in for
+        :meth:`set_external` and :meth:`step`."""
+        return self._source == SOURCE_EXTERNAL and self._pending_step < 0 and self._wind_steady
 
     def _cancel_pending(self) -> None:
         if self._pending_step >= 0:
@@ -215,8 +239,8 @@ class Simulator:
             self.steps += n
             self.t_s = self.steps * self.h_s
             return n
-        if not self._wind_constant:
-            self._ctx[K.CTX_WIND : K.CTX_WIND + 3] = self.wind_profile.at(self.t_s)
+        if not self._wind_steady:  # (a packed profile: the kernel sets it the same way)
+            self._ctx[K.CTX_WIND : K.CTX_WIND + 3] = self._wind_profile.at(self.t_s)
         pending = self._pending_step >= 0
         if pending:
             self._ctx[K.CTX_SWITCH_STEP] = float(self._pending_step - self.steps)
