@@ -95,6 +95,22 @@ def replayed_state(
     return x
 
 
+def replayed_between(
+    x0: np.ndarray,
+    dt_s: float,
+    sent: Sequence[tuple[float, np.ndarray]],
+    t1_s: float,
+    latency_s: float,
+    wind_mps: np.ndarray,
+) -> np.ndarray | None:
+    """``x0`` (12,), sampled ``dt_s`` before ``t1_s``, moved to ``t1_s`` with the commands the vehicle
+    applied meanwhile (:func:`replayed_state`'s replay, without its lead): what the model says the next
+    sample should be, for the wind estimate (:mod:`heliform_core.windest`). None if no command is known."""
+    if not sent:
+        return None
+    return replayed_state(x0, dt_s, sent, t1_s, latency_s, lead_s=-latency_s, wind_mps=wind_mps)
+
+
 def hold_lead_s(period_s: float) -> float:
     """Where in its hold a command is aimed [s after it takes effect]: the middle. A command is held for one
     control period, so on average it acts half a period after it takes effect (a zero-order hold's delay of
@@ -157,6 +173,10 @@ class OdometryAge:
         self.sample_us = sample_us
         self.arrival_s = arrival_s
         return True
+
+    def sampled_at_s(self) -> float:
+        """When the held sample was taken, on the caller's clock [s] (its arrival less its trip)."""
+        return self.arrival_s - self.trip_s - self.extra_s
 
     def age_s(self, now_s: float) -> float:
         """Age of the held sample at ``now_s`` (monotonic [s]): since its arrival, plus its trip."""

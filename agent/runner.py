@@ -47,7 +47,7 @@ from .clock import CMSG_SPACE, SO_TIMESTAMPNS, AgentClock, enable_rx_timestamps
 from .control import FormationController, Plan, direct_followers_of, direct_leaders_of, leaders_of
 from .mavio import BadOdometry, Triage, odometry_to_state, param_int, setpoint_frame, triage
 from .phases import PhaseClock
-from .predict import SETPOINT_LATENCY_S, OdometryAge, hold_lead_s, replayed_state
+from .predict import SETPOINT_LATENCY_S, OdometryAge, hold_lead_s, replayed_between, replayed_state
 from .streams import StreamWatch
 from .zenoh_link import NeighbourLink, ZenohConfig
 
@@ -407,9 +407,17 @@ class Agent:
             return  # counted by OdometryAge (stats "stale_odometry")
         self.state = state
         self.state_at = arrival
-        if self.wind is not None:  # our command moved it only while the vehicle flies our setpoints
-            applied = self._last_u if self.vehicle_mode == MODE_OFFBOARD else None
-            self.wind.offer(state, time_usec * 1e-6, applied)
+        wind = self.wind
+        if wind is not None:  # our commands moved it only while the vehicle flies our setpoints
+            t_s = time_usec * 1e-6
+            dt = wind.gap_s(t_s)
+            predicted = None
+            if dt is not None and self.vehicle_mode == MODE_OFFBOARD and wind.previous is not None:
+                predicted = replayed_between(
+                    wind.previous[0], dt, self._sent, self.odometry.sampled_at_s(), SETPOINT_LATENCY_S,
+                    wind.wind_mps,
+                )  # fmt: skip
+            wind.offer(state, t_s, predicted)
         if clock.sync:  # by TIMESYNC: reported (status clock.vehicle), not predicted with (agent.clock)
             clock.odometry_age(time_usec)
 
@@ -512,8 +520,9 @@ class Agent:
         replayed_state(np.zeros(12), ODOMETRY_AGE_S, [(0.0, u)], 0.01, SETPOINT_LATENCY_S, lead_s=0.005)
         if self.wind is not None:
             warm = WindEstimator(self.wind.P, self.wind.tau_s)  # (its own arrays: the estimate untouched)
-            warm.offer(np.zeros(12), 0.0, u)
-            warm.offer(np.zeros(12), 0.01, u)
+            warm.offer(np.zeros(12), 0.0, None)
+            x = replayed_between(np.zeros(12), 0.01, [(0.0, u)], 0.01, SETPOINT_LATENCY_S, warm.wind_mps)
+            warm.offer(np.zeros(12), 0.01, x)
 
     def _follow(self, ctl: FormationController) -> None:
         """Full-rate records of the direct leaders and of whoever the law flies on now (a leader-loss

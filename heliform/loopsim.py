@@ -45,7 +45,14 @@ import numpy as np
 
 from agent.control import FormationController, leaders_of
 from agent.plan import plan_from_mission
-from agent.predict import OdometryAge, PredictOptions, hold_lead_s, predicted_state, replayed_state
+from agent.predict import (
+    OdometryAge,
+    PredictOptions,
+    hold_lead_s,
+    predicted_state,
+    replayed_between,
+    replayed_state,
+)
 from agent.runner import (
     FEEDFORWARD_TAU_S,
     ODOMETRY_AGE_S,
@@ -501,8 +508,16 @@ def run(mission: Mission, cfg: LoopConfig = LoopConfig()) -> LoopResult:
                         a.state, a.state_at, a.state_sample_s = msg[1], msg[3], msg[2]
                     else:
                         continue
-                    if a.wind is not None:
-                        a.wind.offer(msg[1], msg[2], a.last_u if a.vehicle_mode == 2 else None)
+                    w = a.wind
+                    if w is not None:  # as agent.runner
+                        dt = w.gap_s(msg[2])
+                        pred = None
+                        if dt is not None and a.vehicle_mode == 2 and w.previous is not None:
+                            t1 = a.odometry.sampled_at_s() if cfg.age_from_stamps else now - cfg.assumed_age_s
+                            pred = replayed_between(
+                                w.previous[0], dt, a.sent, t1, cfg.setpoint_latency_s, w.wind_mps
+                            )
+                        w.offer(msg[1], msg[2], pred)
                 else:
                     if msg[0] == "ack":
                         a.offboard_answered = True

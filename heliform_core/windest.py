@@ -9,13 +9,15 @@ the formation settles off its slots: paper-cube with 10 % loss and 0-20 ms of de
 14 s into the paper's rising wind, had angle errors of 0.01-0.03 rad (``heliform.loopsim``, 6 seeds);
 with the true wind in the agents' model, under 0.0005 rad.
 
-:class:`WindEstimator` takes consecutive state samples (ODOMETRY), the command in force between them and
-the time between them on the vehicle's clock. The acceleration the samples show, minus what the nominal
-model gives at the current estimate, is the drag it is missing; that drag is low-passed over ``tau_s`` and
-turned back into a wind velocity at the helicopter's current velocity (the drag ``-c |v - w| (v - w)``
-inverted for ``w``). What is estimated is the drag, so any steady unmodelled force (a heavier airframe
-than the model's) is absorbed the same way; where the drag is small, the wind it stands for matters as
-little to the model.
+:class:`WindEstimator` takes consecutive state samples (ODOMETRY), timed on the vehicle's clock, each with
+what the caller's model predicted for it: the previous sample moved to it with the commands the vehicle
+applied meanwhile, in the current estimate's wind (the agent's Smith-predictor replay,
+:func:`agent.predict.replayed_between`). Their velocities' difference over the interval is the drag the
+model is missing; that drag is low-passed over ``tau_s`` and turned back into a wind velocity at the
+helicopter's current velocity (the drag ``-c |v - w| (v - w)`` inverted for ``w``). What is estimated is
+the drag, so any steady unmodelled force (a heavier airframe than the model's) is absorbed the same way;
+where the drag is small, the wind it stands for matters as little to the model. Predicting with the
+commands in force, not the latest one alone, keeps a starved agent's late, large corrections out of it.
 
 Exact state samples (simulation) or a navigation filter's smooth velocity are assumed: a noisy velocity is
 differentiated here, and only ``tau_s`` stands between its noise and the law.
@@ -28,7 +30,6 @@ import math
 import numpy as np
 
 from .jit import njit
-from .model import derivatives
 
 #: Time constant of the drag estimate's low-pass [s]: several times the formation loop's settling, so
 #: that the estimate does not chase the law's own transients, and short against the paper's wind ramps
@@ -76,25 +77,24 @@ def wind_for_drag(v: np.ndarray, drag: np.ndarray, P: np.ndarray, out: np.ndarra
 def wind_step(
     x0: np.ndarray,
     x1: np.ndarray,
+    predicted: np.ndarray,
     dt_s: float,
-    u: np.ndarray,
     P: np.ndarray,
     alpha: float,
     drag: np.ndarray,
     wind: np.ndarray,
 ) -> bool:
-    """One sample pair: ``drag`` (3,) moved by ``alpha`` toward the drag the samples show, ``wind`` (3,)
-    the wind it stands for at ``x1``'s velocity; both in place. False (nothing changed) for a pair whose
-    figures are not finite."""
-    f0 = derivatives(x0, u, P, wind)
-    f1 = derivatives(x1, u, P, wind)
+    """One sample pair ``x0``, ``x1`` (12,) ``dt_s`` apart, and ``predicted`` (12,): ``x0`` moved to
+    ``x1``'s instant by the model in ``wind``. ``drag`` (3,) moves by ``alpha`` toward the drag the pair
+    shows, ``wind`` (3,) becomes the wind it stands for at ``x1``'s velocity; both in place. False (nothing
+    changed) for a pair whose figures are not finite."""
     mid = 0.5 * (x0 + x1)
     model_drag = np.empty(3)
     drag_accel(mid, P, wind, model_drag)
     seen = np.empty(3)
     for i in range(3):
-        # measured minus modelled acceleration (trapezoid over the pair), plus the drag already modelled
-        seen[i] = (x1[3 + i] - x0[3 + i]) / dt_s - 0.5 * (f0[3 + i] + f1[3 + i]) + model_drag[i]
+        # the drag modelled, plus what the model missed: measured minus predicted velocity over the pair
+        seen[i] = model_drag[i] + (x1[3 + i] - predicted[3 + i]) / dt_s
     if not (np.isfinite(seen).all() and np.isfinite(x1[3:6]).all()):
         return False
     n = math.sqrt(seen[0] * seen[0] + seen[1] * seen[1] + seen[2] * seen[2])
@@ -119,21 +119,28 @@ class WindEstimator:
         self.drag_mps2 = np.zeros(3)
         self.wind_mps = np.zeros(3)
         self.updates = 0
-        self._prev: np.ndarray | None = None
-        self._prev_t_s = 0.0
+        self.previous: tuple[np.ndarray, float] | None = None
+        """The last sample offered and its time [s; vehicle clock]: what the next one's prediction starts
+        from (:meth:`gap_s`)."""
 
-    def offer(self, x: np.ndarray, t_s: float, u: np.ndarray | None) -> None:
-        """A state sample ``x`` (12,) taken at ``t_s`` (vehicle clock [s]) while command ``u`` (4,) was
-        applied since the previous sample (None: not the law's command, e.g. the vehicle's own controller
-        flies; the pair is then skipped and the estimate held)."""
-        prev, dt = self._prev, t_s - self._prev_t_s
-        self._prev, self._prev_t_s = x, t_s
-        if prev is None or u is None or not 0.0 < dt <= MAX_GAP_S:
+    def gap_s(self, t_s: float) -> float | None:
+        """Time from the previous sample to one taken at ``t_s`` [s] if the pair may be used (none older
+        than :data:`MAX_GAP_S`, time moving forward), else None."""
+        if self.previous is None:
+            return None
+        dt = t_s - self.previous[1]
+        return dt if 0.0 < dt <= MAX_GAP_S else None
+
+    def offer(self, x: np.ndarray, t_s: float, predicted: np.ndarray | None) -> None:
+        """A state sample ``x`` (12,) taken at ``t_s`` (vehicle clock [s]) and ``predicted`` (12,): the
+        previous sample moved to ``t_s`` by the model in :attr:`wind_mps` with the commands applied
+        meanwhile (None: not known, e.g. the vehicle's own controller flew; the pair is skipped and the
+        estimate held)."""
+        dt = self.gap_s(t_s)
+        prev = self.previous
+        self.previous = (x, t_s)
+        if prev is None or dt is None or predicted is None:
             return
         alpha = dt / (self.tau_s + dt)
-        if wind_step(prev, x, dt, u, self.P, alpha, self.drag_mps2, self.wind_mps):
+        if wind_step(prev[0], x, predicted, dt, self.P, alpha, self.drag_mps2, self.wind_mps):
             self.updates += 1
-
-    def forget_pair(self) -> None:
-        """The next sample starts a new pair (the command in force meanwhile is not known)."""
-        self._prev = None

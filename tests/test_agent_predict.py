@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agent.control import FormationController, Plan
-from agent.predict import predicted_state, replayed_state
+from agent.predict import predicted_state, replayed_between, replayed_state
 from heliform_core import model, paper
 from heliform_core.neighbour import NeighbourState
 from heliform_core.params import NOMINAL
@@ -58,6 +58,23 @@ def test_replay_with_one_command_is_the_plain_prediction_and_without_any_the_sta
     got = replayed_state(x0, 0.006, [(0.0, u)], 1.0, 0.0025)
     np.testing.assert_allclose(got, model.rk4_step(x0, u, 0.0085, P, W0), atol=1e-9)
     np.testing.assert_array_equal(replayed_state(x0, 0.006, [], 1.0, 0.0025), x0)
+
+
+def test_the_pair_prediction_replays_the_commands_between_two_samples_in_the_wind() -> None:
+    # What the wind estimate compares the next ODOMETRY with: the previous sample (at 0.995) moved to this
+    # one's instant (1.005) with each setpoint from its application on, in the estimate's wind; no lead.
+    x0, u0 = _hover()
+    u1 = u0 + np.array([1.5, 0.2, -0.3, 0.1])
+    latency, wind = 0.004, np.array([0.0, -6.0, 0.0])
+    sent = [(0.990, u0), (0.998, u1)]
+    got = replayed_between(x0, 0.010, sent, 1.005, latency, wind)
+    assert got is not None
+    h = 1e-4
+    x = x0
+    for i in range(100):  # the plant at 0.1 ms steps: u0, then u1 from 0.998 + latency
+        x = np.asarray(model.rk4_step(x, u1 if 0.995 + i * h >= 1.002 - 1e-12 else u0, h, P, wind))
+    np.testing.assert_allclose(got, x, atol=1e-7)
+    assert replayed_between(x0, 0.010, [], 1.005, latency, wind) is None  # no command known
 
 
 def _ff_controller(tau: float) -> FormationController:

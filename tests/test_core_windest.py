@@ -14,14 +14,21 @@ from heliform_core.windest import MAX_WIND_MPS, WindEstimator, drag_accel, wind_
 P = NOMINAL.packed()
 
 
+def _moved(x: np.ndarray, u: np.ndarray, wind: np.ndarray, seconds: float = 0.01) -> np.ndarray:
+    for _ in range(round(seconds / 0.001)):
+        x = rk4_step(x, u, 0.001, P, wind)
+    return x
+
+
 def _fly(wind_mps: tuple[float, float, float], seconds: float, est: WindEstimator, v=(1.0, 0.0, 0.0)) -> None:
-    """The plant trimmed for ``v`` in ``wind_mps``, sampled at 100 Hz (1 kHz RK4 between samples)."""
+    """The plant trimmed for ``v`` in ``wind_mps``, sampled at 100 Hz (1 kHz RK4 between samples); each
+    sample offered with the previous one moved by the model in the estimate's wind (as the agent does)."""
     x, u = trim(NOMINAL, velocity_mps=v, wind_mps=wind_mps)
     w = np.asarray(wind_mps, dtype=float)
     for k in range(int(seconds * 100)):
-        est.offer(x.copy(), k * 0.01, u)
-        for _ in range(10):
-            x = rk4_step(x, u, 0.001, P, w)
+        prev = est.previous
+        est.offer(x.copy(), k * 0.01, _moved(prev[0], u, est.wind_mps) if prev is not None else None)
+        x = _moved(x, u, w)
 
 
 @pytest.mark.parametrize("wind", [(0.0, -8.0, 0.0), (3.0, 2.0, 0.0), (-6.0, 0.0, 0.5)])
@@ -72,16 +79,16 @@ def test_what_cannot_be_used_is_skipped_and_the_estimate_held() -> None:
     est = WindEstimator(P, tau_s=0.5)
     _fly((0.0, -8.0, 0.0), 3.0, est)
     held, n = est.wind_mps.copy(), est.updates
-    x, u = trim(NOMINAL, velocity_mps=(1.0, 0.0, 0.0))
+    x, _u = trim(NOMINAL, velocity_mps=(1.0, 0.0, 0.0))
     bad = x.copy()
     bad[4] = np.nan
-    est.forget_pair()
-    est.offer(x, 10.0, u)
-    est.offer(bad, 10.01, u)  # a non-finite sample
-    est.offer(x, 10.02, u)  # (its pair with the bad one: not finite either)
-    est.offer(x, 10.5, u)  # a gap past MAX_GAP_S
-    est.offer(x, 10.51, None)  # the vehicle's own controller flew meanwhile
-    est.offer(x, 10.51, u)  # not later than the previous sample
+    est.offer(x, 10.0, x)  # a gap past MAX_GAP_S since the flight's last sample
+    est.offer(bad, 10.01, x)  # a non-finite sample
+    est.offer(x, 10.02, x)  # (its pair with the bad one: not finite either)
+    est.offer(x, 10.03, bad)  # a non-finite prediction
+    est.offer(x, 10.04, None)  # the vehicle's own controller flew meanwhile: nothing predicted
+    est.offer(x, 10.04, x)  # not later than the previous sample
+    assert est.gap_s(10.04) is None and est.gap_s(10.1) is None and est.gap_s(10.05) == pytest.approx(0.01)
     assert est.updates == n
     assert np.array_equal(est.wind_mps, held)
 
