@@ -351,7 +351,15 @@ def bench(
 
     try:
         for n in sizes:
-            runs = [fly(n, str(n) if repeat == 1 else f"{n}-{k}") for k in range(1, repeat + 1)]
+            try:
+                runs = [fly(n, str(n) if repeat == 1 else f"{n}-{k}") for k in range(1, repeat + 1)]
+            except (KeyboardInterrupt, stoppable.Terminated):
+                raise
+            except Exception:
+                # A fleet this machine could not even start (a saturated 32: its start not acknowledged)
+                # is a failed size like one that missed its deadlines; `failed` names why, and the
+                # sizes flown before it are the result.
+                break
             row = median_run(runs)
             if repeat > 1:
                 repeats[str(n)] = runs

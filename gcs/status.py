@@ -28,6 +28,7 @@ Snapshot keys (``schema`` = 1)::
       agent_status      the agent's status text or null
       agent_age_s       seconds since the agent's last status or null
       late_pct          the agent's control ticks that missed their deadline over its last ~5 s [%], or null
+      wind_mps          the wind the agent's law flies in, its estimate [m/s; NED], or null (off, unknown)
       crashes           crashes heard since listening began (gcs.crashes: a CRITICAL "Crash:" STATUSTEXT,
                         or armed -> STANDBY)
       last_crash_age_s  seconds since the newest of them, or null
@@ -56,6 +57,8 @@ MODE_NAMES = {
 """HEARTBEAT custom_mode names (vehicle_sim.modes.Mode; 1 is ARMED_IDLE, shown as HOLD)."""
 #: An agent late on this share of its ticks [%] or more is flagged in the table (a quiet machine: under 0.5).
 LATE_SHOWN_PCT = 5.0
+#: A wind estimate this strong [m/s] or more is shown in the table (still air reads a few cm/s).
+WIND_SHOWN_MPS = 0.5
 
 
 def _finite(v: float) -> float | None:
@@ -65,6 +68,14 @@ def _finite(v: float) -> float | None:
 def _num(v: Any) -> float | None:
     """A finite number from an agent's status document, else None (it is another process's JSON)."""
     return _finite(float(v)) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
+def _vec3(v: Any) -> list[float] | None:
+    """Three finite numbers from an agent's status document, else None."""
+    if not isinstance(v, list) or len(v) != 3:
+        return None
+    out = [_num(c) for c in v]
+    return None if any(c is None for c in out) else out  # type: ignore[return-value]
 
 
 def snapshot(
@@ -107,6 +118,7 @@ def snapshot(
                 "agent_status": st.doc.get("status") if st else None,
                 "agent_age_s": round(now_s - st.received_s, 3) if st else None,
                 "late_pct": _num(st.doc.get("late_pct")) if st else None,
+                "wind_mps": _vec3(st.doc.get("wind_mps")) if st else None,
                 "crashes": len(crashes),
                 "last_crash_age_s": round(now_s - crashes[-1], 3) if crashes else None,
             }
@@ -149,6 +161,8 @@ def render_table(snap: dict[str, Any]) -> str:
         )
         if (late := r.get("late_pct")) is not None and late >= LATE_SHOWN_PCT:
             line += f"  LATE {late:.0f}% of ticks"
+        if (wind := r.get("wind_mps")) is not None and math.hypot(*wind) >= WIND_SHOWN_MPS:
+            line += f"  wind {wind[0]:+.1f} {wind[1]:+.1f} {wind[2]:+.1f} m/s"
         if r["crashes"]:
             times = "" if r["crashes"] == 1 else f" {r['crashes']} times"
             line += f"  CRASHED{times}, {r['last_crash_age_s']:.0f} s ago"

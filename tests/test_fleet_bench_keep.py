@@ -146,13 +146,20 @@ def test_keep_runs_keeps_every_size(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     assert doc["max_realtime_fleet"] == 4
 
 
-def test_a_flight_that_did_not_finish_is_kept(in_tmp: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    fake = FakeFlights({16: TimeoutError("vehicle 9 not ready after 90 s")})
+def test_a_flight_that_did_not_finish_is_kept_and_ends_the_bench_with_the_sizes_before_it(
+    in_tmp: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fake = FakeFlights(
+        {8: (_row(8), _summary(GOOD)), 16: TimeoutError("vehicle 9 not ready after 90 s"), 32: AssertionError}
+    )
     monkeypatch.setattr(fleet_bench, "run_size", fake)
-    with pytest.raises(TimeoutError):
-        bench([16], 1.0)
+    doc = bench([8, 16, 32], 1.0)
+    assert [r["helicopters"] for r in doc["sizes"]] == [8] and doc["max_realtime_fleet"] == 8
+    assert doc["failed"] == {"16": ["flight did not finish: TimeoutError('vehicle 9 not ready after 90 s')"]}
+    assert 32 not in fake.run_dirs  # a larger fleet is not tried after one that could not fly
     (kept,) = (in_tmp / "runs").glob("fleet-bench-*/fleet-16")
     assert (kept / "fleet.json").read_text() == "fleet.json of 16\n"
+    assert (in_tmp / doc["kept_runs"]["16"]) == kept and doc["interrupted"] is None
 
 
 def test_a_repeated_size_is_judged_by_its_median_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

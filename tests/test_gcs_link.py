@@ -302,6 +302,23 @@ def test_an_agent_late_on_its_ticks_is_flagged_in_the_table() -> None:
     assert lines[2].endswith("LATE 34% of ticks") and "LATE" not in lines[3] + lines[4]
 
 
+def test_an_agents_wind_estimate_shows_in_the_table_once_it_is_more_than_still_air() -> None:
+    view = FleetView()
+    agents = AgentStatusTable()
+    winds = {2: [0.01, -7.72, 0.03], 3: [0.02, 0.0, -0.04], 4: None, 5: [1.0, "x", 0.0], 6: [1.0, 2.0]}
+    for s, wind in winds.items():
+        view.on_message(_decode(_vehicle(s), _hb(mode=2)), A, now_s=0.0)
+        doc = {"sysid": s, "role": "l-alpha", "formation": "trail", "wind_mps": wind, "error": {}}
+        agents.on_sample(f"heliform/sitl/{s}/status", json.dumps(doc).encode(), 0.9)
+    snap = snapshot(view, agents, 1.0, port=1, fleet="sitl", listened_s=2.0, datagrams=3, bad_frames=0)
+    # Off (null) and what is not three numbers (another process's JSON) read as unknown.
+    got = [r["wind_mps"] for r in snap["vehicles"]]
+    assert got == [[0.01, -7.72, 0.03], [0.02, 0.0, -0.04], None, None, None]
+    lines = render_table(snap).splitlines()
+    assert lines[2].endswith("wind +0.0 -7.7 +0.0 m/s")
+    assert not any("wind" in line for line in lines[3:])
+
+
 def test_the_late_share_counts_the_misses_of_the_last_statuses_only() -> None:
     from agent.runner import RECENT_STATUSES, LoopStats
 
