@@ -49,6 +49,7 @@ from .fleet import OFFER_RETRY_S, FleetClient, Refusal
 from .forkserver import ForkedProcess, ForkServer, ForkServerError
 from .forward import Forwarder, parse_target
 from .overload import OverloadWatch, Sample, cpu_s_of, machine_times_s, process_cpu_s
+from .ports import free_port
 from .status import LiveTable, render_table, snapshot
 from .stuck import StuckAgents
 
@@ -83,9 +84,9 @@ Process = subprocess.Popen[bytes] | ForkedProcess
 
 
 def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A TCP port on 127.0.0.1 for a listener that binds it later (:func:`gcs.ports.free_port`: outside
+    the ephemeral range, which the fleet's own connections take their ports from)."""
+    return free_port(socket.SOCK_STREAM)
 
 
 @dataclass

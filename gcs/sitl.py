@@ -32,6 +32,7 @@ from .agents import AgentStatusFeed, AgentStatusTable
 from .fleet import FleetClient, FleetError
 from .fleet_run import FleetRun
 from .forward import Forwarder
+from .ports import free_port
 from .status import MODE_NAMES
 
 OFFBOARD_FORMATION = 2
@@ -48,10 +49,9 @@ class FormationTimeout(TimeoutError):
 
 
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 free right now (for a listener that must bind it itself, e.g. MAVSDK)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A UDP port on 127.0.0.1 free right now (for a listener that must bind it itself, e.g. MAVSDK;
+    :func:`gcs.ports.free_port`: outside the ephemeral range)."""
+    return free_port(socket.SOCK_DGRAM)
 
 
 async def _wait_listening(endpoints: list[str], timeout_s: float) -> None:
