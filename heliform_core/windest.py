@@ -35,8 +35,13 @@ from .jit import njit
 #: that the estimate does not chase the law's own transients, and short against the paper's wind ramps
 #: (0 to 10 m/s over 17.5 s).
 TAU_S = 0.5
+#: Pairs are at least this far apart [s]: samples in between are passed over. Over 40 ms rather than
+#: the 10 ms of a 100 Hz ODOMETRY the estimate (low-passed over :data:`TAU_S` anyway) costs a quarter of
+#: the replays, ~12 us of an agent's CPU each.
+MIN_GAP_S = 0.04
 #: Samples further apart than this [s] (a lost stretch, a stalled vehicle) are not differentiated.
-MAX_GAP_S = 0.05
+MAX_GAP_S = 0.08
+_EPS_S = 1e-6  # (sample times k * 10 ms are not exact in binary)
 #: Bounds on what is believed [m/s², m/s]: a collision or a bad sample must not steer the law.
 MAX_DRAG_MPS2 = 10.0
 MAX_WIND_MPS = 30.0
@@ -124,20 +129,22 @@ class WindEstimator:
         from (:meth:`gap_s`)."""
 
     def gap_s(self, t_s: float) -> float | None:
-        """Time from the previous sample to one taken at ``t_s`` [s] if the pair may be used (none older
-        than :data:`MAX_GAP_S`, time moving forward), else None."""
+        """Time from the previous sample to one taken at ``t_s`` [s] if they make a pair to use
+        (:data:`MIN_GAP_S` to :data:`MAX_GAP_S` apart), else None: then nothing need be predicted."""
         if self.previous is None:
             return None
         dt = t_s - self.previous[1]
-        return dt if 0.0 < dt <= MAX_GAP_S else None
+        return dt if MIN_GAP_S - _EPS_S <= dt <= MAX_GAP_S else None
 
     def offer(self, x: np.ndarray, t_s: float, predicted: np.ndarray | None) -> None:
         """A state sample ``x`` (12,) taken at ``t_s`` (vehicle clock [s]) and ``predicted`` (12,): the
         previous sample moved to ``t_s`` by the model in :attr:`wind_mps` with the commands applied
         meanwhile (None: not known, e.g. the vehicle's own controller flew; the pair is skipped and the
-        estimate held)."""
-        dt = self.gap_s(t_s)
+        estimate held). A sample less than :data:`MIN_GAP_S` after the previous one is passed over."""
         prev = self.previous
+        if prev is not None and 0.0 < t_s - prev[1] < MIN_GAP_S - _EPS_S:
+            return
+        dt = self.gap_s(t_s)
         self.previous = (x, t_s)
         if prev is None or dt is None or predicted is None:
             return

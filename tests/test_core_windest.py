@@ -26,8 +26,9 @@ def _fly(wind_mps: tuple[float, float, float], seconds: float, est: WindEstimato
     x, u = trim(NOMINAL, velocity_mps=v, wind_mps=wind_mps)
     w = np.asarray(wind_mps, dtype=float)
     for k in range(int(seconds * 100)):
-        prev = est.previous
-        est.offer(x.copy(), k * 0.01, _moved(prev[0], u, est.wind_mps) if prev is not None else None)
+        dt, prev = est.gap_s(k * 0.01), est.previous
+        pred = _moved(prev[0], u, est.wind_mps, dt) if dt is not None and prev is not None else None
+        est.offer(x.copy(), k * 0.01, pred)
         x = _moved(x, u, w)
 
 
@@ -35,7 +36,7 @@ def _fly(wind_mps: tuple[float, float, float], seconds: float, est: WindEstimato
 def test_finds_the_wind_of_a_steady_flight(wind: tuple[float, float, float]) -> None:
     est = WindEstimator(P, tau_s=0.5)
     _fly(wind, 5.0, est)
-    assert est.updates == 499
+    assert est.updates == 124  # a pair every 40 ms
     assert np.allclose(est.wind_mps, wind, atol=0.05), est.wind_mps
     # The estimate's drag is what the plant meets: the model in that wind agrees with the samples.
     x, _u = trim(NOMINAL, velocity_mps=(1.0, 0.0, 0.0), wind_mps=wind)
@@ -83,12 +84,14 @@ def test_what_cannot_be_used_is_skipped_and_the_estimate_held() -> None:
     bad = x.copy()
     bad[4] = np.nan
     est.offer(x, 10.0, x)  # a gap past MAX_GAP_S since the flight's last sample
-    est.offer(bad, 10.01, x)  # a non-finite sample
-    est.offer(x, 10.02, x)  # (its pair with the bad one: not finite either)
-    est.offer(x, 10.03, bad)  # a non-finite prediction
-    est.offer(x, 10.04, None)  # the vehicle's own controller flew meanwhile: nothing predicted
-    est.offer(x, 10.04, x)  # not later than the previous sample
-    assert est.gap_s(10.04) is None and est.gap_s(10.1) is None and est.gap_s(10.05) == pytest.approx(0.01)
+    est.offer(bad, 10.04, x)  # a non-finite sample
+    est.offer(x, 10.08, x)  # (its pair with the bad one: not finite either)
+    est.offer(x, 10.12, bad)  # a non-finite prediction
+    est.offer(x, 10.16, None)  # the vehicle's own controller flew meanwhile: nothing predicted
+    est.offer(x, 10.16, x)  # not later than the previous sample
+    est.offer(bad, 10.17, x)  # too soon after the previous sample: passed over, the pair waits
+    assert est.previous is not None and est.previous[1] == 10.16
+    assert est.gap_s(10.17) is None and est.gap_s(10.3) is None and est.gap_s(10.2) == pytest.approx(0.04)
     assert est.updates == n
     assert np.array_equal(est.wind_mps, held)
 
