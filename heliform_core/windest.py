@@ -35,9 +35,9 @@ from .jit import njit
 #: that the estimate does not chase the law's own transients, and short against the paper's wind ramps
 #: (0 to 10 m/s over 17.5 s).
 TAU_S = 0.5
-#: Pairs are at least this far apart [s]: samples in between are passed over. Over 40 ms rather than
-#: the 10 ms of a 100 Hz ODOMETRY the estimate (low-passed over :data:`TAU_S` anyway) costs a quarter of
-#: the replays, ~12 us of an agent's CPU each.
+#: Pairs are at least this far apart [s]: samples in between are passed over. Low-passed over
+#: :data:`TAU_S` anyway, the estimate is as good from pairs 40 ms apart as from the 10 ms of a 100 Hz
+#: ODOMETRY, at a quarter of the replays: 3.2 instead of 12.8 us per ODOMETRY (bench_windest.py).
 MIN_GAP_S = 0.04
 #: Samples further apart than this [s] (a lost stretch, a stalled vehicle) are not differentiated.
 MAX_GAP_S = 0.08

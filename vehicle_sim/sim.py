@@ -239,7 +239,7 @@ class Simulator:
             self.steps += n
             self.t_s = self.steps * self.h_s
             return n
-        if not self._wind_steady:  # (a packed profile: the kernel sets it the same way)
+        if not self._wind_steady:  # (a packed profile the kernel moves on itself, at every step)
             self._ctx[K.CTX_WIND : K.CTX_WIND + 3] = self._wind_profile.at(self.t_s)
         pending = self._pending_step >= 0
         if pending:
