@@ -11,7 +11,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from heliform_core.cliargs import positive_s, speed
+from heliform_core.cliargs import non_negative_s, positive_s, speed
 
 from .zenoh_link import RUNTIME_AGENT, ZenohConfig, configure_runtime
 
@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--wind-tau",
-        type=float,
+        type=non_negative_s,
         metavar="S",
         help="time constant of the wind estimate the law's model flies in, from this helicopter's own "
         "ODOMETRY [simulated s] (default 0.5, heliform_core.windest.TAU_S); 0: none, the paper's "
@@ -105,9 +105,6 @@ def main(argv: list[str] | None = None) -> int:
             f"heliform agent: --clock-offset-ms must be within ±1 h, got {args.clock_offset_ms}",
             file=sys.stderr,
         )
-        return 2
-    if args.wind_tau is not None and not (math.isfinite(args.wind_tau) and args.wind_tau >= 0.0):
-        print(f"heliform agent: --wind-tau must be >= 0 s, got {args.wind_tau}", file=sys.stderr)
         return 2
     from .plan import plan_from_items
     from .runner import WIND_TAU_S, Agent, AgentConfig

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from heliform_core import jsondoc
-from heliform_core.cliargs import port_number, positive_int, positive_s, speed, speed_or_auto
+from heliform_core.cliargs import non_negative_s, port_number, positive_int, positive_s, speed, speed_or_auto
 
 from . import stoppable
 
@@ -81,6 +81,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="fork every vehicle and agent from one warmed interpreter (gcs.forkserver; the default) or, "
         "with --no-fork-server, start each afresh: forked, they share compiled code and imports (less CPU "
         "per tick, less memory, a light start)",
+    )
+    up.add_argument(
+        "--wind-tau",
+        type=non_negative_s,
+        metavar="S",
+        help="every agent's wind estimate time constant (heliform agent --wind-tau; default the agent's, "
+        "0.5 s; 0: none, the law's model in still air as the paper's)",
     )
     from .impaired import add_arguments as add_impair_arguments
 
@@ -312,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
                     clocks=clocks,
                     restart_agents=args.restart_agents,
                     fork_server=args.fork_server,
+                    wind_tau_s=args.wind_tau,
                 )
             )
         else:
@@ -330,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
                     clocks=clocks,
                     restart_agents=args.restart_agents,
                     fork_server=args.fork_server,
+                    wind_tau_s=args.wind_tau,
                 )
             )
     except (RuntimeError, TimeoutError) as exc:

@@ -213,6 +213,8 @@ class FleetRun:
         self.cpu_t0: float | None = None
         self.forwarder: Forwarder | None = None
         self.forward_urls: list[str] = []
+        self.wind_tau_s: float | None = None
+        """Every agent's ``--wind-tau`` [simulated s] (None: the agent's default; 0: no wind estimate)."""
         self.overload = OverloadWatch(os.cpu_count() or 1, self.speed, helicopters=len(self.members))
         """Warns once in flight when the machine's cores are saturated (:mod:`gcs.overload`)."""
         self.uploaded = False
@@ -341,11 +343,16 @@ class FleetRun:
             url,
             "--stats-file",
             str(self.run_dir / f"agent-{m.sysid}.json"),
-            f"--speed={self.speed}",
             *(["--signing-key", str(self.signing_key_file)] if self.signing_key_file else []),
-            *self.clocks.agent_args(m.sysid),
+            *self.fleet_agent_args(m),
         ]
         return args + self.mesh_zenoh_args(m)
+
+    def fleet_agent_args(self, m: Member) -> list[str]:
+        """What every agent of the fleet is given alike, whatever its links: the speed, its clock faults,
+        the wind estimate's time constant."""
+        wind = [] if self.wind_tau_s is None else [f"--wind-tau={self.wind_tau_s:g}"]
+        return [f"--speed={self.speed}", *self.clocks.agent_args(m.sysid), *wind]
 
     def mesh_zenoh_args(self, m: Member) -> list[str]:
         """Agent ``m``'s Zenoh peer options: its endpoint, and links only within the formation mesh
@@ -1024,11 +1031,13 @@ async def fleet_up(
     clocks: ClockFaults | None = None,
     restart_agents: bool = False,
     fork_server: bool = False,
+    wind_tau_s: float | None = None,
 ) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     run = FleetRun(mission, run_dir, speed=speed, signing_key_file=signing_key_file, clocks=clocks)
     run.restart_agents = restart_agents
     run.use_fork_server = fork_server
+    run.wind_tau_s = wind_tau_s
     return await fly_and_summarise(run, duration_s, status, gcs_port, forward)
 
 

@@ -239,7 +239,7 @@ class ImpairedFleetRun(FleetRun):
         args = ["-m", "agent", "--sysid", str(m.sysid), "--fleet", self.fleet_name]
         args += ["--vehicle", self.agent_vehicle_url[m.sysid]]
         args += ["--stats-file", str(self.run_dir / f"agent-{m.sysid}.json")]
-        args += [f"--speed={self.speed}", *self.clocks.agent_args(m.sysid)]
+        args += self.fleet_agent_args(m)
         if self.zenoh_via:
             args += ["--zenoh-mode", "client", "--zenoh-connect", self.zenoh_via[m.sysid]]
         else:
@@ -308,12 +308,14 @@ async def impaired_fleet_up(
     clocks: ClockFaults | None = None,
     restart_agents: bool = False,
     fork_server: bool = False,
+    wind_tau_s: float | None = None,
 ) -> dict[str, Any]:
     """:func:`gcs.fleet_run.fleet_up` with the ``links`` impaired; summary.json gains ``impairment``."""
     run_dir.mkdir(parents=True, exist_ok=True)
     run = ImpairedFleetRun(mission, run_dir, impairment, seed, speed=speed, links=links, clocks=clocks)
     run.restart_agents = restart_agents
     run.use_fork_server = fork_server
+    run.wind_tau_s = wind_tau_s
     log.info(
         "impairment on every link: %s (simulated time; on the wire %s)",
         impairment.describe(),

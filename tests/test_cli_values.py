@@ -39,10 +39,20 @@ def test_agent_refuses_a_bad_speed(bad: str, capsys: pytest.CaptureFixture[str])
     assert "argument --speed: speed must be" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("bad", ["-1", "nan", "inf"])
-def test_agent_refuses_a_bad_wind_time_constant(bad: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert agent_main(["--sysid", "1", f"--wind-tau={bad}"]) == 2
-    assert f"--wind-tau must be >= 0 s, got {float(bad)}" in capsys.readouterr().err
+@pytest.mark.parametrize("bad", ["-1", "nan", "inf", "soon"])
+def test_agent_and_fleet_up_refuse_a_bad_wind_time_constant(
+    bad: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    line4 = str(ROOT / "examples" / "line-4.yaml")
+    for main, argv in (
+        (agent_main, ["--sysid", "1"]),
+        (fleet_main, ["up", line4, "--run-dir", str(tmp_path)]),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main([*argv, f"--wind-tau={bad}"])
+        assert exc.value.code == 2
+        assert "argument --wind-tau:" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing was started
 
 
 @pytest.mark.parametrize("argv", [["--speed", "0"], ["--speed", "auto"], ["--max", "0"], ["--repeat", "0"]])
@@ -282,3 +292,20 @@ def test_plot_refuses_a_marker_interval_that_is_not_positive(capsys: pytest.Capt
             plot_main([str(ROOT), "--marker-s", bad])
         assert exc.value.code == 2
         assert "argument --marker-s: must be a positive number of seconds" in capsys.readouterr().err
+
+
+def test_fleet_up_gives_every_agent_its_wind_time_constant(tmp_path: Path) -> None:
+    from gcs.fleet_run import FleetRun
+    from gcs.impaired import ImpairedFleetRun
+    from heliform_core.impair import Impairment
+    from mission.load import load_file
+
+    mission = load_file(ROOT / "examples" / "line-4.yaml")
+    for run in (FleetRun(mission, tmp_path), ImpairedFleetRun(mission, tmp_path, Impairment(loss=0.1))):
+        run.members[2].onboard_url = "udpin:127.0.0.1:14542"
+        if isinstance(run, ImpairedFleetRun):
+            run.agent_vehicle_url[2] = "udpout:127.0.0.1:14542"
+            run.zenoh_via[2] = "tcp/127.0.0.1:7447"
+        assert not any(a.startswith("--wind-tau") for a in run.agent_args(run.members[2]))  # the default
+        run.wind_tau_s = 0.0
+        assert "--wind-tau=0" in run.agent_args(run.members[2])
