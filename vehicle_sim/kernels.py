@@ -76,7 +76,7 @@ CTX_GROUND_Z = CTX_MASK + 4
 CTX_SWITCH_STEP = CTX_GROUND_Z + 1
 CTX_U_NEXT = CTX_SWITCH_STEP + 1
 #: A wind that changes (``ctx[CTX_WIND_PROFILE]`` 1.0; 0: ``ctx[CTX_WIND]`` is the wind): :func:`advance`
-#: sets ``ctx[CTX_WIND]`` at each batch's start from the :class:`vehicle_sim.config.WindProfile` packed
+#: sets ``ctx[CTX_WIND]`` at each physics step from the :class:`vehicle_sim.config.WindProfile` packed
 #: here (:func:`wind_at`), so that a windy flight's wake-ups need no Python to move the wind on: base (3),
 #: ramp rate (3), ramp start and stop, knot time 0, the number of knots, then up to
 #: :data:`MAX_WIND_KNOTS` knots ``(t_s, vx, vy, vz)``.

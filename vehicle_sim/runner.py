@@ -576,7 +576,7 @@ class VehicleRunner:
                     self._realtime_to_mono_ns = time.time_ns() - time.monotonic_ns()
                     rx_ns = self.links[1].rx_realtime_ns
                     # Only where the compiled loop flies does a second datagram in a wake-up cost a
-                    # return to Python (a windy flight, a signed link: every wake-up is Python's anyway).
+                    # return to Python (a signed link: every wake-up is Python's anyway).
                     if rx_ns and self.steady_runs != runs_at_check:
                         arrival = (rx_ns - self._realtime_to_mono_ns) * 1e-9
                         shift = wake_phase_shift(next_wake, arrival, period)

@@ -160,18 +160,18 @@ class Simulator:
         self._wind_profile = wind
         ctx = self._ctx
         ctx[K.CTX_WIND : K.CTX_WIND + 3] = wind.at(self.t_s)
-        self._wind_compiled = not wind.constant and len(wind.knots) <= K.MAX_WIND_KNOTS
-        ctx[K.CTX_WIND_PROFILE] = 1.0 if self._wind_compiled else 0.0
+        packed = not wind.constant and len(wind.knots) <= K.MAX_WIND_KNOTS
+        ctx[K.CTX_WIND_PROFILE] = 1.0 if packed else 0.0
         ctx[K.CTX_WIND_BASE : K.CTX_WIND_BASE + 3] = wind.base_mps
         ctx[K.CTX_WIND_RAMP : K.CTX_WIND_RAMP + 3] = wind.ramp_mps_per_s
         ctx[K.CTX_WIND_RAMP_START] = wind.ramp_start_s
         ctx[K.CTX_WIND_RAMP_STOP] = wind.ramp_stop_s
         ctx[K.CTX_WIND_KNOTS_T0] = wind.knots_t0_s
-        knots = wind.knots if self._wind_compiled else ()
+        knots = wind.knots if packed else ()
         ctx[K.CTX_WIND_NKNOTS] = len(knots)
         for i, k in enumerate(knots):
             ctx[K.CTX_WIND_KNOTS + 4 * i : K.CTX_WIND_KNOTS + 4 * i + 4] = k
-        self._wind_steady = wind.constant or self._wind_compiled
+        self._wind_steady = wind.constant or packed
 
     @property
     def external_steady(self) -> bool:
