@@ -37,6 +37,7 @@ from heliform.warmup import ensure_warm, mission_file
 from heliform_core import fleet_commands as fc
 from heliform_core import jsondoc, signing
 from heliform_core.simtime import SimTime
+from heliform_core.windest import TAU_S as WIND_TAU_S
 from mission import items as mitems
 from mission.model import Mission
 from mission.scenario import initial_velocity_mps
@@ -467,6 +468,10 @@ class FleetRun:
             if p is not None
         ]
 
+    def agent_wind_tau_s(self) -> float:
+        """The wind estimate's time constant every agent flies with [simulated s]; 0: still air."""
+        return WIND_TAU_S if self.wind_tau_s is None else self.wind_tau_s
+
     def write_fleet_json(self, gcs_port: int) -> None:
         (self.run_dir / "fleet.json").write_text(json.dumps(self.fleet_doc(gcs_port), indent=1))
 
@@ -475,6 +480,7 @@ class FleetRun:
         return {
             "fleet": self.fleet_name,
             "clocks": self.clocks.doc(),
+            "wind_tau_s": self.agent_wind_tau_s(),
             "gcs": {
                 "pid": os.getpid(),
                 "url": f"udpin:127.0.0.1:{gcs_port}",
@@ -974,6 +980,7 @@ class FleetRun:
             "interrupted": None,
             "start_ns": self.started_at_ns,
             "speed": self.speed,
+            "wind_tau_s": self.agent_wind_tau_s(),
             "speed_achieved_min": min(achieved.values()) if achieved else None,
             "machine_busy_share_peak": round(self.overload.peak_busy_share, 3),
             "fleet_cpu_share_peak": round(self.overload.peak_fleet_share, 3),

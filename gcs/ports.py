@@ -8,10 +8,16 @@ free only until the next connection took it: a 32-helicopter fleet's agents open
 while later waves of agents are still to bind their chosen endpoints, and one agent of 32 failed to start
 with "Address already in use" (``heliform fleet bench``, session 20). A port outside that range is never
 taken by a connection; it is checked free by binding it, and not handed out twice by this process.
+
+Several processes that choose ports side by side (a test runner's workers, each starting fleets) can
+each be given their own share of the pool: ``HF_PORT_SHARD=i/n`` (``0 <= i < n``) keeps to the ports
+``p`` with ``p % n == i``, so that no two of them ever hand out the same port. Processes a sharded one
+starts inherit the variable, and with it the share.
 """
 
 from __future__ import annotations
 
+import os
 import random
 import socket
 from pathlib import Path
@@ -21,6 +27,8 @@ DEFAULT_EPHEMERAL = (32768, 60999)
 #: The lowest port handed out (below: well-known and registered services more often bound).
 LOWEST_PORT = 20000
 _RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+#: The environment variable naming this process's share of the pool, ``i/n``.
+SHARD_ENV = "HF_PORT_SHARD"
 _handed_out: set[int] = set()
 
 
@@ -33,10 +41,28 @@ def ephemeral_range(path: Path = _RANGE_FILE) -> tuple[int, int]:
     return (lo, hi) if 0 < lo <= hi <= 65535 else DEFAULT_EPHEMERAL
 
 
-def candidate_ports(ephemeral: tuple[int, int]) -> list[int]:
-    """Ports at or above :data:`LOWEST_PORT` outside ``ephemeral``."""
+def port_shard(spec: str | None) -> tuple[int, int]:
+    """``(i, n)`` of a :data:`SHARD_ENV` value ``"i/n"``; ``(0, 1)`` (the whole pool) when unset or empty.
+
+    Raises ValueError naming the variable and the value for anything else, so that a mistyped shard
+    is not silently the whole pool (and a collision again)."""
+    if not spec:
+        return 0, 1
+    try:
+        i_text, n_text = spec.split("/")
+        i, n = int(i_text), int(n_text)
+    except ValueError:
+        i, n = -1, 0
+    if not 0 <= i < n:
+        raise ValueError(f"{SHARD_ENV}={spec!r}: expected i/n with 0 <= i < n, e.g. 0/2")
+    return i, n
+
+
+def candidate_ports(ephemeral: tuple[int, int], shard: tuple[int, int] = (0, 1)) -> list[int]:
+    """Ports at or above :data:`LOWEST_PORT` outside ``ephemeral``, in the share ``shard`` = (i, n)."""
     lo, hi = ephemeral
-    return [p for p in range(LOWEST_PORT, 65536) if not lo <= p <= hi]
+    i, n = shard
+    return [p for p in range(LOWEST_PORT, 65536) if not lo <= p <= hi and p % n == i]
 
 
 def free_port(
@@ -45,10 +71,11 @@ def free_port(
     rng: random.Random | None = None,
     tries: int = 200,
 ) -> int:
-    """A ``kind`` (TCP or UDP) port on ``host``, free now, outside the ephemeral range and not handed out
-    before by this process; if none is found in ``tries`` draws, one the OS picks (``bind(0)``)."""
+    """A ``kind`` (TCP or UDP) port on ``host``, free now, outside the ephemeral range, in this process's
+    share (:data:`SHARD_ENV`) and not handed out before by this process; if none is found in ``tries``
+    draws, one the OS picks (``bind(0)``)."""
     pick = rng or random.SystemRandom()
-    pool = candidate_ports(ephemeral_range())
+    pool = candidate_ports(ephemeral_range(), port_shard(os.environ.get(SHARD_ENV)))
     for _ in range(tries if pool else 0):
         port = pool[pick.randrange(len(pool))]
         if port in _handed_out:

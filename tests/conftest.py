@@ -19,6 +19,7 @@ from hypothesis import HealthCheck, settings
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.overload import OverloadConfig
+from gcs.ports import SHARD_ENV
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -55,8 +56,14 @@ def pytest_configure(config: pytest.Config) -> None:
     # option, which a worker takes from the command line it is started with: hence workerinput).
     if getattr(config.option, "dist", None) == "load":
         config.option.dist = "loadgroup"
-    if getattr(config, "workerinput", {}).get(LOADGROUP_KEY):
+    workerinput = getattr(config, "workerinput", {})
+    if workerinput.get(LOADGROUP_KEY):
         config.option.loadgroup = True
+    if "workerid" in workerinput:
+        # Each worker (and every fleet process it starts) hands out listen ports from its own share of
+        # the pool (gcs.ports): two workers choosing ports side by side never pick the same one.
+        index = int(str(workerinput["workerid"]).removeprefix("gw"))
+        os.environ[SHARD_ENV] = f"{index}/{int(workerinput['workercount'])}"
 
 
 LOADGROUP_KEY = "heliform_loadgroup"

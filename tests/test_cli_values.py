@@ -304,8 +304,12 @@ def test_fleet_up_gives_every_agent_its_wind_time_constant(tmp_path: Path) -> No
     for run in (FleetRun(mission, tmp_path), ImpairedFleetRun(mission, tmp_path, Impairment(loss=0.1))):
         run.members[2].onboard_url = "udpin:127.0.0.1:14542"
         if isinstance(run, ImpairedFleetRun):
-            run.agent_vehicle_url[2] = "udpout:127.0.0.1:14542"
-            run.zenoh_via[2] = "tcp/127.0.0.1:7447"
+            for s in run.members:
+                run.agent_vehicle_url[s] = f"udpout:127.0.0.1:{14540 + s}"
+                run.zenoh_via[s] = "tcp/127.0.0.1:7447"
         assert not any(a.startswith("--wind-tau") for a in run.agent_args(run.members[2]))  # the default
+        assert run.fleet_doc(14550)["wind_tau_s"] == 0.5  # what the agents fly with, recorded
         run.wind_tau_s = 0.0
         assert "--wind-tau=0" in run.agent_args(run.members[2])
+        assert run.fleet_doc(14550)["wind_tau_s"] == 0.0
+        assert run.summary({}, end_s=0.0)["wind_tau_s"] == 0.0

@@ -3,11 +3,22 @@ outgoing connection takes one between its choice and its bind; free when handed 
 
 from __future__ import annotations
 
+import os
 import random
 import socket
 from pathlib import Path
 
-from gcs.ports import DEFAULT_EPHEMERAL, LOWEST_PORT, candidate_ports, ephemeral_range, free_port
+import pytest
+
+from gcs.ports import (
+    DEFAULT_EPHEMERAL,
+    LOWEST_PORT,
+    SHARD_ENV,
+    candidate_ports,
+    ephemeral_range,
+    free_port,
+    port_shard,
+)
 
 
 def test_ports_are_free_outside_the_ephemeral_range_and_never_handed_out_twice() -> None:
@@ -29,7 +40,7 @@ def test_a_port_in_use_is_not_handed_out() -> None:
         # Every draw of a generator that keeps drawing the busy one is refused: the OS's pick, then.
         class Stuck(random.Random):
             def randrange(self, n: int) -> int:  # type: ignore[override]
-                return candidate_ports(ephemeral_range()).index(port)
+                return candidate_ports(ephemeral_range(), port_shard(os.environ.get(SHARD_ENV))).index(port)
 
         assert free_port(rng=Stuck(), tries=5) != port
 
@@ -44,3 +55,19 @@ def test_the_kernels_range_is_read_and_a_bad_file_falls_back(tmp_path: Path) -> 
     assert ephemeral_range(tmp_path / "missing") == DEFAULT_EPHEMERAL
     pool = candidate_ports((32768, 60999))
     assert pool[0] == LOWEST_PORT and 32767 in pool and 32768 not in pool and 61000 in pool
+
+
+def test_a_shard_keeps_to_its_share_and_shards_never_meet(monkeypatch: pytest.MonkeyPatch) -> None:
+    picked: dict[int, set[int]] = {}
+    for i in range(3):
+        monkeypatch.setenv(SHARD_ENV, f"{i}/3")
+        picked[i] = {free_port(rng=random.Random(11)) for _ in range(40)}
+        assert all(p % 3 == i for p in picked[i])
+    assert not (picked[0] & picked[1]) and not (picked[1] & picked[2]) and not (picked[0] & picked[2])
+    assert port_shard(None) == port_shard("") == (0, 1)
+    for bad in ("2/2", "-1/2", "1", "a/b", "1/0", "0/2/3"):
+        with pytest.raises(ValueError, match=SHARD_ENV):
+            port_shard(bad)
+    monkeypatch.setenv(SHARD_ENV, "3/2")
+    with pytest.raises(ValueError, match="3/2"):
+        free_port()
