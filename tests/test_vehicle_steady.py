@@ -3,10 +3,11 @@
 A real :class:`VehicleRunner` (its UDP links on loopback) is flown into OFFBOARD_FORMATION by real
 datagrams from an agent socket. Then each steady run is compared with a copy of the core taken before
 it and driven through :meth:`VehicleCore.fast_tick` with the same wake-up time and receive stamp (what
-:meth:`VehicleRunner._fast_wake` would have done): the state must be bit-identical and the ODOMETRY the
-agent socket receives byte-identical. The exits (another link's datagram, an unknown sender, a message
-that is not a setpoint, another stream due, a signal) must change nothing and leave the datagram to the
-general path.
+:meth:`VehicleRunner._fast_wake` would have done), then, where another stream on simulated time fell
+due, :meth:`VehicleCore.tick`: the state must be bit-identical, and what the agent and GCS sockets
+receive (ODOMETRY, ATTITUDE, LOCAL_POSITION_NED, ...) byte-identical. The exits (another link's
+datagram, an unknown sender, a message that is not a setpoint, a stream it does not frame due, a
+signal) must change nothing and leave the datagram to the general path.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from pymavlink.dialects.v20 import common as m
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL
 from heliform_core.trim import trim
 from vehicle_sim import steady as S
-from vehicle_sim.autopilot import VehicleCore
+from vehicle_sim.autopilot import COMP_ID, FAST_GENERAL, VehicleCore
 from vehicle_sim.config import VehicleConfig
 from vehicle_sim.modes import Mode
 from vehicle_sim.runner import SimClock, VehicleRunner, steady_available
@@ -107,19 +108,35 @@ class Rig:
             pass
 
     def agent_frames(self) -> list[bytes]:
-        out = []
-        self.agent.setblocking(False)
-        while True:
-            try:
-                out.append(self.agent.recv(65536))
-            except BlockingIOError:
-                return out
+        return _drain(self.agent)
+
+    def gcs_frames(self) -> list[bytes]:
+        return _drain(self.gcs)
 
     def steady(self, max_wakes: int = 1, next_wake: float | None = None) -> tuple[int, float]:
         reason, now, _next, _work = self.runner._steady_run(
             self.clock, time.monotonic() if next_wake is None else next_wake, 0.002, math.inf, 0.25, max_wakes
         )
         return reason, now
+
+
+def _drain(sock: socket.socket) -> list[bytes]:
+    out = []
+    sock.setblocking(False)
+    while True:
+        try:
+            out.append(sock.recv(65536))
+        except BlockingIOError:
+            return out
+
+
+def _framed(msg: object, seq: int) -> bytes:
+    """``msg`` as the vehicle's unsigned link frames it with sequence number ``seq``."""
+    if isinstance(msg, m.MAVLink_message):
+        mav = m.MAVLink(None, srcSystem=SYS, srcComponent=COMP_ID)
+        mav.seq = seq
+        return bytes(msg.pack(mav))
+    return msg.frame(seq, SYS, COMP_ID, None)  # type: ignore[attr-defined]
 
 
 @pytest.fixture
@@ -134,17 +151,20 @@ def rig() -> Iterator[Rig]:
 
 def _state(core: VehicleCore) -> tuple:
     s, f = core.sim, core.flight
-    sched = core.schedules[core._onboard]
     return (
         s.x.tobytes(), s.u.tobytes(), s.u_ext.tobytes(), s._ctx.tobytes(), s.steps, s.t_s, s.landed,
         s.crashes,
         f.mode, f.last_setpoint_s, f.last_setpoint_u.tobytes(), f.setpoints_accepted, f.setpoints_dropped,
-        dict(core.router._seen), sorted(sched._sim_heap), dict(sched._next),
+        dict(core.router._seen), [(sorted(sc._sim_heap), dict(sc._next)) for sc in core.schedules],
     )  # fmt: skip
 
 
-def _reference(rig: Rig, ref: VehicleCore, data: bytes | None, now: float, seq: int) -> bytes:
-    """What the Python fast path does on core ``ref`` for this wake-up; returns the frame it sends."""
+def _reference(
+    rig: Rig, ref: VehicleCore, data: bytes | None, now: float, seqs: tuple[int, int]
+) -> tuple[list[bytes], list[bytes]]:
+    """What the Python path does on core ``ref`` for this wake-up: the fast path, and where another
+    stream is due the general tick after it. Returns the frames it sends (GCS link, onboard link) with
+    the links' sequence numbers ``seqs`` to start from."""
     runner = rig.runner
     rx = np.zeros(65536, np.uint8)
     nrx, sim_arrival = 0, None
@@ -155,15 +175,24 @@ def _reference(rig: Rig, ref: VehicleCore, data: bytes | None, now: float, seq: 
         assert rx_ns > 0  # the kernel's receive time was read
         wall = min(now, (rx_ns - runner._realtime_to_mono_ns) * 1e-9)
         sim_arrival = rig.clock.target(wall)
-    n = ref.fast_tick(rx, nrx, sim_arrival, now, rig.clock.target(now), seq)
-    assert n >= 0
-    return bytes(ref.fast_frame[:n])
+    n = ref.fast_tick(rx, nrx, sim_arrival, now, rig.clock.target(now), seqs[1])
+    if n != FAST_GENERAL:
+        assert n >= 0
+        return [], [bytes(ref.fast_frame[:n])] if n else []
+    frames: tuple[list[bytes], list[bytes]] = ([], [])
+    seq = list(seqs)
+    for lk, msg, peer, raw in ref.tick(now, rig.clock.target(now)):
+        assert peer is None and raw is None  # streams only
+        frames[lk].append(_framed(msg, seq[lk]))
+        seq[lk] = (seq[lk] + 1) & 0xFF
+    return frames
 
 
 def test_steady_wakeups_match_the_python_fast_path_bit_for_bit(rig: Rig) -> None:
     rng = np.random.default_rng(3)
-    frames = 0
-    for k in range(60):
+    frames = streamed = 0
+    rig.gcs_frames()
+    for k in range(120):
         time.sleep(float(rng.choice([0.0, 0.001, 0.003, 0.011])))  # wake-ups late, early, several steps
         data = None
         if k % 5 != 2:
@@ -171,25 +200,34 @@ def test_steady_wakeups_match_the_python_fast_path_bit_for_bit(rig: Rig) -> None
             data = _setpoint(c)
             rig.send(data)
         ref = copy.deepcopy(rig.runner.core)
-        seq = rig.runner.links[1].packer.seq
+        seqs = (rig.runner.links[0].packer.seq, rig.runner.links[1].packer.seq)
         reason, now = rig.steady()
-        if reason == S.R_WAKE:  # another stream or the heartbeat due: the Python path does the wake-up
+        if reason == S.R_WAKE:  # a wall-clock stream or the heartbeat due: the Python path does the wake-up
             rig.runner._wake(now, rig.clock, rig.clock.target(now))
             rig.agent_frames()
+            rig.gcs_frames()
             continue
         assert reason == S.R_DONE, k
         woke = float(rig.runner._steady.fv[S.F_NOW])  # type: ignore[union-attr]  # the wake-up's time
-        expected = _reference(rig, ref, data, woke, seq)
+        to_gcs, to_agent = _reference(rig, ref, data, woke, seqs)
         assert _state(rig.runner.core) == _state(ref), k
-        got = rig.agent_frames()
-        assert got == ([expected] if expected else []), k
-        frames += bool(expected)
-    assert frames > 20
+        assert rig.agent_frames() == to_agent, k
+        assert rig.gcs_frames() == to_gcs, k
+        assert (rig.runner.links[0].packer.seq, rig.runner.links[1].packer.seq) == (
+            (seqs[0] + len(to_gcs)) & 0xFF, (seqs[1] + len(to_agent)) & 0xFF
+        )  # fmt: skip
+        frames += len(to_agent)
+        streamed += len(to_gcs)
+    assert frames > 40
+    assert streamed >= 3  # the 10 Hz GCS streams fell due in the compiled loop
     assert rig.runner.core.mode == Mode.OFFBOARD_FORMATION
 
 
 def test_several_wakeups_in_one_run_stream_odometry_with_consecutive_sequence_numbers(rig: Rig) -> None:
-    rig.runner.core._fast_until_sim_s = rig.runner.core._fast_until_wall_s = math.inf  # nothing else due
+    rig.runner.core._fast_until_wall_s = math.inf  # nothing on the wall clock due
+    onboard = rig.runner.core.schedules[1]
+    for mid in (m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, m.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS):
+        onboard.set_interval(mid, -1.0)  # ODOMETRY alone on the onboard link
     rig.runner.links[1]._oldest_peer_s -= 3600.0  # as after an hour with the same one peer
     seq = rig.runner.links[1].packer.seq
     steps = rig.runner.core.sim.steps
@@ -238,8 +276,8 @@ def test_a_wakeup_it_cannot_serve_changes_nothing_and_goes_the_general_way(rig: 
         rig.send(data)
     elif case == "gcs-link":
         rig.send(_frame(m.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)), rig.gcs, rig.gcs_addr)
-    else:
-        runner.core._fast_until_sim_s = runner.core.sim.t_s  # a GCS stream due now
+    else:  # ODOMETRY on the GCS link, due now: a stream on simulated time the compiled loop does not frame
+        runner.core.schedules[0].set_interval(m.MAVLINK_MSG_ID_ODOMETRY, 0.1)
     before = _state(runner.core)
     reason, now = rig.steady()
     assert _state(runner.core) == before

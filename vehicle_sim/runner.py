@@ -47,6 +47,7 @@ from heliform_core.mavjit import CRC_TABLE
 
 from . import kernels as K
 from . import steady
+from . import streamjit as SJ
 from . import telemetry as tm
 from .autopilot import _ODOMETRY_ID, COMP_ID, FAST_REFUSED, Outgoing, VehicleCore
 from .config import VehicleConfig
@@ -122,6 +123,14 @@ class SimClock:
         self.slips += 1
 
 
+#: ODOMETRY's place among streams due at once (vehicle_sim.telemetry's order): rows before it go first.
+_ODOMETRY_ORDER = list(tm.STREAM_CLOCK).index(_ODOMETRY_ID)
+
+
+def _by_order(entry: tuple[float, int, int]) -> int:
+    return entry[1]
+
+
 def steady_available() -> bool:
     """Whether :mod:`vehicle_sim.steady` can run here: compiled kernels, 64-bit Linux."""
     return JIT_ENABLED and sys.platform.startswith("linux") and struct.calcsize("P") == 8
@@ -160,6 +169,15 @@ class _SteadyBuffers:
         self.ts = np.zeros(2, np.int64)
         self.peer_list: list[tuple[str, int]] = []
         self.target_list: list[tuple[str, int]] | None = None
+        # The streams the loop sends besides ODOMETRY (at most every compiled kind on both links).
+        rows = len(runner.links) * len(SJ.KINDS)
+        self.st_i = np.zeros((rows, 3), np.int64)
+        self.st_f = np.zeros((rows, 2), np.float64)
+        self.st_ids: list[tuple[int, int]] = []
+        """(link, message id) of each row filled for the run."""
+        self.gcs_targets = np.zeros((MAX_PEERS + 1, 16), np.uint8)
+        self.gcs_target_list: list[tuple[str, int]] | None = None
+        self.sbuf = np.zeros(SJ.FRAME_BYTES, np.uint8)
 
 
 class VehicleRunner:
@@ -330,8 +348,35 @@ class VehicleRunner:
             np.zeros_like(b.iv), b.fv.copy(), b.pfd.copy(), b.msghdr.copy(), b.ctl.copy(), b.name.copy(),
             b.peers.copy(), b.seen.copy(), b.targets.copy(), b.ts.copy(), b.rx, sim.x.copy(), sim.u.copy(),
             sim.u_ext.copy(), sim._ctx.copy(), core.flight.last_setpoint_u.copy(), core._full_scale,
-            tm.ODOMETRY_TEMPLATE, core.fast_frame.copy(), CRC_TABLE,
+            tm.ODOMETRY_TEMPLATE, core.fast_frame.copy(), CRC_TABLE, b.st_i.copy(), b.st_f.copy(),
+            b.gcs_targets.copy(), b.sbuf.copy(),
         )  # fmt: skip
+
+    def _stream_rows(self) -> float:
+        """Fill the steady loop's stream rows (every stream on simulated time of a kind it frames, on the
+        onboard link and on an unsigned GCS link; onboard ODOMETRY is its own); returns the first instant
+        [s, simulated] at which a stream on simulated time that is not a row falls due."""
+        b = self._steady
+        assert b is not None
+        core, ob = self.core, self.core._onboard
+        until = math.inf
+        rows = 0
+        b.st_ids.clear()
+        for lk, sched in enumerate(core.schedules):
+            framed_here = lk == ob or not self.links[lk].packer.signing.sign_outgoing
+            for nxt, order, mid in sorted(sched._sim_heap, key=_by_order):
+                if lk == ob and mid == _ODOMETRY_ID:
+                    continue
+                kind = SJ.KIND_OF.get(mid)
+                if kind is None or not framed_here:
+                    until = min(until, nxt)
+                    continue
+                b.st_i[rows] = (lk, kind, order < _ODOMETRY_ORDER)
+                b.st_f[rows] = (sched.interval_s[mid], nxt)
+                b.st_ids.append((lk, mid))
+                rows += 1
+        b.iv[steady.I_NSTREAMS] = rows
+        return until
 
     def _steady_run(
         self,
@@ -367,18 +412,28 @@ class VehicleRunner:
                 b.seen[k] = peers[addr]
         # Streams go to the peers heard within PEER_TIMEOUT_S; only UdpLink.stream_targets drops the
         # others, and only when there are several (its oldest time is a lower bound, refreshed then).
-        if len(link._peers) > 1:
-            now = time.monotonic()
-            if now - link._oldest_peer_s > PEER_TIMEOUT_S:
-                link.stream_targets(now)
-            targets_until = link._oldest_peer_s + PEER_TIMEOUT_S
-        else:
-            targets_until = math.inf
+        targets_until = math.inf
+        gcs = self.links[0]
+        for lk in (link, gcs):
+            if len(lk._peers) > 1:
+                now = time.monotonic()
+                if now - lk._oldest_peer_s > PEER_TIMEOUT_S:
+                    lk.stream_targets(now)
+                targets_until = min(targets_until, lk._oldest_peer_s + PEER_TIMEOUT_S)
         targets = link._targets
         if targets is not b.target_list:
             b.target_list = targets
             for k, addr in enumerate(targets):
                 b.targets[k] = np.frombuffer(sockaddr_in(addr), np.uint8)
+        gcs_targets = gcs._targets
+        if gcs_targets is not b.gcs_target_list:
+            b.gcs_target_list = gcs_targets
+            for k, addr in enumerate(gcs_targets):
+                b.gcs_targets[k] = np.frombuffer(sockaddr_in(addr), np.uint8)
+        iv[S.I_GCS_FD] = gcs.fileno()
+        iv[S.I_GCS_NTARGETS] = len(gcs_targets)
+        iv[S.I_GCS_SEQ] = gcs.packer.seq
+        until_sim = self._stream_rows()
         iv[S.I_FD] = link.fileno()
         iv[S.I_NFDS] = len(b.pfd) // 2
         iv[S.I_NTARGETS] = len(targets)
@@ -387,20 +442,22 @@ class VehicleRunner:
         iv[S.I_RT2MONO] = self._realtime_to_mono_ns
         iv[S.I_SEQ] = link.packer.seq
         iv[S.I_STEPS] = sim.steps
-        iv[S.I_REASON :] = 0
+        iv[S.I_REASON : S.I_NSTREAMS] = 0
+        iv[S.I_STREAMS_SENT] = iv[S.I_GCS_SEND_ERRORS] = 0
         iv[S.I_SENDER] = iv[S.I_STATUS] = -1
         odom_next = sched._next[_ODOMETRY_ID]
         fv[:] = (
             period, clock.sim0_s, clock.wall0_s, clock.speed, sim.physics_hz, sim.h_s,
-            core.settings["sp_timeout_s"], sched.interval_s[_ODOMETRY_ID], core._fast_until_sim_s,
+            core.settings["sp_timeout_s"], sched.interval_s[_ODOMETRY_ID], until_sim,
             core._fast_until_wall_s, targets_until, load_until, max_lag_s,
             next_wake, core.flight.last_setpoint_s, odom_next, 0.0, 0.0, 0.0,
+            core.origin.lat_deg, core.origin.lon_deg, core.origin.alt_m,
         )  # fmt: skip
         fl = core.flight
         S.steady_wakes(
             iv, fv, b.pfd, b.msghdr, b.ctl, b.name, b.peers, b.seen, b.targets, b.ts, b.rx, sim.x, sim.u,
             sim.u_ext, sim._ctx, fl.last_setpoint_u, core._full_scale, tm.ODOMETRY_TEMPLATE, core.fast_frame,
-            CRC_TABLE,
+            CRC_TABLE, b.st_i, b.st_f, b.gcs_targets, b.sbuf,
         )  # fmt: skip
         self.steady_runs += 1
         self.steady_returns[int(iv[S.I_REASON])] += 1
@@ -429,6 +486,15 @@ class VehicleRunner:
                     heap[i] = (nxt, order, mid)
                     heapq.heapify(heap)
                     break
+        if b.st_ids:  # the rows' next instants, back into their schedules
+            st_f = b.st_f
+            for r, (row_link, mid) in enumerate(b.st_ids):
+                core.schedules[row_link]._next[mid] = float(st_f[r, S.ST_NEXT])
+            for sch in core.schedules:
+                nexts, heap = sch._next, sch._sim_heap
+                heap[:] = [(nexts[mid], order, mid) for _t, order, mid in heap]
+                heapq.heapify(heap)
+            core._refresh_fast()  # (the fast path's horizon: the next stream due, now later)
         datagrams = int(iv[S.I_DATAGRAMS])
         if datagrams:
             link.datagrams_in += datagrams
@@ -438,7 +504,9 @@ class VehicleRunner:
                     peers[addr] = float(b.seen[k])
         link.packer.seq = int(iv[S.I_SEQ])
         link.send_errors += int(iv[S.I_SEND_ERRORS])
-        self.messages_out += int(iv[S.I_SENT])
+        gcs.packer.seq = int(iv[S.I_GCS_SEQ])
+        gcs.send_errors += int(iv[S.I_GCS_SEND_ERRORS])
+        self.messages_out += int(iv[S.I_SENT]) + int(iv[S.I_STREAMS_SENT])
         self.fast_wakes += int(iv[S.I_WAKES])
         reason = int(iv[S.I_REASON])
         if reason == S.R_STASH:

@@ -5,12 +5,15 @@ the sleep itself is the Python it runs per wake-up, even on the fast path (:meth
 about 20 calls). :func:`steady_wakes` runs the same wake-ups without the interpreter: it sleeps to the
 next wake-up (``clock_nanosleep``, absolute), polls the links, receives the onboard datagram with its
 kernel time stamp, hands it with the physics to :func:`vehicle_sim.kernels.offboard_wake` (the fast
-path's kernel, the same semantics) and sends ODOMETRY to the stream targets, until a wake-up needs
-anything else. Then it returns, and the runner does that wake-up the usual way:
+path's kernel, the same semantics) and sends ODOMETRY to the stream targets, and the other streams on
+simulated time that fall due (ATTITUDE, LOCAL_POSITION_NED, ... on both links: the rows of ``st_i`` /
+``st_f``, framed by :func:`vehicle_sim.streamjit.stream_frame`, rescheduled as
+:meth:`vehicle_sim.telemetry.StreamSchedule.due` does), until a wake-up needs anything else. Then it
+returns, and the runner does that wake-up the usual way:
 
-* :data:`R_WAKE`: woke at ``fv[F_NOW]`` and did nothing (another link has data, another stream or the
-  heartbeat is due, the setpoint may have timed out, the clock must slip, the once-a-second accounting,
-  the stream targets may have gone stale, a socket error);
+* :data:`R_WAKE`: woke at ``fv[F_NOW]`` and did nothing (another link has data, a stream that is not a
+  row or the heartbeat is due, the setpoint may have timed out, the clock must slip, the once-a-second
+  accounting, the stream targets may have gone stale, a socket error);
 * :data:`R_STASH`: as ``R_WAKE``, but the datagram it read (``rx[:iv[I_STASH_LEN]]``, sender in the
   ``name`` buffer, receive time ``iv[I_STASH_RX_NS]``) is not an ordinary setpoint from a known peer,
   or another one waits: the general path handles it;
@@ -34,6 +37,7 @@ import numpy as np
 from heliform_core.jit import njit
 
 from . import kernels as K
+from .streamjit import stream_frame
 from .sysjit import (
     CLOCK_MONOTONIC,
     MSG_DONTWAIT,
@@ -54,13 +58,22 @@ I_FD, I_NFDS, I_NPEERS, I_NTARGETS, I_SYSID, I_COMPID, I_MAX_WAKES, I_RT2MONO = 
 I_SEQ, I_STEPS = 8, 9
 I_REASON, I_WAKES, I_ACCEPTED, I_SENDER, I_STATUS, I_DATAGRAMS, I_RX_NS, I_SENT, I_SEND_ERRORS = range(10, 19)
 I_STASH_LEN, I_STASH_RX_NS, I_ODOM_MOVED = 19, 20, 21
-IV_SIZE = 22
+I_NSTREAMS, I_GCS_FD, I_GCS_NTARGETS, I_GCS_SEQ, I_STREAMS_SENT, I_GCS_SEND_ERRORS = range(22, 28)
+IV_SIZE = 28
 # fv (float64)
 F_PERIOD, F_SIM0, F_WALL0, F_SPEED, F_PHYSICS_HZ, F_H, F_SP_TIMEOUT, F_ODOM_IV = range(8)
 F_FAST_UNTIL_SIM, F_FAST_UNTIL_WALL, F_TARGETS_UNTIL, F_LOAD_UNTIL, F_MAX_LAG = range(8, 13)
 F_NEXT_WAKE, F_LAST_SP, F_ODOM_NEXT = 13, 14, 15
 F_NOW, F_TARGET, F_T_WORK = 16, 17, 18
-FV_SIZE = 19
+F_LAT0, F_LON0, F_ALT0 = 19, 20, 21
+FV_SIZE = 22
+# st_i (int64, one row per stream): link, streamjit kind, whether it goes before ODOMETRY on its link;
+# st_f (float64): interval [s], next instant due [s] (both simulated)
+ST_LINK, ST_KIND, ST_BEFORE_ODOMETRY = 0, 1, 2
+ST_INTERVAL, ST_NEXT = 0, 1
+LINK_GCS, LINK_ONBOARD = 0, 1
+#: As vehicle_sim.telemetry.GRID_EPS_S (grid_after's).
+_GRID_EPS_S = 1e-9
 
 _SOL_SOCKET, _SO_TIMESTAMPNS = 1, 35
 _CMSG_HEADER_BYTES = 16  # cmsg_len (size_t), cmsg_level, cmsg_type (int)
@@ -79,6 +92,51 @@ def _le(buf: np.ndarray, off: int, nbytes: int) -> np.int64:
     for i in range(nbytes - 1, -1, -1):
         v = (v << 8) | np.int64(buf[off + i])
     return v
+
+
+@njit
+def _send_streams(
+    link: int,
+    before_odometry: int,
+    t_end: float,
+    iv: np.ndarray,
+    fv: np.ndarray,
+    st_i: np.ndarray,
+    st_f: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    sbuf: np.ndarray,
+    fd: int,
+    targets: np.ndarray,
+    ntargets: int,
+    seq_slot: int,
+    errors_slot: int,
+    crc_table: np.ndarray,
+) -> None:
+    """Frame and send the rows of ``link`` due at ``t_end`` (those that go before ODOMETRY on the onboard
+    link if ``before_odometry`` is 1, after it if 0, all of the link's if -1), each with the link's next
+    sequence number, and reschedule them on their grids. No targets: no frame and no sequence number,
+    but rescheduled all the same (as the runner's ``_send`` and ``StreamSchedule.due``)."""
+    sysid, compid = int(iv[I_SYSID]), int(iv[I_COMPID])
+    for r in range(int(iv[I_NSTREAMS])):
+        if st_i[r, ST_LINK] != link or st_f[r, ST_NEXT] > t_end:
+            continue
+        if before_odometry >= 0 and st_i[r, ST_BEFORE_ODOMETRY] != before_odometry:
+            continue
+        step = st_f[r, ST_INTERVAL]
+        st_f[r, ST_NEXT] = (math.floor(t_end / step + 1e-6) + 1) * step - _GRID_EPS_S  # grid_after
+        if ntargets <= 0:
+            continue
+        n = stream_frame(
+            int(st_i[r, ST_KIND]), x, u, t_end, fv[F_LAT0], fv[F_LON0], fv[F_ALT0], sbuf, int(iv[seq_slot]),
+            sysid, compid, crc_table,
+        )  # fmt: skip
+        iv[seq_slot] = (iv[seq_slot] + 1) & 0xFF
+        for k in range(ntargets):
+            to = targets.ctypes.data + k * SOCKADDR_IN_BYTES
+            if c_sendto(fd, sbuf.ctypes.data, n, 0, to, SOCKADDR_IN_BYTES) < 0:
+                iv[errors_slot] += 1
+        iv[I_STREAMS_SENT] += 1
 
 
 @njit
@@ -103,6 +161,10 @@ def steady_wakes(
     template: np.ndarray,
     out: np.ndarray,
     crc_table: np.ndarray,
+    st_i: np.ndarray,
+    st_f: np.ndarray,
+    gcs_targets: np.ndarray,
+    sbuf: np.ndarray,
 ) -> int:
     """Ordinary wake-ups until one needs the Python path; returns the reason (also ``iv[I_REASON]``).
 
@@ -110,7 +172,10 @@ def steady_wakes(
     first; ``msghdr`` (uint64, 7) points at ``rx`` (one iovec), ``name`` (16 bytes) and ``ctl`` (64 bytes);
     ``peers`` (uint8, (n, 16)): the onboard link's known peers as ``struct sockaddr_in`` (``iv[I_NPEERS]``
     < 0: any sender), ``seen`` their last-heard wall times [s]; ``targets`` (uint8, (n, 16)): where
-    ODOMETRY goes. The rest is :func:`vehicle_sim.kernels.offboard_wake`'s.
+    ODOMETRY goes; ``st_i``/``st_f`` the streams it sends besides (``iv[I_NSTREAMS]`` rows, each link's in
+    the order several due at once go out), ``gcs_targets`` where the GCS link's go (``iv[I_GCS_NTARGETS]``,
+    on socket ``iv[I_GCS_FD]``), ``sbuf`` (:data:`vehicle_sim.streamjit.FRAME_BYTES`) where they are
+    framed. The rest is :func:`vehicle_sim.kernels.offboard_wake`'s.
     """
     fd = int(iv[I_FD])
     nfds = int(iv[I_NFDS])
@@ -206,9 +271,20 @@ def steady_wakes(
                 iv[I_STASH_RX_NS] = rx_ns
                 reason = R_STASH
                 break
+        # The onboard rows due before ODOMETRY take their sequence numbers first (sent once the wake-up
+        # is known to be ordinary, below).
+        odom_seq = iv[I_SEQ]
+        if ntargets > 0:
+            for r in range(int(iv[I_NSTREAMS])):
+                if (
+                    st_i[r, ST_LINK] == LINK_ONBOARD
+                    and st_i[r, ST_BEFORE_ODOMETRY] == 1
+                    and st_f[r, ST_NEXT] <= t_end
+                ):
+                    odom_seq = (odom_seq + 1) & 0xFF
         code, status, sender = K.offboard_wake(
             rx, nrx, x, u, u_ext, ctx, sp_u, full_scale, n, h, steps, physics_hz, t_arrival, last_sp,
-            sp_timeout, fv[F_ODOM_NEXT], template, out, iv[I_SEQ], sysid, compid, crc_table,
+            sp_timeout, fv[F_ODOM_NEXT], template, out, odom_seq, sysid, compid, crc_table,
         )  # fmt: skip
         if code == K.WAKE_REFUSED:
             iv[I_STASH_LEN] = nrx
@@ -232,6 +308,15 @@ def steady_wakes(
         if code == K.WAKE_GENERAL:
             reason = R_GENERAL
             break
+        if iv[I_NSTREAMS] > 0:
+            _send_streams(
+                LINK_GCS, -1, t_end, iv, fv, st_i, st_f, x, u, sbuf, int(iv[I_GCS_FD]), gcs_targets,
+                int(iv[I_GCS_NTARGETS]), I_GCS_SEQ, I_GCS_SEND_ERRORS, crc_table,
+            )  # fmt: skip
+            _send_streams(
+                LINK_ONBOARD, 1, t_end, iv, fv, st_i, st_f, x, u, sbuf, fd, targets, ntargets, I_SEQ,
+                I_SEND_ERRORS, crc_table,
+            )  # fmt: skip
         if code > 0:
             nxt = fv[F_ODOM_NEXT]
             fv[F_ODOM_NEXT] = t_end + odom_iv if t_end - nxt > odom_iv else nxt + odom_iv
@@ -243,6 +328,11 @@ def steady_wakes(
                     if c_sendto(fd, out.ctypes.data, code, 0, to, SOCKADDR_IN_BYTES) < 0:
                         iv[I_SEND_ERRORS] += 1
                 iv[I_SENT] += 1
+        if iv[I_NSTREAMS] > 0:
+            _send_streams(
+                LINK_ONBOARD, 0, t_end, iv, fv, st_i, st_f, x, u, sbuf, fd, targets, ntargets, I_SEQ,
+                I_SEND_ERRORS, crc_table,
+            )  # fmt: skip
         wakes += 1
         iv[I_WAKES] = wakes
         nw = next_wake + period
