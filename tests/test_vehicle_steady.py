@@ -155,50 +155,65 @@ def _state(core: VehicleCore) -> tuple:
         s.x.tobytes(), s.u.tobytes(), s.u_ext.tobytes(), s._ctx.tobytes(), s.steps, s.t_s, s.landed,
         s.crashes,
         f.mode, f.last_setpoint_s, f.last_setpoint_u.tobytes(), f.setpoints_accepted, f.setpoints_dropped,
-        dict(core.router._seen), [(sorted(sc._sim_heap), dict(sc._next)) for sc in core.schedules],
+        dict(core.router._seen), dict(core.router._heard),
+        [(sorted(sc._sim_heap), dict(sc._next)) for sc in core.schedules],
     )  # fmt: skip
 
 
 def _reference(
-    rig: Rig, ref: VehicleCore, data: bytes | None, now: float, seqs: tuple[int, int]
+    rig: Rig, ref: VehicleCore, data: list[bytes], now: float, seqs: tuple[int, int]
 ) -> tuple[list[bytes], list[bytes]]:
-    """What the Python path does on core ``ref`` for this wake-up: the fast path, and where another
-    stream is due the general tick after it. Returns the frames it sends (GCS link, onboard link) with
-    the links' sequence numbers ``seqs`` to start from."""
+    """What the Python path does on core ``ref`` for this wake-up's datagrams ``data`` (in arrival order):
+    a TIMESYNC handled as the general path handles it, then the setpoint (if any) by the fast path, and
+    where another stream is due or a TIMESYNC came, the general tick after it. Returns the frames it
+    sends (GCS link, onboard link) with the links' sequence numbers ``seqs`` to start from."""
     runner = rig.runner
+    outs = [
+        out
+        for d in data
+        if d[7] == m.MAVLINK_MSG_ID_TIMESYNC
+        for out in ref.handle(1, rig.agent.getsockname(), m.MAVLink(None).decode(bytearray(d)), now, None)
+    ]
+    setpoints = [d for d in data if d[7] != m.MAVLINK_MSG_ID_TIMESYNC]
     rx = np.zeros(65536, np.uint8)
     nrx, sim_arrival = 0, None
-    if data is not None:
-        nrx = len(data)
-        rx[:nrx] = np.frombuffer(data, np.uint8)
+    if setpoints:
+        nrx = len(setpoints[0])
+        rx[:nrx] = np.frombuffer(setpoints[0], np.uint8)
         rx_ns = int(runner._steady.iv[S.I_RX_NS])  # type: ignore[union-attr]
         assert rx_ns > 0  # the kernel's receive time was read
         wall = min(now, (rx_ns - runner._realtime_to_mono_ns) * 1e-9)
         sim_arrival = rig.clock.target(wall)
-    n = ref.fast_tick(rx, nrx, sim_arrival, now, rig.clock.target(now), seqs[1])
-    if n != FAST_GENERAL:
-        assert n >= 0
-        return [], [bytes(ref.fast_frame[:n])] if n else []
+    n = ref.fast_tick(rx, nrx, sim_arrival, now, rig.clock.target(now), (seqs[1] + len(outs)) & 0xFF)
+    assert n >= 0 or n == FAST_GENERAL
+    if n == FAST_GENERAL:
+        outs += ref.tick(now, rig.clock.target(now))
     frames: tuple[list[bytes], list[bytes]] = ([], [])
     seq = list(seqs)
-    for lk, msg, peer, raw in ref.tick(now, rig.clock.target(now)):
-        assert peer is None and raw is None  # streams only
+    for lk, msg, peer, raw in outs:
+        assert raw is None and peer in (None, rig.agent.getsockname())  # streams, and the TIMESYNC answer
         frames[lk].append(_framed(msg, seq[lk]))
         seq[lk] = (seq[lk] + 1) & 0xFF
+    if n > 0:  # ODOMETRY, framed by the fast path after the answers
+        frames[1].append(bytes(ref.fast_frame[:n]))
     return frames
 
 
 def test_steady_wakeups_match_the_python_fast_path_bit_for_bit(rig: Rig) -> None:
     rng = np.random.default_rng(3)
-    frames = streamed = 0
+    frames = streamed = answered = 0
     rig.gcs_frames()
     for k in range(120):
         time.sleep(float(rng.choice([0.0, 0.001, 0.003, 0.011])))  # wake-ups late, early, several steps
-        data = None
-        if k % 5 != 2:
+        data: list[bytes] = []
+        if k % 5 == 4:  # the agent's TIMESYNC request (ts1: its clock), or an answer (tc1 set: no reply)
+            tc1 = 0 if k % 10 == 4 else 123_456_789
+            data.append(_frame(m.MAVLink_timesync_message(tc1, int(rng.integers(-(2**62), 2**62)))))
+        if k % 5 != 2:  # (after a TIMESYNC in one wake-up, as the agent sends them, or alone)
             c = [HOVER[0] + 0.02 * math.sin(k / 7), 0.003 * float(rng.standard_normal()), HOVER[2], HOVER[3]]
-            data = _setpoint(c)
-            rig.send(data)
+            data.append(_setpoint(c))
+        for d in data:
+            rig.send(d)
         ref = copy.deepcopy(rig.runner.core)
         seqs = (rig.runner.links[0].packer.seq, rig.runner.links[1].packer.seq)
         reason, now = rig.steady()
@@ -218,7 +233,9 @@ def test_steady_wakeups_match_the_python_fast_path_bit_for_bit(rig: Rig) -> None
         )  # fmt: skip
         frames += len(to_agent)
         streamed += len(to_gcs)
+        answered += sum(f[7] == m.MAVLINK_MSG_ID_TIMESYNC for f in to_agent)
     assert frames > 40
+    assert answered >= 5  # the TIMESYNC requests answered in the compiled loop
     assert streamed >= 3  # the 10 Hz GCS streams fell due in the compiled loop
     assert rig.runner.core.mode == Mode.OFFBOARD_FORMATION
 

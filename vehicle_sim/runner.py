@@ -443,7 +443,7 @@ class VehicleRunner:
         iv[S.I_SEQ] = link.packer.seq
         iv[S.I_STEPS] = sim.steps
         iv[S.I_REASON : S.I_NSTREAMS] = 0
-        iv[S.I_STREAMS_SENT] = iv[S.I_GCS_SEND_ERRORS] = 0
+        iv[S.I_STREAMS_SENT] = iv[S.I_GCS_SEND_ERRORS] = iv[S.I_TIMESYNCS] = 0
         iv[S.I_SENDER] = iv[S.I_STATUS] = -1
         odom_next = sched._next[_ODOMETRY_ID]
         fv[:] = (
@@ -472,6 +472,11 @@ class VehicleRunner:
             fl.setpoints_accepted += accepted
             sender = int(iv[S.I_SENDER])
             core.router._seen[(sender >> 8, sender & 0xFF)] = ob
+        if iv[S.I_TIMESYNCS]:  # what VehicleCore.handle's routing records of the TIMESYNCs it answered
+            sender = int(iv[S.I_TIMESYNC_SENDER])
+            key = (sender >> 8, sender & 0xFF)
+            core.router._seen[key] = ob
+            core.router._heard[key] = (ob, b.peer_list[int(iv[S.I_TIMESYNC_PEER])])
         status = int(iv[S.I_STATUS])
         if status == K.CRASHED:
             sim._crash()

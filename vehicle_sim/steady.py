@@ -8,8 +8,9 @@ kernel time stamp, hands it with the physics to :func:`vehicle_sim.kernels.offbo
 path's kernel, the same semantics) and sends ODOMETRY to the stream targets, and the other streams on
 simulated time that fall due (ATTITUDE, LOCAL_POSITION_NED, ... on both links: the rows of ``st_i`` /
 ``st_f``, framed by :func:`vehicle_sim.streamjit.stream_frame`, rescheduled as
-:meth:`vehicle_sim.telemetry.StreamSchedule.due` does), until a wake-up needs anything else. Then it
-returns, and the runner does that wake-up the usual way:
+:meth:`vehicle_sim.telemetry.StreamSchedule.due` does), and answers a known peer's TIMESYNC (alone,
+or before its setpoint in one wake-up) as :meth:`vehicle_sim.autopilot.VehicleCore.handle` does, until a
+wake-up needs anything else. Then it returns, and the runner does that wake-up the usual way:
 
 * :data:`R_WAKE`: woke at ``fv[F_NOW]`` and did nothing (another link has data, a stream that is not a
   row or the heartbeat is due, the setpoint may have timed out, the clock must slip, the once-a-second
@@ -35,6 +36,8 @@ import math
 import numpy as np
 
 from heliform_core.jit import njit
+from heliform_core.mavfast import CRC_LEN, HEADER_LEN
+from heliform_core.mavjit import crc_x25, finish_frame
 
 from . import kernels as K
 from .streamjit import stream_frame
@@ -59,7 +62,8 @@ I_SEQ, I_STEPS = 8, 9
 I_REASON, I_WAKES, I_ACCEPTED, I_SENDER, I_STATUS, I_DATAGRAMS, I_RX_NS, I_SENT, I_SEND_ERRORS = range(10, 19)
 I_STASH_LEN, I_STASH_RX_NS, I_ODOM_MOVED = 19, 20, 21
 I_NSTREAMS, I_GCS_FD, I_GCS_NTARGETS, I_GCS_SEQ, I_STREAMS_SENT, I_GCS_SEND_ERRORS = range(22, 28)
-IV_SIZE = 28
+I_TIMESYNC_SENDER, I_TIMESYNC_PEER, I_TIMESYNCS = 28, 29, 30
+IV_SIZE = 31
 # fv (float64)
 F_PERIOD, F_SIM0, F_WALL0, F_SPEED, F_PHYSICS_HZ, F_H, F_SP_TIMEOUT, F_ODOM_IV = range(8)
 F_FAST_UNTIL_SIM, F_FAST_UNTIL_WALL, F_TARGETS_UNTIL, F_LOAD_UNTIL, F_MAX_LAG = range(8, 13)
@@ -74,6 +78,49 @@ ST_INTERVAL, ST_NEXT = 0, 1
 LINK_GCS, LINK_ONBOARD = 0, 1
 #: As vehicle_sim.telemetry.GRID_EPS_S (grid_after's).
 _GRID_EPS_S = 1e-9
+#: TIMESYNC (common.xml, as the installed pymavlink has it: tc1, ts1, no target fields).
+TIMESYNC_ID, TIMESYNC_CRC_EXTRA, TIMESYNC_PAYLOAD_LEN = 111, 34, 16
+
+
+@njit
+def _timesync(
+    rx: np.ndarray, nrx: int, sysid: int, compid: int, crc_table: np.ndarray
+) -> tuple[int, np.int64, int]:
+    """``rx[:nrx]`` as an unsigned MAVLink 2 TIMESYNC from another component: (1 if it asks for our time
+    (tc1 0) else 0, its ts1, its sender ``src_system * 256 + src_component``); (-1, 0, -1) if it is not
+    one (the Python path takes it: ``VehicleCore.handle``'s TIMESYNC answer)."""
+    if nrx < HEADER_LEN + CRC_LEN or rx[0] != 0xFD or rx[2] != 0:
+        return -1, np.int64(0), -1
+    if rx[7] != TIMESYNC_ID or rx[8] != 0 or rx[9] != 0:
+        return -1, np.int64(0), -1
+    plen = int(rx[1])
+    if nrx != plen + HEADER_LEN + CRC_LEN or plen > TIMESYNC_PAYLOAD_LEN:
+        return -1, np.int64(0), -1
+    if rx[5] == sysid and rx[6] == compid:
+        return -1, np.int64(0), -1
+    crc = crc_x25(rx, 1, nrx - CRC_LEN, 0xFFFF, crc_table)
+    crc = (crc >> 8) ^ int(crc_table[(crc ^ TIMESYNC_CRC_EXTRA) & 0xFF])
+    if crc != int(rx[nrx - 2]) | (int(rx[nrx - 1]) << 8):
+        return -1, np.int64(0), -1
+    tc1 = np.int64(0)
+    ts1 = np.int64(0)
+    for i in range(7, -1, -1):  # little-endian int64s; bytes past the cut payload are zero
+        tc1 = (tc1 << 8) | np.int64(rx[HEADER_LEN + i] if i < plen else 0)
+        ts1 = (ts1 << 8) | np.int64(rx[HEADER_LEN + 8 + i] if 8 + i < plen else 0)
+    return (1 if tc1 == 0 else 0), ts1, int(rx[5]) * 256 + int(rx[6])
+
+
+@njit
+def _timesync_reply(tc1: np.int64, ts1: np.int64, sbuf: np.ndarray, seq: int, sysid: int, compid: int,
+                    crc_table: np.ndarray) -> int:  # fmt: skip
+    """TIMESYNC(tc1, ts1) framed into ``sbuf``; returns its length."""
+    for i in range(8):
+        sbuf[HEADER_LEN + i] = (tc1 >> (8 * i)) & 0xFF
+        sbuf[HEADER_LEN + 8 + i] = (ts1 >> (8 * i)) & 0xFF
+    return finish_frame(
+        sbuf, TIMESYNC_PAYLOAD_LEN, TIMESYNC_ID, TIMESYNC_CRC_EXTRA, seq, sysid, compid, 0, crc_table
+    )
+
 
 _SOL_SOCKET, _SO_TIMESTAMPNS = 1, 35
 _CMSG_HEADER_BYTES = 16  # cmsg_len (size_t), cmsg_level, cmsg_type (int)
@@ -232,17 +279,26 @@ def steady_wakes(
         rx_ns = np.int64(0)
         t_arrival = t_s
         peer = -1
-        if ready > 0:
+        ts_sender = -1
+        stop = False
+        # Datagrams in arrival order. A TIMESYNC from a known peer (the agent's, 4 Hz, sent just before its
+        # setpoint) is answered here as VehicleCore.handle answers it (our simulated time before this
+        # wake-up's physics) and the next one read; anything else is the wake-up's setpoint, alone.
+        while ready > 0:
             if ready != 1 or (pfd[1] >> 16) == 0:  # only the onboard link (the first) may have data
                 reason = R_WAKE
+                stop = True
                 break
             msghdr[1] = name_len
             msghdr[5] = ctl_len
             got = c_recvmsg(fd, msghdr.ctypes.data, MSG_DONTWAIT)
             if got < 0:
                 reason = R_WAKE
+                stop = True
                 break
             nrx = got
+            rx_ns = np.int64(0)
+            t_arrival = t_s
             if (
                 msghdr[5] >= _CMSG_HEADER_BYTES + 16
                 and _le(ctl, 0, 8) >= _CMSG_HEADER_BYTES + 16
@@ -256,6 +312,7 @@ def steady_wakes(
                 sim_arrival = sim0 + (wall - wall0) * speed
                 if sim_arrival > t_arrival:
                     t_arrival = sim_arrival
+            peer = -1
             if npeers >= 0:
                 for k in range(npeers):
                     same = True
@@ -266,11 +323,40 @@ def steady_wakes(
                     if same:
                         peer = k
                         break
-            if (npeers >= 0 and peer < 0) or c_poll(pfd.ctypes.data, nfds, 0) != 0:
+            ask, ts1, asker = -1, np.int64(0), -1
+            if peer >= 0:
+                ask, ts1, asker = _timesync(rx, nrx, sysid, compid, crc_table)
+            more = c_poll(pfd.ctypes.data, nfds, 0)
+            if (
+                (npeers >= 0 and peer < 0)
+                or (asker < 0 and more != 0)
+                or (asker >= 0 and first_sender >= 0 and asker != first_sender)
+            ):  # (another sender: the router records each one, R_DONE's rule)
                 iv[I_STASH_LEN] = nrx
                 iv[I_STASH_RX_NS] = rx_ns
                 reason = R_STASH
+                stop = True
                 break
+            if asker < 0:
+                break  # the setpoint (or nothing the loop knows: offboard_wake refuses it)
+            if ask == 1:
+                m = _timesync_reply(np.int64(t_s * 1e9), ts1, sbuf, int(iv[I_SEQ]), sysid, compid, crc_table)
+                if c_sendto(fd, sbuf.ctypes.data, m, 0, name.ctypes.data, SOCKADDR_IN_BYTES) < 0:
+                    iv[I_SEND_ERRORS] += 1
+                iv[I_SEQ] = (iv[I_SEQ] + 1) & 0xFF
+                iv[I_STREAMS_SENT] += 1
+            ts_sender = asker
+            iv[I_TIMESYNC_SENDER] = asker
+            iv[I_TIMESYNC_PEER] = peer
+            iv[I_TIMESYNCS] += 1
+            iv[I_DATAGRAMS] += 1  # (what UdpLink.accept records of any datagram)
+            iv[I_RX_NS] = rx_ns
+            seen[peer] = now
+            nrx = 0
+            t_arrival = t_s
+            ready = more
+        if stop:
+            break
         # The onboard rows due before ODOMETRY take their sequence numbers first (sent once the wake-up
         # is known to be ordinary, below).
         odom_seq = iv[I_SEQ]
@@ -338,10 +424,11 @@ def steady_wakes(
         nw = next_wake + period
         fv[F_NEXT_WAKE] = nw if nw >= now else now + period
         fv[F_T_WORK] += _monotonic(ts) - now
-        if sender >= 0:
+        heard = sender if sender >= 0 else ts_sender
+        if heard >= 0:
             if first_sender < 0:
-                first_sender = sender
-            elif sender != first_sender:
+                first_sender = heard
+            elif heard != first_sender:
                 break  # R_DONE: the router records each sender
     iv[I_REASON] = reason
     return reason
