@@ -276,8 +276,10 @@ def test_vehicle_mavlink_through_a_lossy_relay_cli(tmp_path: Path) -> None:
         procs.append(vehicle)
         _wait_file(ready, vehicle, STARTUP_DEADLINE_S, "vehicle")
         beats = 0
-        deadline = time.monotonic() + 20
-        while beats < 3:
+        deadline = time.monotonic() + 30
+        # Enough datagrams for the loss figure: ~11 a second, the GCS link's frames of one wake-up
+        # sharing one.
+        while beats < 8:
             assert time.monotonic() < deadline, f"only {beats} heartbeats through the relay"
             gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 7, timeout_s=10)
             beats += 1

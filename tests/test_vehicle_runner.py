@@ -147,3 +147,44 @@ def test_offboard_wakeups_take_the_fast_path_and_unusual_datagrams_still_get_ans
         assert any(msg.get_type() == "ODOMETRY" for msg in _recv_all(other))
     finally:
         other.close()
+
+
+def test_the_gcs_link_sends_consecutive_stream_frames_in_one_datagram_in_sequence_order() -> None:
+    from vehicle_sim import telemetry as tm
+    from vehicle_sim.autopilot import Outgoing
+    from vehicle_sim.runner import GCS_DATAGRAM_BYTES
+
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(2.0)
+    cfg = VehicleConfig(
+        sysid=SYS, gcs=f"udpout:127.0.0.1:{gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0"
+    )
+    r = VehicleRunner(cfg, uid=1)
+    try:
+        x = [0.1 * (i + 1) for i in range(12)]  # (no zero field: whole 28-byte payloads)
+        att, lpn = tm.attitude_payload(1.0, x), tm.local_position_ned_payload(1.0, x)
+        seq0 = r.links[0].packer.seq
+        reply = Outgoing(0, m.MAVLink_command_ack_message(176, 0), gcs.getsockname())  # to one peer
+        r._send([Outgoing(0, att), Outgoing(0, lpn), reply, Outgoing(0, att)], 0.0)
+        datagrams = [gcs.recv(65536) for _ in range(3)]
+        parsed = [m.MAVLink(None).parse_buffer(d) for d in datagrams]
+        assert [[p.get_type() for p in ps] for ps in parsed] == [
+            ["ATTITUDE", "LOCAL_POSITION_NED"],
+            ["COMMAND_ACK"],
+            ["ATTITUDE"],
+        ]
+        assert [p.get_seq() for ps in parsed for p in ps] == [(seq0 + i) & 0xFF for i in range(4)]
+        # A long batch is cut at whole frames, every datagram at most GCS_DATAGRAM_BYTES.
+        r._send([Outgoing(0, att)] * 60, 0.0)
+        sizes = []
+        frames = 0
+        while frames < 60:
+            d = gcs.recv(65536)
+            sizes.append(len(d))
+            frames += len(m.MAVLink(None).parse_buffer(d))
+        assert frames == 60 and len(sizes) > 1 and max(sizes) <= GCS_DATAGRAM_BYTES
+        assert r.messages_out == 64
+    finally:
+        r.close()
+        gcs.close()

@@ -227,7 +227,7 @@ def test_steady_wakeups_match_the_python_fast_path_bit_for_bit(rig: Rig) -> None
         to_gcs, to_agent = _reference(rig, ref, data, woke, seqs)
         assert _state(rig.runner.core) == _state(ref), k
         assert rig.agent_frames() == to_agent, k
-        assert rig.gcs_frames() == to_gcs, k
+        assert rig.gcs_frames() == ([b"".join(to_gcs)] if to_gcs else []), k  # (one datagram, as PX4 sends)
         assert (rig.runner.links[0].packer.seq, rig.runner.links[1].packer.seq) == (
             (seqs[0] + len(to_gcs)) & 0xFF, (seqs[1] + len(to_agent)) & 0xFF
         )  # fmt: skip

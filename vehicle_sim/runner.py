@@ -72,6 +72,10 @@ MAX_LAG_S = 0.25
 STEADY_MAX_WAKES = 50
 """Wake-ups one compiled steady run does at most (0.5 s at 100 Hz: the stop flag is read between runs)."""
 MAX_DATAGRAMS_PER_WAKE = 512
+#: The GCS link (the runner's first) and the most bytes of frames it sends in one datagram: several
+#: whole frames below a typical MTU, so that a GCS on another host gets no IP fragments.
+GCS_LINK = 0
+GCS_DATAGRAM_BYTES = 1200
 """Datagrams read per link and wake-up at most (the rest waits for the next one)."""
 PHASE_GUARD = 0.25
 """How close [fraction of a period] the onboard link's last arrival may fall to a wake-up, either side,
@@ -177,7 +181,7 @@ class _SteadyBuffers:
         """(link, message id) of each row filled for the run."""
         self.gcs_targets = np.zeros((MAX_PEERS + 1, 16), np.uint8)
         self.gcs_target_list: list[tuple[str, int]] | None = None
-        self.sbuf = np.zeros(SJ.FRAME_BYTES, np.uint8)
+        self.sbuf = np.zeros(SJ.FRAME_BYTES * len(SJ.KINDS), np.uint8)  # (a GCS link's frames, one datagram)
 
 
 class VehicleRunner:
@@ -247,14 +251,35 @@ class VehicleRunner:
             os.replace(tmp, self.ready_file)
 
     def _send(self, outs: list[Outgoing], now_s: float) -> None:
+        """Send what the core made. On the GCS link, consecutive frames for its usual targets go out
+        together, several in one datagram of at most :data:`GCS_DATAGRAM_BYTES` (as PX4 sends them): a
+        tenth of a second's streams cost a GCS one wake-up, not two to five. Anything else (a reply to one
+        peer, a forwarded frame, the onboard link's ODOMETRY that an agent reads alone) ends the batch
+        first, so that every receiver still sees the link's sequence numbers in order."""
         links = self.links
+        batch: list[bytes] = []
+        size = 0
         for lk, msg, peer, raw in outs:
             link = links[lk]
             addrs = [peer] if peer is not None else link.stream_targets(now_s)
             if not addrs:
                 continue
+            if lk == GCS_LINK and peer is None and raw is None:
+                frame = link.pack(msg)
+                if size + len(frame) > GCS_DATAGRAM_BYTES and batch:
+                    link.send_bytes(b"".join(batch), link.stream_targets(now_s))
+                    batch, size = [], 0
+                batch.append(frame)
+                size += len(frame)
+                self.messages_out += 1
+                continue
+            if batch and lk == GCS_LINK:
+                links[GCS_LINK].send_bytes(b"".join(batch), links[GCS_LINK].stream_targets(now_s))
+                batch, size = [], 0
             link.send_bytes(raw if raw is not None else link.pack(msg), addrs)  # type: ignore[arg-type]
             self.messages_out += 1
+        if batch:
+            links[GCS_LINK].send_bytes(b"".join(batch), links[GCS_LINK].stream_targets(now_s))
 
     def _wake(self, now_s: float, clock: SimClock, target_s: float) -> bool:
         """One wake-up's work at wall time ``now_s``, physics to ``target_s``; True if datagrams came.

@@ -163,8 +163,11 @@ def _send_streams(
     """Frame and send the rows of ``link`` due at ``t_end`` (those that go before ODOMETRY on the onboard
     link if ``before_odometry`` is 1, after it if 0, all of the link's if -1), each with the link's next
     sequence number, and reschedule them on their grids. No targets: no frame and no sequence number,
-    but rescheduled all the same (as the runner's ``_send`` and ``StreamSchedule.due``)."""
+    but rescheduled all the same (as the runner's ``_send`` and ``StreamSchedule.due``). The GCS link's
+    go out in one datagram (as the runner's ``_send`` batches them), the onboard link's one by one."""
     sysid, compid = int(iv[I_SYSID]), int(iv[I_COMPID])
+    batch = link == LINK_GCS
+    off = 0
     for r in range(int(iv[I_NSTREAMS])):
         if st_i[r, ST_LINK] != link or st_f[r, ST_NEXT] > t_end:
             continue
@@ -175,15 +178,23 @@ def _send_streams(
         if ntargets <= 0:
             continue
         n = stream_frame(
-            int(st_i[r, ST_KIND]), x, u, t_end, fv[F_LAT0], fv[F_LON0], fv[F_ALT0], sbuf, int(iv[seq_slot]),
-            sysid, compid, crc_table,
+            int(st_i[r, ST_KIND]), x, u, t_end, fv[F_LAT0], fv[F_LON0], fv[F_ALT0], sbuf[off:],
+            int(iv[seq_slot]), sysid, compid, crc_table,
         )  # fmt: skip
         iv[seq_slot] = (iv[seq_slot] + 1) & 0xFF
+        iv[I_STREAMS_SENT] += 1
+        if batch:
+            off += n
+            continue
         for k in range(ntargets):
             to = targets.ctypes.data + k * SOCKADDR_IN_BYTES
             if c_sendto(fd, sbuf.ctypes.data, n, 0, to, SOCKADDR_IN_BYTES) < 0:
                 iv[errors_slot] += 1
-        iv[I_STREAMS_SENT] += 1
+    if off > 0:
+        for k in range(ntargets):
+            to = targets.ctypes.data + k * SOCKADDR_IN_BYTES
+            if c_sendto(fd, sbuf.ctypes.data, off, 0, to, SOCKADDR_IN_BYTES) < 0:
+                iv[errors_slot] += 1
 
 
 @njit
