@@ -72,9 +72,10 @@ MAX_LAG_S = 0.25
 STEADY_MAX_WAKES = 50
 """Wake-ups one compiled steady run does at most (0.5 s at 100 Hz: the stop flag is read between runs)."""
 MAX_DATAGRAMS_PER_WAKE = 512
-#: The GCS link (the runner's first) and the most bytes of frames it sends in one datagram: several
-#: whole frames below a typical MTU, so that a GCS on another host gets no IP fragments.
-GCS_LINK = 0
+#: The GCS link (the runner's first, the steady loop's LINK_GCS) and the most bytes of frames it sends in
+#: one datagram: several whole frames below a typical MTU, so that a GCS on another host gets no IP
+#: fragments.
+GCS_LINK = steady.LINK_GCS
 GCS_DATAGRAM_BYTES = 1200
 """Datagrams read per link and wake-up at most (the rest waits for the next one)."""
 PHASE_GUARD = 0.25
@@ -181,7 +182,9 @@ class _SteadyBuffers:
         """(link, message id) of each row filled for the run."""
         self.gcs_targets = np.zeros((MAX_PEERS + 1, 16), np.uint8)
         self.gcs_target_list: list[tuple[str, int]] | None = None
-        self.sbuf = np.zeros(SJ.FRAME_BYTES * len(SJ.KINDS), np.uint8)  # (a GCS link's frames, one datagram)
+        # Where the loop frames streams and TIMESYNC answers: room for one of each kind, the GCS link's
+        # frames of a wake-up going out together.
+        self.sbuf = np.zeros(SJ.FRAME_BYTES * len(SJ.KINDS), np.uint8)
 
 
 class VehicleRunner:
@@ -253,9 +256,10 @@ class VehicleRunner:
     def _send(self, outs: list[Outgoing], now_s: float) -> None:
         """Send what the core made. On the GCS link, consecutive frames for its usual targets go out
         together, several in one datagram of at most :data:`GCS_DATAGRAM_BYTES` (as PX4 sends them): a
-        tenth of a second's streams cost a GCS one wake-up, not two to five. Anything else (a reply to one
-        peer, a forwarded frame, the onboard link's ODOMETRY that an agent reads alone) ends the batch
-        first, so that every receiver still sees the link's sequence numbers in order."""
+        tenth of a second's streams cost a GCS one wake-up, not two to five. Anything else on that link (a
+        reply to one peer, a forwarded frame) ends the batch first, so that every receiver still sees the
+        link's sequence numbers in order. The onboard link sends one frame per datagram (its agent reads
+        ODOMETRY alone)."""
         links = self.links
         batch: list[bytes] = []
         size = 0

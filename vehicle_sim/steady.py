@@ -12,9 +12,10 @@ simulated time that fall due (ATTITUDE, LOCAL_POSITION_NED, ... on both links: t
 or before its setpoint in one wake-up) as :meth:`vehicle_sim.autopilot.VehicleCore.handle` does, until a
 wake-up needs anything else. Then it returns, and the runner does that wake-up the usual way:
 
-* :data:`R_WAKE`: woke at ``fv[F_NOW]`` and did nothing (another link has data, a stream that is not a
-  row or the heartbeat is due, the setpoint may have timed out, the clock must slip, the once-a-second
-  accounting, the stream targets may have gone stale, a socket error);
+* :data:`R_WAKE`: woke at ``fv[F_NOW]`` and did nothing but answer a TIMESYNC it read first, if any
+  (another link has data, a stream that is not a row or the heartbeat is due, the setpoint may have
+  timed out, the clock must slip, the once-a-second accounting, the stream targets may have gone stale,
+  a socket error);
 * :data:`R_STASH`: as ``R_WAKE``, but the datagram it read (``rx[:iv[I_STASH_LEN]]``, sender in the
   ``name`` buffer, receive time ``iv[I_STASH_RX_NS]``) is not an ordinary setpoint from a known peer,
   or another one waits: the general path handles it;
@@ -61,6 +62,7 @@ I_FD, I_NFDS, I_NPEERS, I_NTARGETS, I_SYSID, I_COMPID, I_MAX_WAKES, I_RT2MONO = 
 I_SEQ, I_STEPS = 8, 9
 I_REASON, I_WAKES, I_ACCEPTED, I_SENDER, I_STATUS, I_DATAGRAMS, I_RX_NS, I_SENT, I_SEND_ERRORS = range(10, 19)
 I_STASH_LEN, I_STASH_RX_NS, I_ODOM_MOVED = 19, 20, 21
+# (I_STREAMS_SENT: frames sent besides ODOMETRY, the TIMESYNC answers too)
 I_NSTREAMS, I_GCS_FD, I_GCS_NTARGETS, I_GCS_SEQ, I_STREAMS_SENT, I_GCS_SEND_ERRORS = range(22, 28)
 I_TIMESYNC_SENDER, I_TIMESYNC_PEER, I_TIMESYNCS = 28, 29, 30
 IV_SIZE = 31
@@ -111,8 +113,9 @@ def _timesync(
 
 
 @njit
-def _timesync_reply(tc1: np.int64, ts1: np.int64, sbuf: np.ndarray, seq: int, sysid: int, compid: int,
-                    crc_table: np.ndarray) -> int:  # fmt: skip
+def _timesync_reply(
+    tc1: np.int64, ts1: np.int64, sbuf: np.ndarray, seq: int, sysid: int, compid: int, crc_table: np.ndarray
+) -> int:
     """TIMESYNC(tc1, ts1) framed into ``sbuf``; returns its length."""
     for i in range(8):
         sbuf[HEADER_LEN + i] = (tc1 >> (8 * i)) & 0xFF
@@ -232,8 +235,8 @@ def steady_wakes(
     < 0: any sender), ``seen`` their last-heard wall times [s]; ``targets`` (uint8, (n, 16)): where
     ODOMETRY goes; ``st_i``/``st_f`` the streams it sends besides (``iv[I_NSTREAMS]`` rows, each link's in
     the order several due at once go out), ``gcs_targets`` where the GCS link's go (``iv[I_GCS_NTARGETS]``,
-    on socket ``iv[I_GCS_FD]``), ``sbuf`` (:data:`vehicle_sim.streamjit.FRAME_BYTES`) where they are
-    framed. The rest is :func:`vehicle_sim.kernels.offboard_wake`'s.
+    on socket ``iv[I_GCS_FD]``), ``sbuf`` (:data:`vehicle_sim.streamjit.FRAME_BYTES` per kind) where they
+    and TIMESYNC answers are framed. The rest is :func:`vehicle_sim.kernels.offboard_wake`'s.
     """
     fd = int(iv[I_FD])
     nfds = int(iv[I_NFDS])
