@@ -264,6 +264,18 @@ async def cmd_status(args: argparse.Namespace) -> int:
     feed = AgentStatusFeed(args.fleet, args.zenoh_connect, args.zenoh_mode) if args.zenoh_connect else None
     client = await FleetClient.open(args.host, args.port)
     t0 = time.monotonic()
+    speeds: dict[int, float | None] = {}
+    asking: dict[int, asyncio.Task[None]] = {}
+
+    async def read_speed(vid: int) -> None:
+        speeds[vid] = await client.fleet_speed([vid])
+
+    def ask_speeds() -> None:
+        """Each vehicle heard is asked its HF_SIM_SPEED once (one that has none stays silent: null)."""
+        for vid in client.link.view.vehicles:
+            if vid not in asking:
+                asking[vid] = asyncio.get_running_loop().create_task(read_speed(vid))
+
     try:
 
         def snap() -> dict[str, Any]:
@@ -276,21 +288,27 @@ async def cmd_status(args: argparse.Namespace) -> int:
                 listened_s=time.monotonic() - t0,
                 datagrams=client.link.datagrams,
                 bad_frames=client.link.bad_frames,
+                speeds=speeds,
             )
 
         if args.json:
             await asyncio.sleep(args.listen_s)  # the listening window is the point
+            ask_speeds()
+            await asyncio.gather(*asking.values(), return_exceptions=True)  # (a duplicate sysid may disagree)
             print(jsondoc.dumps(snap(), indent=1))
             return 0
         tty = sys.stdout.isatty()
         n = 0
         while args.count is None or n < args.count:
             await asyncio.sleep(args.interval if n else min(args.interval, args.listen_s))
+            ask_speeds()
             text = render_table(snap())
             print(("\x1b[H\x1b[J" if tty else "") + text + ("" if tty else "\n"), flush=True)
             n += 1
         return 0
     finally:
+        for task in asking.values():
+            task.cancel()
         client.link.close()
         if feed:
             feed.close()

@@ -29,6 +29,8 @@ Snapshot keys (``schema`` = 1)::
       agent_age_s       seconds since the agent's last status or null
       late_pct          the agent's control ticks that missed their deadline over its last ~5 s [%], or null
       wind_mps          the wind the agent's law flies in, its estimate [m/s; NED], or null (off, unknown)
+      sim_speed         the vehicle's HF_SIM_SPEED (simulated s per wall s: heliform's vehicle_sim and the
+                        fleet's --speed), or null (not answered yet, or an autopilot without it)
       crashes           crashes heard since listening began (gcs.crashes: a CRITICAL "Crash:" STATUSTEXT,
                         or armed -> STANDBY)
       last_crash_age_s  seconds since the newest of them, or null
@@ -39,7 +41,7 @@ from __future__ import annotations
 import logging
 import math
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, TextIO
 
 from .agents import AgentStatusTable
@@ -88,7 +90,9 @@ def snapshot(
     listened_s: float,
     datagrams: int,
     bad_frames: int,
+    speeds: Mapping[int, float | None] | None = None,
 ) -> dict[str, Any]:
+    """The snapshot (module doc); ``speeds``: each vehicle's ``HF_SIM_SPEED`` as far as read."""
     rows = []
     for sysid in sorted(view.vehicles):
         v = view.vehicles[sysid]
@@ -119,6 +123,7 @@ def snapshot(
                 "agent_age_s": round(now_s - st.received_s, 3) if st else None,
                 "late_pct": _num(st.doc.get("late_pct")) if st else None,
                 "wind_mps": _vec3(st.doc.get("wind_mps")) if st else None,
+                "sim_speed": speeds.get(sysid) if speeds is not None else None,
                 "crashes": len(crashes),
                 "last_crash_age_s": round(now_s - crashes[-1], 3) if crashes else None,
             }
@@ -161,6 +166,8 @@ def render_table(snap: dict[str, Any]) -> str:
         )
         if (late := r.get("late_pct")) is not None and late >= LATE_SHOWN_PCT:
             line += f"  LATE {late:.0f}% of ticks"
+        if (speed := r.get("sim_speed")) is not None and speed != 1.0:
+            line += f"  speed {speed:g}"
         if (wind := r.get("wind_mps")) is not None and math.hypot(*wind) >= WIND_SHOWN_MPS:
             line += f"  wind {wind[0]:+.1f} {wind[1]:+.1f} {wind[2]:+.1f} m/s"
         if r["crashes"]:

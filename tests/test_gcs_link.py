@@ -150,6 +150,12 @@ def test_status_snapshot_keys_and_unknown_roles_without_zenoh() -> None:
     assert row["mode_name"] == "OFFBOARD_FORMATION" and row["role"] is None and row["errors"] is None
     assert set(row) >= {"sysid", "armed", "position_ned_m", "heartbeat_age_s", "loss_percent", "uid"}
     assert "OFFBOARD_FORMATION" in render_table(snap) and " ? " in render_table(snap)
+    assert row["sim_speed"] is None and "speed" not in render_table(snap)  # not read: unknown
+    kw: dict = dict(port=1, fleet="sitl", listened_s=2.0, datagrams=1, bad_frames=0)
+    for speed, shown in ((1.0, False), (0.25, True)):  # the usual speed unsaid, any other in its line
+        snap_v = snapshot(view, None, 1.0, **kw, speeds={2: speed})
+        assert snap_v["vehicles"][0]["sim_speed"] == speed
+        assert ("speed 0.25" in render_table(snap_v)) is shown
     agents = AgentStatusTable()
     doc = {"sysid": 2, "role": "l-alpha", "formation": "trail", "started": True, "error": {"l12": 0.5}}
     agents.on_sample("heliform/sitl/2/status", json.dumps(doc).encode(), 0.9)

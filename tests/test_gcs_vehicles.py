@@ -108,6 +108,23 @@ def test_status_json_flags_two_vehicles_claiming_one_sysid(
     assert rows[8]["mode_name"] == "STANDBY" and rows[8]["armed"] is False
     assert rows[8]["heartbeat_age_s"] < 1.5 and rows[8]["loss_percent"] == 0.0
     assert rows[8]["role"] is None  # no Zenoh endpoint: unknown
+    assert rows[8]["sim_speed"] == 1.0  # its HF_SIM_SPEED, read after the listening window
+
+
+def test_status_shows_each_vehicles_simulation_speed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with _vehicles(tmp_path, (9, 0x90, ("--speed", "0.3"))) as port:
+        rc = cli.main(["status", "--json", "--port", str(port), "--listen-s", "1.5"])
+        snap = json.loads(capsys.readouterr().out)
+        assert rc == 0
+        (row,) = snap["vehicles"]
+        assert row["sysid"] == 9 and row["sim_speed"] == 0.3  # 6 significant digits, not 0.30000001
+        rc = cli.main(["status", "--port", str(port), "--listen-s", "0.5", "--interval", "1", "--count", "3"])
+        tables = capsys.readouterr().out
+        assert rc == 0
+        rows = [ln for ln in tables.splitlines() if ln.split()[:1] == ["9"]]  # the vehicle's line per table
+        assert len(rows) == 3 and "speed 0.3" in rows[-1]  # once read
 
 
 def test_upload_refuses_the_duplicate_sysid_and_verifies_the_others(
