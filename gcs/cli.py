@@ -294,7 +294,7 @@ async def cmd_status(args: argparse.Namespace) -> int:
         if args.json:
             await asyncio.sleep(args.listen_s)  # the listening window is the point
             ask_speeds()
-            await asyncio.gather(*asking.values(), return_exceptions=True)  # (a duplicate sysid may disagree)
+            await asyncio.gather(*asking.values(), return_exceptions=True)  # (one read's failure: its null)
             print(jsondoc.dumps(snap(), indent=1))
             return 0
         tty = sys.stdout.isatty()
