@@ -3,11 +3,12 @@
 A real :class:`VehicleRunner` (its UDP links on loopback) is flown into OFFBOARD_FORMATION by real
 datagrams from an agent socket. Then each steady run is compared with a copy of the core taken before
 it and driven through :meth:`VehicleCore.fast_tick` with the same wake-up time and receive stamp (what
-:meth:`VehicleRunner._fast_wake` would have done), then, where another stream on simulated time fell
-due, :meth:`VehicleCore.tick`: the state must be bit-identical, and what the agent and GCS sockets
-receive (ODOMETRY, ATTITUDE, LOCAL_POSITION_NED, ...) byte-identical. The exits (another link's
-datagram, an unknown sender, a message that is not a setpoint, a stream it does not frame due, a
-signal) must change nothing and leave the datagram to the general path.
+:meth:`VehicleRunner._fast_wake` would have done; a TIMESYNC read first goes through
+:meth:`VehicleCore.handle`), then, where another stream on simulated time fell due,
+:meth:`VehicleCore.tick`: the state must be bit-identical, and what the agent and GCS sockets receive
+(ODOMETRY, ATTITUDE, LOCAL_POSITION_NED, ...) byte-identical. The exits (another link's datagram, an
+unknown sender, a message that is not a setpoint, a stream it does not frame due, a signal) must change
+nothing and leave the datagram to the general path.
 """
 
 from __future__ import annotations
@@ -164,8 +165,8 @@ def _reference(
     rig: Rig, ref: VehicleCore, data: list[bytes], now: float, seqs: tuple[int, int]
 ) -> tuple[list[bytes], list[bytes]]:
     """What the Python path does on core ``ref`` for this wake-up's datagrams ``data`` (in arrival order):
-    a TIMESYNC handled as the general path handles it, then the setpoint (if any) by the fast path, and
-    where another stream is due or a TIMESYNC came, the general tick after it. Returns the frames it
+    a TIMESYNC handled as the general path handles it, then the wake-up (with the setpoint, if any) by
+    the fast path, and where another stream is due, the general tick after it. Returns the frames it
     sends (GCS link, onboard link) with the links' sequence numbers ``seqs`` to start from."""
     runner = rig.runner
     outs = [

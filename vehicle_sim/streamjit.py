@@ -5,8 +5,8 @@ run on simulated time (:data:`vehicle_sim.telemetry.STREAM_CLOCK`): at their def
 sixteen wake-ups a second that a flying vehicle's compiled loop (:mod:`vehicle_sim.steady`) handed back
 to Python were for them. :func:`stream_frame` frames each from the state as
 :mod:`vehicle_sim.telemetry`'s ``*_payload`` functions pack it and a link frames it, the same bytes
-(``tests/test_vehicle_streamjit.py``), so the loop sends them itself and returns only for the 1 Hz
-housekeeping on the wall clock.
+(``tests/test_vehicle_streamjit.py``), so the loop sends them itself instead of returning to Python
+for them.
 
 Kinds are :data:`KINDS`' indices; :data:`KIND_OF` maps a message id to its kind.
 """
