@@ -37,6 +37,7 @@ from vehicle_sim.runner import SimClock, VehicleRunner, steady_available
 pytestmark = pytest.mark.skipif(not steady_available(), reason="needs compiled kernels on 64-bit Linux")
 
 SYS = 5
+RIG_MAX_LAG_S = 30.0
 _X, _U = trim(NOMINAL)
 HOVER = [float(_U[i] / DEFAULT_LIMITS.full_scale()[i]) for i in range(4)]
 AGENT = m.MAVLink(None, srcSystem=SYS, srcComponent=191)
@@ -63,8 +64,11 @@ class Rig:
         self.agent, self.gcs, self.stranger = _udp(), _udp(), _udp()
         cfg = VehicleConfig(
             sysid=SYS, gcs=f"udpout:127.0.0.1:{self.gcs.getsockname()[1]}", onboard="udpin:127.0.0.1:0",
-            init_pos=(0.0, 0.0, -10.0),
+            init_pos=(0.0, 0.0, -10.0), sp_timeout=10.0,
         )  # fmt: skip
+        # (The setpoint timeout at its longest and the loop's lag bound in steady() at RIG_MAX_LAG_S: a
+        # test thread descheduled for a moment on a loaded machine must not meet those exits instead of
+        # the one a test is about. A CI run once saw R_WAKE where the unknown sender's stash was due.)
         self.runner = VehicleRunner(cfg, uid=1)
         self.runner.core.warm_up()
         self.runner._steady_warm_up()
@@ -116,7 +120,12 @@ class Rig:
 
     def steady(self, max_wakes: int = 1, next_wake: float | None = None) -> tuple[int, float]:
         reason, now, _next, _work = self.runner._steady_run(
-            self.clock, time.monotonic() if next_wake is None else next_wake, 0.002, math.inf, 0.25, max_wakes
+            self.clock,
+            time.monotonic() if next_wake is None else next_wake,
+            0.002,
+            math.inf,
+            RIG_MAX_LAG_S,
+            max_wakes,
         )
         return reason, now
 
