@@ -154,23 +154,21 @@ STARVED_MISS_FRACTION = 0.08
 
 def agents_miss_fraction(roots: list[Path]) -> float:
     """The largest ``deadline_miss_fraction`` of the agents whose ``agent-N.json`` lies under ``roots``."""
-    worst = 0.0
-    for root in roots:
-        for f in root.rglob("agent-*.json"):
-            try:
-                worst = max(worst, float(json.loads(f.read_text()).get("deadline_miss_fraction") or 0.0))
-            except (OSError, ValueError, AttributeError, TypeError):
-                continue
-    return worst
+    return _largest(roots, "agent-*.json", "deadline_miss_fraction")
 
 
 def host_steal_share(roots: list[Path]) -> float:
     """The largest ``machine_steal_share_peak`` of the flights whose summary.json lies under ``roots``."""
+    return _largest(roots, "summary.json", "machine_steal_share_peak")
+
+
+def _largest(roots: list[Path], pattern: str, key: str) -> float:
+    """The largest number ``key`` of the JSON documents named ``pattern`` under ``roots`` (0: none)."""
     worst = 0.0
     for root in roots:
-        for f in root.rglob("summary.json"):
+        for f in root.rglob(pattern):
             try:
-                worst = max(worst, float(json.loads(f.read_text()).get("machine_steal_share_peak") or 0.0))
+                worst = max(worst, float(json.loads(f.read_text()).get(key) or 0.0))
             except (OSError, ValueError, AttributeError, TypeError):
                 continue
     return worst
