@@ -132,6 +132,12 @@ class SimClock:
 _ODOMETRY_ORDER = list(tm.STREAM_CLOCK).index(_ODOMETRY_ID)
 
 
+def _fill_sockaddrs(table: np.ndarray, addrs: list[tuple[str, int]]) -> None:
+    """The first rows of ``table`` (uint8, (n, 16)): ``addrs`` as ``struct sockaddr_in``."""
+    for k, addr in enumerate(addrs):
+        table[k] = np.frombuffer(sockaddr_in(addr), np.uint8)
+
+
 def _by_order(entry: tuple[float, int, int]) -> int:
     return entry[1]
 
@@ -263,6 +269,12 @@ class VehicleRunner:
         links = self.links
         batch: list[bytes] = []
         size = 0
+
+        def flush() -> None:
+            gcs = links[GCS_LINK]
+            gcs.send_bytes(b"".join(batch), gcs.stream_targets(now_s))
+            batch.clear()
+
         for lk, msg, peer, raw in outs:
             link = links[lk]
             addrs = [peer] if peer is not None else link.stream_targets(now_s)
@@ -271,19 +283,19 @@ class VehicleRunner:
             if lk == GCS_LINK and peer is None and raw is None:
                 frame = link.pack(msg)
                 if size + len(frame) > GCS_DATAGRAM_BYTES and batch:
-                    link.send_bytes(b"".join(batch), link.stream_targets(now_s))
-                    batch, size = [], 0
+                    flush()
+                    size = 0
                 batch.append(frame)
                 size += len(frame)
                 self.messages_out += 1
                 continue
             if batch and lk == GCS_LINK:
-                links[GCS_LINK].send_bytes(b"".join(batch), links[GCS_LINK].stream_targets(now_s))
-                batch, size = [], 0
+                flush()
+                size = 0
             link.send_bytes(raw if raw is not None else link.pack(msg), addrs)  # type: ignore[arg-type]
             self.messages_out += 1
         if batch:
-            links[GCS_LINK].send_bytes(b"".join(batch), links[GCS_LINK].stream_targets(now_s))
+            flush()
 
     def _wake(self, now_s: float, clock: SimClock, target_s: float) -> bool:
         """One wake-up's work at wall time ``now_s``, physics to ``target_s``; True if datagrams came.
@@ -452,13 +464,11 @@ class VehicleRunner:
         targets = link._targets
         if targets is not b.target_list:
             b.target_list = targets
-            for k, addr in enumerate(targets):
-                b.targets[k] = np.frombuffer(sockaddr_in(addr), np.uint8)
+            _fill_sockaddrs(b.targets, targets)
         gcs_targets = gcs._targets
         if gcs_targets is not b.gcs_target_list:
             b.gcs_target_list = gcs_targets
-            for k, addr in enumerate(gcs_targets):
-                b.gcs_targets[k] = np.frombuffer(sockaddr_in(addr), np.uint8)
+            _fill_sockaddrs(b.gcs_targets, gcs_targets)
         iv[S.I_GCS_FD] = gcs.fileno()
         iv[S.I_GCS_NTARGETS] = len(gcs_targets)
         iv[S.I_GCS_SEQ] = gcs.packer.seq

@@ -145,6 +145,18 @@ def _le(buf: np.ndarray, off: int, nbytes: int) -> np.int64:
 
 
 @njit
+def _send_all(fd: int, buf: np.ndarray, n: int, targets: np.ndarray, ntargets: int) -> int:
+    """``buf[:n]`` to each of the first ``ntargets`` ``struct sockaddr_in`` of ``targets``; returns the
+    sends that failed."""
+    errors = 0
+    for k in range(ntargets):
+        to = targets.ctypes.data + k * SOCKADDR_IN_BYTES
+        if c_sendto(fd, buf.ctypes.data, n, 0, to, SOCKADDR_IN_BYTES) < 0:
+            errors += 1
+    return errors
+
+
+@njit
 def _send_streams(
     link: int,
     before_odometry: int,
@@ -188,16 +200,10 @@ def _send_streams(
         iv[I_STREAMS_SENT] += 1
         if batch:
             off += n
-            continue
-        for k in range(ntargets):
-            to = targets.ctypes.data + k * SOCKADDR_IN_BYTES
-            if c_sendto(fd, sbuf.ctypes.data, n, 0, to, SOCKADDR_IN_BYTES) < 0:
-                iv[errors_slot] += 1
+        else:
+            iv[errors_slot] += _send_all(fd, sbuf, n, targets, ntargets)
     if off > 0:
-        for k in range(ntargets):
-            to = targets.ctypes.data + k * SOCKADDR_IN_BYTES
-            if c_sendto(fd, sbuf.ctypes.data, off, 0, to, SOCKADDR_IN_BYTES) < 0:
-                iv[errors_slot] += 1
+        iv[errors_slot] += _send_all(fd, sbuf, off, targets, ntargets)
 
 
 @njit
@@ -423,10 +429,7 @@ def steady_wakes(
             iv[I_ODOM_MOVED] = 1
             if ntargets > 0:
                 iv[I_SEQ] = (iv[I_SEQ] + 1) & 0xFF
-                for k in range(ntargets):
-                    to = targets.ctypes.data + k * SOCKADDR_IN_BYTES
-                    if c_sendto(fd, out.ctypes.data, code, 0, to, SOCKADDR_IN_BYTES) < 0:
-                        iv[I_SEND_ERRORS] += 1
+                iv[I_SEND_ERRORS] += _send_all(fd, out, code, targets, ntargets)
                 iv[I_SENT] += 1
         if iv[I_NSTREAMS] > 0:
             _send_streams(
