@@ -257,6 +257,10 @@ def _report(what: str, ids: Sequence[int], failed: Mapping[int, str]) -> int:
 
 
 # --- commands --------------------------------------------------------------------------------------
+#: ``gcs status`` (the live table) asks a vehicle that did not give its HF_SIM_SPEED again this often [s].
+STATUS_SPEED_RETRY_S = 5.0
+
+
 async def cmd_status(args: argparse.Namespace) -> int:
     from .agents import AgentStatusFeed
     from .status import render_table, snapshot
@@ -266,14 +270,20 @@ async def cmd_status(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     speeds: dict[int, float | None] = {}
     asking: dict[int, asyncio.Task[None]] = {}
+    asked_at: dict[int, float] = {}
 
     async def read_speed(vid: int) -> None:
         speeds[vid] = await client.fleet_speed([vid])
 
     def ask_speeds() -> None:
-        """Each vehicle heard is asked its HF_SIM_SPEED once (one that has none stays silent: null)."""
+        """Each vehicle heard is asked its HF_SIM_SPEED; one that gave no answer (its replies lost, or an
+        autopilot without the parameter: silent) is asked again every :data:`STATUS_SPEED_RETRY_S`."""
+        now = time.monotonic()
         for vid in client.link.view.vehicles:
-            if vid not in asking:
+            task = asking.get(vid)
+            retry = task is not None and task.done() and speeds.get(vid) is None
+            if task is None or (retry and now - asked_at[vid] >= STATUS_SPEED_RETRY_S):
+                asked_at[vid] = now
                 asking[vid] = asyncio.get_running_loop().create_task(read_speed(vid))
 
     try:

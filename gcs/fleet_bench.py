@@ -149,11 +149,19 @@ def run_size(
     agents = [json.loads((run_dir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
     vs = doc["vehicles"].values()
     errs = [abs(e) for v in vs for k, e in v["final_error"].items() if not is_angle(k)]
+    misses = {int(a["sysid"]): num(a["deadline_miss_fraction"]) for a in agents}
+    worst = max(misses, key=misses.__getitem__)  # (max keeps the first, the lowest sysid, of equals)
+    agent_cpu = {int(s): _flight_cpu_pct(v, "agent", flight_s) for s, v in doc["vehicles"].items()}
+    busiest = max(agent_cpu, key=agent_cpu.__getitem__)
     row = {
         "helicopters": n,
         "speed": speed,
         "realtime_factor_min": min(rtf),
-        "deadline_miss_pct": 100 * max(num(a["deadline_miss_fraction"]) for a in agents),
+        "deadline_miss_pct": 100 * misses[worst],
+        # Whose misses those are, and the median agent's: one hot spot (in the bench's mission the lead,
+        # whom every follower watches and asks the time) or the whole fleet.
+        "deadline_miss_sysid": worst,
+        "deadline_miss_median_pct": 100 * statistics.median(misses.values()),
         # The same from the mission start on (the start-up's mission download and kernel loading left out).
         "flight_miss_pct": 100 * max(num(a.get("flight_deadline_miss_fraction")) for a in agents),
         "age_p50_ms": statistics.median(num(a["neighbour_age_p50_ms"]) for a in agents[1:]),
@@ -164,7 +172,9 @@ def run_size(
         # CPU per process, a sizeable share of a short flight that a long one would not pay. (Shares of
         # a core per wall second, whatever the speed.)
         "vehicle_cpu_pct": statistics.mean(_flight_cpu_pct(v, "vehicle", flight_s) for v in vs),
-        "agent_cpu_pct": statistics.mean(_flight_cpu_pct(v, "agent", flight_s) for v in vs),
+        "agent_cpu_pct": statistics.mean(agent_cpu.values()),
+        "agent_cpu_max_pct": agent_cpu[busiest],
+        "agent_cpu_max_sysid": busiest,
         # The ground station's process (its MAVLink link to every vehicle, the agents' status, the tlog).
         "gcs_cpu_pct": float(doc.get("gcs_cpu_pct_flight") or math.nan),
         "vehicle_rss_mb": statistics.mean(v["processes"]["vehicle"].get("rss_mb", 0) for v in vs),

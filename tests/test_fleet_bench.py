@@ -44,7 +44,8 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     assert doc["kept_runs"] == {"2": str(run_dir)}
     for name in ("fleet.json", "summary.json", "gcs.tlog", "agent-2.json", "agent-1.log", "vehicle-2.log"):
         assert (run_dir / name).stat().st_size > 0, name
-    assert json.loads((run_dir / "summary.json").read_text())["vehicles"]["2"]["final_error"]
+    summary_doc = json.loads((run_dir / "summary.json").read_text())
+    assert summary_doc["vehicles"]["2"]["final_error"]
     assert doc["max_realtime_fleet"] in (0, 2)
     (row,) = doc["sizes"]
     assert row["helicopters"] == 2 and row["speed"] == doc["speed"] == 2.0
@@ -72,6 +73,17 @@ def test_fleet_bench_reports_every_figure(tmp_path: Path) -> None:
     assert row["flight_miss_pct"] == 100 * max(
         json.loads((run_dir / f"agent-{s}.json").read_text())["flight_deadline_miss_fraction"] for s in (1, 2)
     )
+    # The worst agent is named, and set beside the median one (of two: their mean).
+    fractions = {
+        s: json.loads((run_dir / f"agent-{s}.json").read_text())["deadline_miss_fraction"] for s in (1, 2)
+    }
+    worst = fractions[row["deadline_miss_sysid"]]
+    assert row["deadline_miss_pct"] == 100 * worst == 100 * max(fractions.values())
+    assert row["deadline_miss_median_pct"] == pytest.approx(50 * (fractions[1] + fractions[2]))
+    procs = {s: summary_doc["vehicles"][str(s)]["processes"]["agent"] for s in (1, 2)}
+    cpu = {s: p["cpu_pct_flight"] for s, p in procs.items()}
+    assert row["agent_cpu_max_pct"] == cpu[row["agent_cpu_max_sysid"]] == max(cpu.values())
+    assert row["agent_cpu_max_pct"] >= row["agent_cpu_pct"] > 0
     # What nothing measured is null, as in summary.json: the lead follows no one.
     assert _strict_json((run_dir / "agent-1.json").read_text())["neighbour_age_p50_ms"] is None
     assert row["max_final_error_m"] < 0.1

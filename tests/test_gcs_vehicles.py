@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -125,6 +126,65 @@ def test_status_shows_each_vehicles_simulation_speed(
         assert rc == 0
         rows = [ln for ln in tables.splitlines() if ln.split()[:1] == ["9"]]  # the vehicle's line per table
         assert len(rows) == 3 and "speed 0.3" in rows[-1]  # once read
+
+
+@contextlib.contextmanager
+def _late_answering_autopilot(gcs_port: int, silent: int) -> Iterator[list[int]]:
+    """A scripted autopilot (sysid 5) on a real UDP socket: heartbeats to ``gcs_port``, and HF_SIM_SPEED
+    0.5 only from its ``silent`` + 1-th request on (its answers lost, as on a lossy radio). Yields the list
+    of the requests' arrival counts so far (one element, updated)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.1)
+    mav = m.MAVLink(None, srcSystem=5, srcComponent=1)
+    rx = m.MAVLink(None)
+    rx.robust_parsing = True
+    requests = [0]
+    stop = threading.Event()
+
+    def serve() -> None:
+        next_hb = 0.0
+        while not stop.is_set():
+            if time.monotonic() >= next_hb:
+                next_hb = time.monotonic() + 0.2
+                hb = m.MAVLink_heartbeat_message(m.MAV_TYPE_HELICOPTER, m.MAV_AUTOPILOT_GENERIC, 0, 0, 3, 3)
+                sock.sendto(hb.pack(mav), ("127.0.0.1", gcs_port))
+            try:
+                data, addr = sock.recvfrom(2048)
+            except TimeoutError:
+                continue
+            for msg in rx.parse_buffer(data) or []:
+                if msg.get_type() == "PARAM_REQUEST_READ" and msg.param_id == "HF_SIM_SPEED":
+                    requests[0] += 1
+                    if requests[0] > silent:
+                        value = m.MAVLink_param_value_message(
+                            b"HF_SIM_SPEED", 0.5, m.MAV_PARAM_TYPE_REAL32, 1, 0
+                        )
+                        sock.sendto(value.pack(mav), addr)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        yield requests
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        sock.close()
+
+
+def test_status_asks_again_a_vehicle_whose_speed_did_not_come(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(cli, "STATUS_SPEED_RETRY_S", 0.5)
+    port = _free_udp_port()
+    with _late_answering_autopilot(port, silent=3) as requests:  # the first read's 3 tries go unanswered
+        rc = cli.main(["status", "--port", str(port), "--listen-s", "0.3", "--interval", "1", "--count", "5"])
+    tables = capsys.readouterr().out
+    assert rc == 0
+    rows = [ln for ln in tables.splitlines() if ln.split()[:1] == ["5"]]  # the vehicle's line per table
+    assert len(rows) == 5
+    assert "speed" not in rows[0] and "speed 0.5" in rows[-1]  # null at first, then read on a second ask
+    assert requests[0] >= 4
 
 
 def test_upload_refuses_the_duplicate_sysid_and_verifies_the_others(
