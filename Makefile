@@ -6,9 +6,15 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install demo test lint bench clean system-deps
 
-$(STAMP): pyproject.toml
+# MAVProxy (the tests' second standard ground station, beside MAVSDK) without its declared GUI and map
+# dependencies (matplotlib, OpenCV, VTK: hundreds of MB): its console and the protocol modules the tests
+# drive need only pymavlink and pyserial, which '.[test]' brings.
+MAVPROXY := MAVProxy==1.8.75
+
+$(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps '$(MAVPROXY)'
 	touch $(STAMP)
 
 install: $(STAMP)

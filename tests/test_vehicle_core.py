@@ -418,6 +418,7 @@ def test_pure_modules_do_not_import_io():
         "kernels",
         "config",
         "geo",
+        "ftp",
     ]
     pkg = Path(__file__).resolve().parents[1] / "vehicle_sim"
     for name in pure:

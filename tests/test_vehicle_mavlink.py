@@ -69,6 +69,10 @@ def test_default_gcs_streams(v):
         assert sys_status.onboard_control_sensors_present & bit
         assert sys_status.onboard_control_sensors_enabled & bit
         assert sys_status.onboard_control_sensors_health & bit
+    # No geofence: not present, and healthy (never breached), as ArduPilot reports it (MAVProxy announces
+    # "fence breach" for a clear health bit).
+    assert not sys_status.onboard_control_sensors_present & m.MAV_SYS_STATUS_GEOFENCE
+    assert sys_status.onboard_control_sensors_health & m.MAV_SYS_STATUS_GEOFENCE
     ext = next(x for x in msgs if x.get_type() == "EXTENDED_SYS_STATE")
     assert ext.landed_state == m.MAV_LANDED_STATE_ON_GROUND
     home = next(x for x in msgs if x.get_type() == "HOME_POSITION")
@@ -105,6 +109,31 @@ def test_each_link_numbers_its_frames_consecutively(v):
     assert len(msgs) > 40
     gaps = {(b.get_seq() - a.get_seq()) & 0xFF for a, b in zip(msgs, msgs[1:], strict=False)}
     assert gaps == {1}, gaps
+
+
+@pytest.mark.parametrize(
+    ("opcode", "answer", "error"),
+    [
+        (4, 129, 10),  # OpenFileRO (MAVProxy's @PARAM/param.pck): NAK FileNotFound
+        (3, 129, 10),  # ListDirectory: NAK FileNotFound
+        (15, 129, 4),  # BurstReadFile: NAK InvalidSession
+        (99, 129, 7),  # not an FTP opcode: NAK UnknownCommand
+        (2, 128, None),  # ResetSessions: ACK
+    ],
+)
+def test_ftp_requests_are_answered_by_a_vehicle_without_files(v, opcode, answer, error):
+    """MAVLink FTP: every request is answered at once, so that a ground station falls back to the
+    parameter and mission protocols without waiting out its FTP retries."""
+    path = b"@PARAM/param.pck"
+    head = struct.pack("<HBBBBBBI", 7, 3, opcode, len(path), 0, 0, 0, 0)
+    v.gcs.send(m.MAVLink_file_transfer_protocol_message(0, SYS, 1, list((head + path).ljust(251, b"\0"))))
+    r = v.gcs.wait("FILE_TRANSFER_PROTOCOL", lambda x: _from_vehicle(x))
+    seq, session, op, size, req_opcode = struct.unpack_from("<HBBBB", bytes(r.payload))
+    assert (r.target_system, r.target_component) == (v.gcs.mav.srcSystem, v.gcs.mav.srcComponent)
+    assert (seq, session, op, req_opcode) == (8, 3, answer, opcode)
+    assert size == (0 if error is None else 1)
+    if error is not None:
+        assert r.payload[12] == error
 
 
 def test_timesync(v):

@@ -44,6 +44,7 @@ from heliform_core.mavjit import CRC_TABLE
 from heliform_core.params import DEFAULT_LIMITS, NOMINAL, HelicopterParams
 from heliform_core.trim import trim
 
+from . import ftp
 from . import kernels as K
 from . import telemetry as tm
 from .config import VehicleConfig
@@ -526,6 +527,8 @@ class VehicleCore:
         if t == "COMMAND_INT":
             params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
             return self._command(msg, msg.command, params, link, peer, msg.frame)
+        if t == "FILE_TRANSFER_PROTOCOL":  # no file system: answered at once (vehicle_sim.ftp)
+            return [Outgoing(link, ftp.reply(msg), peer)]
         if t == "TIMESYNC":
             if msg.tc1 == 0:
                 return [

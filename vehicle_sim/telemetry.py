@@ -50,6 +50,11 @@ SENSORS = (
     | mavlink2.MAV_SYS_STATUS_PREARM_CHECK
 )
 
+HEALTH = SENSORS | mavlink2.MAV_SYS_STATUS_GEOFENCE
+"""SYS_STATUS health: every sensor healthy, and the geofence too, which is not present and so never
+breached. ArduPilot reports a subsystem that has not failed as healthy, and MAVProxy announces "fence
+breach" on a vehicle whose fence health bit is clear."""
+
 CAPABILITIES = (
     mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -262,12 +267,12 @@ def actuator_output_status(t_s: float, u: np.ndarray) -> mavlink2.MAVLink_messag
 
 
 def sys_status(load_permille: int, errors_comm: int, dropped_setpoints: int) -> mavlink2.MAVLink_message:
-    """SYS_STATUS: every simulated sensor present, enabled and healthy; errors_comm = bad frames received,
-    errors_count1 = setpoints dropped as invalid."""
+    """SYS_STATUS: every simulated sensor present, enabled and healthy (:data:`HEALTH`); errors_comm = bad
+    frames received, errors_count1 = setpoints dropped as invalid."""
     return mavlink2.MAVLink_sys_status_message(
         SENSORS,
         SENSORS,
-        SENSORS,
+        HEALTH,
         max(0, min(1000, load_permille)),
         16800,
         -1,

@@ -1,0 +1,174 @@
+"""MAVProxy, ArduPilot's ground station, sees a vehicle process as a vehicle: it detects it, downloads
+its parameters (after an FTP answer, not an FTP timeout), uploads and downloads a mission, arms and
+disarms it. Real MAVProxy (its console on a pipe) and a real vehicle over UDP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from vehicle_sim.config import VehicleConfig
+from vehicle_sim.params import vehicle_param_specs
+
+pytest.importorskip("MAVProxy")
+
+ROOT = Path(__file__).resolve().parent.parent
+SYSID = 37
+
+#: Three waypoints in QGroundControl's WPL 110 text format (MAVProxy's `wp load`): home, then two.
+WAYPOINTS = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t0\t1
+1\t0\t3\t16\t0\t0\t0\t0\t47.398000\t8.546000\t10\t1
+2\t0\t3\t16\t0\t0\t0\t0\t47.398500\t8.546500\t12\t1
+"""
+
+
+class Console:
+    """MAVProxy's console on pipes: commands in, every output line kept (read by a thread)."""
+
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self._cond = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            with self._cond:
+                self.lines.append(line.rstrip("\n"))
+                self._cond.notify_all()
+
+    def send(self, command: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def expect(self, pattern: str, timeout_s: float = 30.0, start: int = 0) -> re.Match[str]:
+        """The first output line from index ``start`` on that matches ``pattern`` (waits for it)."""
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        i = start
+        with self._cond:
+            while True:
+                for j in range(i, len(self.lines)):
+                    if found := rx.search(self.lines[j]):
+                        return found
+                i = len(self.lines)
+                left = deadline - time.monotonic()
+                if left <= 0 or self.proc.poll() is not None:
+                    tail = "\n".join(self.lines[-30:])
+                    raise AssertionError(f"MAVProxy never printed /{pattern}/; its last lines:\n{tail}")
+                self._cond.wait(min(left, 0.5))
+
+    def mark(self) -> int:
+        with self._cond:
+            return len(self.lines)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _stop(proc: subprocess.Popen[str] | subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5)
+
+
+@pytest.fixture
+def mavproxy(tmp_path: Path) -> Iterator[Console]:
+    port = _free_udp_port()
+    env = dict(os.environ, PYTHONPATH=str(ROOT), HOME=str(tmp_path))  # (no user's .mavinit.scr)
+    with (tmp_path / "vehicle.log").open("wb") as log:
+        vehicle = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "vehicle_sim",
+                "--sysid",
+                str(SYSID),
+                f"--gcs=udpout:127.0.0.1:{port}",
+                "--onboard=udpin:127.0.0.1:0",
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            cwd=tmp_path,
+        )
+    proxy = None
+    try:
+        proxy = subprocess.Popen(
+            [
+                sys.executable,
+                str(Path(sys.executable).parent / "mavproxy.py"),
+                f"--master=udpin:127.0.0.1:{port}",
+                f"--state-basedir={tmp_path / 'mavproxy'}",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+            cwd=tmp_path,
+        )
+        yield Console(proxy)
+    finally:
+        if proxy is not None:
+            _stop(proxy)
+            for pipe in (proxy.stdin, proxy.stdout):
+                if pipe is not None:
+                    pipe.close()
+        _stop(vehicle)
+
+
+def test_mavproxy_sees_a_vehicle(mavproxy: Console, tmp_path: Path) -> None:
+    console = mavproxy
+    console.expect(rf"Detected vehicle {SYSID}:1 on link 0")
+    console.expect(rf"online system {SYSID}")
+    # Parameters: MAVProxy asks for @PARAM/param.pck over FTP first; the NAK sends it to PARAM_REQUEST_LIST.
+    count = int(console.expect(r"Received (\d+) parameters", timeout_s=60).group(1))
+    assert count == len(vehicle_param_specs(VehicleConfig().physics_hz))
+    assert not any("FTP: request timed out" in ln for ln in console.lines)
+    at = console.mark()
+    console.send("param show HF_SIM_SPEED")
+    assert float(console.expect(r"HF_SIM_SPEED\s+(\S+)", start=at).group(1)) == 1.0
+    # A mission up and down again over the mission protocol.
+    (tmp_path / "wp3.txt").write_text(WAYPOINTS)
+    at = console.mark()
+    console.send(f"wp load {tmp_path / 'wp3.txt'}")
+    console.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED", start=at)
+    at = console.mark()
+    console.send("wp list")
+    console.expect(r"Requesting 3 waypoints", start=at)
+    console.expect(r"Saved 3 waypoints", start=at)
+    got = [ln for ln in console.lines[at:] if ln.startswith("16 3 ")]
+    assert [float(ln.split()[4]) for ln in got] == [10.0, 12.0]  # the two waypoints' altitudes
+    # Commands: arm and disarm on the ground.
+    at = console.mark()
+    console.send("arm throttle")
+    console.expect(r"COMPONENT_ARM_DISARM: ACCEPTED", start=at)
+    console.expect(r"^ARMED", start=at)
+    at = console.mark()
+    console.send("disarm")
+    console.expect(r"^DISARMED", start=at)
+    # Its health bits: no spurious alarm (a clear geofence health bit reads as a breach to MAVProxy).
+    assert not any("fence breach" in ln for ln in console.lines)
