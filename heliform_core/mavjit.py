@@ -8,7 +8,8 @@ cold caches, that is what the Python framing costs (tens of µs per frame); the 
 Buffers are ``uint8`` numpy arrays laid out as a whole frame: the 10-byte header, the payload at
 ``[HEADER_LEN, HEADER_LEN + payload_len)`` (full length, wire order), then room for the 2-byte CRC.
 Signing is left to the caller (:func:`heliform_core.mavfast.sign` appends the signature to the frame
-returned here with ``incompat_flags = IFLAG_SIGNED``).
+returned here with ``incompat_flags = IFLAG_SIGNED``). :func:`checked_frame` is the receiving side's
+check of one such unsigned frame.
 """
 
 from __future__ import annotations
@@ -68,3 +69,23 @@ def finish_frame(
     out[end] = crc & 0xFF
     out[end + 1] = crc >> 8
     return end + CRC_LEN
+
+
+@njit
+def checked_frame(rx: np.ndarray, nrx: int, msg_id: int, crc_extra: int, table: np.ndarray) -> int:
+    """The payload length of ``rx[:nrx]`` if it is exactly one unsigned MAVLink 2 frame of message
+    ``msg_id`` with a good CRC (``crc_extra`` the message's), else -1: the checks pymavlink's parser
+    makes of a frame, with nothing decoded. (A signed frame, a MAVLink 1 frame or two frames in one
+    datagram are -1: a caller leaves those to the general path.)"""
+    if nrx < HEADER_LEN + CRC_LEN or rx[0] != MAGIC_V2 or rx[2] != 0:
+        return -1
+    if rx[7] != (msg_id & 0xFF) or rx[8] != ((msg_id >> 8) & 0xFF) or rx[9] != ((msg_id >> 16) & 0xFF):
+        return -1
+    plen = int(rx[1])
+    if nrx != plen + HEADER_LEN + CRC_LEN:
+        return -1
+    crc = crc_x25(rx, 1, nrx - CRC_LEN, 0xFFFF, table)
+    crc = (crc >> 8) ^ int(table[(crc ^ crc_extra) & 0xFF])
+    if crc != int(rx[nrx - 2]) | (int(rx[nrx - 1]) << 8):
+        return -1
+    return plen

@@ -161,6 +161,40 @@ def test_compiled_framing_matches_mavfast(
     assert out[:n].tobytes() == head + body + struct.pack("<H", crc)
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.lists(f32, min_size=8, max_size=8), st.integers(0, 60), st.integers(0, 255), st.integers(0, 4))
+def test_compiled_frame_check_agrees_with_pymavlink(
+    controls: list[float], pos: int, value: int, how: int
+) -> None:
+    """heliform_core.mavjit.checked_frame (the vehicle's compiled setpoint and TIMESYNC checks) accepts a
+    datagram exactly when pymavlink decodes one frame of that message from it, with the same length."""
+    from heliform_core.mavjit import CRC_TABLE, checked_frame
+
+    msg = m.MAVLink_set_actuator_control_target_message(5, 0, 1, 1, controls)
+    data = bytearray(msg.pack(_packer(2, 191, 9)))
+    if how == 0 and pos < len(data):
+        data[pos] = value  # any byte: magic, flags, ids, payload or CRC
+    elif how == 1:
+        data = data[: pos % len(data)]
+    elif how == 2:
+        data += bytes([value]) * (1 + pos % 5)
+    elif how == 3:
+        data = data + data  # two frames in one datagram
+    rx = np.frombuffer(bytes(data), dtype=np.uint8).copy()
+    extra = ACTUATOR_TARGET.crc_extra
+    plen = checked_frame(rx, len(data), m.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET, extra, CRC_TABLE)
+    msgs, bad = _pymavlink_decode(bytes(data))
+    one = bad == 0 and len(msgs) == 1 and msgs[0].get_type() == "SET_ACTUATOR_CONTROL_TARGET"
+    unsigned = len(data) > 2 and data[2] == 0
+    assert (plen >= 0) == (one and unsigned and len(data) == data[1] + 12)
+    if plen >= 0:
+        assert plen == data[1]
+    # Another message's id or CRC extra is refused.
+    setpoint_id = m.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
+    assert checked_frame(rx, len(data), m.MAVLINK_MSG_ID_TIMESYNC, extra, CRC_TABLE) == -1
+    assert checked_frame(rx, len(data), setpoint_id, extra ^ 1, CRC_TABLE) == -1
+
+
 def test_payload_decodes_to_the_pymavlink_message() -> None:
     x = np.linspace(-1.0, 1.0, 12)
     msg = tm.odometry_payload(2.5, x.tolist()).to_message(sysid=3, compid=1)

@@ -24,7 +24,7 @@ from heliform_core.fastio import rk4_inplace
 from heliform_core.io import tracker_io
 from heliform_core.jit import njit
 from heliform_core.mavfast import CRC_LEN, HEADER_LEN
-from heliform_core.mavjit import crc_x25, finish_frame
+from heliform_core.mavjit import checked_frame, finish_frame
 from heliform_core.model import saturate
 from heliform_core.smc import smc_law
 
@@ -328,16 +328,8 @@ def offboard_wake(
     sender = -1
     switch = -1
     if nrx > 0:
-        if nrx < HEADER_LEN + CRC_LEN or rx[0] != 0xFD or rx[2] != 0:
-            return WAKE_REFUSED, -1, -1
-        if rx[7] != (SETPOINT_MSG_ID & 0xFF) or rx[8] != (SETPOINT_MSG_ID >> 8) or rx[9] != 0:
-            return WAKE_REFUSED, -1, -1
-        plen = int(rx[1])
-        if nrx != plen + HEADER_LEN + CRC_LEN:
-            return WAKE_REFUSED, -1, -1
-        crc = crc_x25(rx, 1, nrx - CRC_LEN, 0xFFFF, crc_table)
-        crc = (crc >> 8) ^ int(crc_table[(crc ^ SETPOINT_CRC_EXTRA) & 0xFF])
-        if crc != int(rx[nrx - 2]) | (int(rx[nrx - 1]) << 8):
+        plen = checked_frame(rx, nrx, SETPOINT_MSG_ID, SETPOINT_CRC_EXTRA, crc_table)
+        if plen < 0:
             return WAKE_REFUSED, -1, -1
         pay = np.zeros(SETPOINT_PAYLOAD_LEN + 1, np.uint8)  # truncated payloads are zero-padded
         for i in range(min(plen, SETPOINT_PAYLOAD_LEN)):

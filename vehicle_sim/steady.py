@@ -37,8 +37,8 @@ import math
 import numpy as np
 
 from heliform_core.jit import njit
-from heliform_core.mavfast import CRC_LEN, HEADER_LEN
-from heliform_core.mavjit import crc_x25, finish_frame
+from heliform_core.mavfast import HEADER_LEN
+from heliform_core.mavjit import checked_frame, finish_frame
 
 from . import kernels as K
 from .streamjit import stream_frame
@@ -91,18 +91,8 @@ def _timesync(
     """``rx[:nrx]`` as an unsigned MAVLink 2 TIMESYNC from another component: (1 if it asks for our time
     (tc1 0) else 0, its ts1, its sender ``src_system * 256 + src_component``); (-1, 0, -1) if it is not
     one (the Python path takes it: ``VehicleCore.handle``'s TIMESYNC answer)."""
-    if nrx < HEADER_LEN + CRC_LEN or rx[0] != 0xFD or rx[2] != 0:
-        return -1, np.int64(0), -1
-    if rx[7] != TIMESYNC_ID or rx[8] != 0 or rx[9] != 0:
-        return -1, np.int64(0), -1
-    plen = int(rx[1])
-    if nrx != plen + HEADER_LEN + CRC_LEN or plen > TIMESYNC_PAYLOAD_LEN:
-        return -1, np.int64(0), -1
-    if rx[5] == sysid and rx[6] == compid:
-        return -1, np.int64(0), -1
-    crc = crc_x25(rx, 1, nrx - CRC_LEN, 0xFFFF, crc_table)
-    crc = (crc >> 8) ^ int(crc_table[(crc ^ TIMESYNC_CRC_EXTRA) & 0xFF])
-    if crc != int(rx[nrx - 2]) | (int(rx[nrx - 1]) << 8):
+    plen = checked_frame(rx, nrx, TIMESYNC_ID, TIMESYNC_CRC_EXTRA, crc_table)
+    if plen < 0 or plen > TIMESYNC_PAYLOAD_LEN or (rx[5] == sysid and rx[6] == compid):
         return -1, np.int64(0), -1
     tc1 = np.int64(0)
     ts1 = np.int64(0)
