@@ -1,5 +1,6 @@
 """``heliform gcs`` next to a flying ``heliform fleet up --forward``: status with agents' Zenoh status,
-MAVSDK telemetry through the forwarder, a .tlog mavlogdump reads, a formation change, hold, plots.
+MAVSDK telemetry and MAVProxy's parameter download through the forwarder, a .tlog mavlogdump reads, a
+formation change, hold, plots.
 
 One two-helicopter fleet for the whole module (tests run in file order while it flies)."""
 
@@ -21,7 +22,7 @@ from gcs import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
-FLIGHT_S = 40
+FLIGHT_S = 50
 
 
 def _free_udp_port() -> int:
@@ -37,6 +38,7 @@ class Fleet:
     port: int
     """The forward target for ``heliform gcs`` commands."""
     mavsdk_port: int
+    mavproxy_port: int
     zenoh: list[str]
 
     def gcs(self, *args: str) -> list[str]:
@@ -53,7 +55,7 @@ def _status(fleet: Fleet, capsys: pytest.CaptureFixture[str], listen_s: float = 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
     run_dir = tmp_path_factory.mktemp("gcs-fleet")
-    port, mport = _free_udp_port(), _free_udp_port()
+    port, mport, pport = _free_udp_port(), _free_udp_port(), _free_udp_port()
     out = (run_dir / "fleet-up.out").open("wb")
     proc = subprocess.Popen(
         [
@@ -72,6 +74,8 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
             f"udpout:127.0.0.1:{port}",
             "--forward",
             f"udpout:127.0.0.1:{mport}",
+            "--forward",
+            f"udpout:127.0.0.1:{pport}",
         ],
         cwd=ROOT,
         stdout=out,
@@ -84,9 +88,9 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
             assert time.monotonic() < deadline, "fleet not up in time"
             time.sleep(0.05)  # polling a file; the deadline bounds it
         doc = json.loads((run_dir / "fleet.json").read_text())
-        assert doc["gcs"]["forward"] == [f"udpout:127.0.0.1:{port}", f"udpout:127.0.0.1:{mport}"]
+        assert doc["gcs"]["forward"] == [f"udpout:127.0.0.1:{p}" for p in (port, mport, pport)]
         zenoh = [h["agent"]["zenoh_listen"] for h in doc["helicopters"]]
-        yield Fleet(proc, run_dir, port, mport, zenoh)
+        yield Fleet(proc, run_dir, port, mport, pport, zenoh)
     finally:
         if proc.poll() is None:
             proc.terminate()
@@ -142,6 +146,24 @@ def test_mavsdk_reads_a_fleet_vehicles_telemetry_through_the_forwarder(fleet: Fl
     down_m, sysid = asyncio.run(asyncio.wait_for(main(), 30))
     assert sysid in (1, 2)
     assert down_m < -5
+
+
+def test_mavproxy_sees_both_vehicles_and_downloads_parameters_through_the_forwarder(
+    fleet: Fleet, tmp_path: Path
+) -> None:
+    """MAVProxy on a forward port: every vehicle detected, and its requests routed back to the one it
+    addresses (the parameter download: PARAM_REQUEST_LIST in, each PARAM_VALUE out)."""
+    pytest.importorskip("MAVProxy")
+    from mavproxy_console import mavproxy
+
+    from vehicle_sim.config import VehicleConfig
+    from vehicle_sim.params import vehicle_param_specs
+
+    with mavproxy(f"udpin:127.0.0.1:{fleet.mavproxy_port}", tmp_path / "mavproxy") as console:
+        console.expect(r"Detected vehicle 1:1")
+        console.expect(r"Detected vehicle 2:1")
+        count = int(console.expect(r"Received (\d+) parameters", timeout_s=60).group(1))
+    assert count == len(vehicle_param_specs(VehicleConfig().physics_hz))
 
 
 def test_log_writes_a_tlog_that_mavlogdump_reads(fleet: Fleet, tmp_path: Path) -> None:

@@ -5,17 +5,15 @@ disarms it. Real MAVProxy (its console on a pipe) and a real vehicle over UDP on
 from __future__ import annotations
 
 import os
-import re
 import signal
 import socket
 import subprocess
 import sys
-import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from mavproxy_console import Console, mavproxy
 
 from vehicle_sim.config import VehicleConfig
 from vehicle_sim.params import vehicle_param_specs
@@ -33,70 +31,16 @@ WAYPOINTS = """QGC WPL 110
 """
 
 
-class Console:
-    """MAVProxy's console on pipes: commands in, every output line kept (read by a thread)."""
-
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.proc = proc
-        self.lines: list[str] = []
-        self._cond = threading.Condition()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            with self._cond:
-                self.lines.append(line.rstrip("\n"))
-                self._cond.notify_all()
-
-    def send(self, command: str) -> None:
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
-
-    def expect(self, pattern: str, timeout_s: float = 30.0, start: int = 0) -> re.Match[str]:
-        """The first output line from index ``start`` on that matches ``pattern`` (waits for it)."""
-        rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout_s
-        i = start
-        with self._cond:
-            while True:
-                for j in range(i, len(self.lines)):
-                    if found := rx.search(self.lines[j]):
-                        return found
-                i = len(self.lines)
-                left = deadline - time.monotonic()
-                if left <= 0 or self.proc.poll() is not None:
-                    tail = "\n".join(self.lines[-30:])
-                    raise AssertionError(f"MAVProxy never printed /{pattern}/; its last lines:\n{tail}")
-                self._cond.wait(min(left, 0.5))
-
-    def mark(self) -> int:
-        with self._cond:
-            return len(self.lines)
-
-
 def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
 
-def _stop(proc: subprocess.Popen[str] | subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
-
-
 @pytest.fixture
-def mavproxy(tmp_path: Path) -> Iterator[Console]:
+def console(tmp_path: Path) -> Iterator[Console]:
     port = _free_udp_port()
-    env = dict(os.environ, PYTHONPATH=str(ROOT), HOME=str(tmp_path))  # (no user's .mavinit.scr)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     with (tmp_path / "vehicle.log").open("wb") as log:
         vehicle = subprocess.Popen(
             [
@@ -114,34 +58,20 @@ def mavproxy(tmp_path: Path) -> Iterator[Console]:
             env=env,
             cwd=tmp_path,
         )
-    proxy = None
     try:
-        proxy = subprocess.Popen(
-            [
-                sys.executable,
-                str(Path(sys.executable).parent / "mavproxy.py"),
-                f"--master=udpin:127.0.0.1:{port}",
-                f"--state-basedir={tmp_path / 'mavproxy'}",
-            ],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env=env,
-            cwd=tmp_path,
-        )
-        yield Console(proxy)
+        with mavproxy(f"udpin:127.0.0.1:{port}", tmp_path / "mavproxy", env) as c:
+            yield c
     finally:
-        if proxy is not None:
-            _stop(proxy)
-            for pipe in (proxy.stdin, proxy.stdout):
-                if pipe is not None:
-                    pipe.close()
-        _stop(vehicle)
+        if vehicle.poll() is None:
+            vehicle.send_signal(signal.SIGTERM)
+        try:
+            vehicle.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            vehicle.kill()
+            vehicle.wait(timeout=5)
 
 
-def test_mavproxy_sees_a_vehicle(mavproxy: Console, tmp_path: Path) -> None:
-    console = mavproxy
+def test_mavproxy_sees_a_vehicle(console: Console, tmp_path: Path) -> None:
     console.expect(rf"Detected vehicle {SYSID}:1 on link 0")
     console.expect(rf"online system {SYSID}")
     # Parameters: MAVProxy asks for @PARAM/param.pck over FTP first; the NAK sends it to PARAM_REQUEST_LIST.
