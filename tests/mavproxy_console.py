@@ -58,6 +58,17 @@ class Console:
             return len(self.lines)
 
 
+def stop(proc: subprocess.Popen[str] | subprocess.Popen[bytes]) -> None:
+    """SIGTERM, then SIGKILL after 10 s: the process is gone when this returns."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5)
+
+
 @contextmanager
 def mavproxy(master: str, state_dir: Path, env: dict[str, str] | None = None) -> Iterator[Console]:
     """MAVProxy on ``master`` (e.g. ``udpin:127.0.0.1:PORT``), its logs and parameter files in
@@ -80,13 +91,7 @@ def mavproxy(master: str, state_dir: Path, env: dict[str, str] | None = None) ->
     try:
         yield Console(proc)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+        stop(proc)
         for pipe in (proc.stdin, proc.stdout):
             if pipe is not None:
                 pipe.close()

@@ -5,7 +5,6 @@ disarms it. Real MAVProxy (its console on a pipe) and a real vehicle over UDP on
 from __future__ import annotations
 
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -13,7 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from mavproxy_console import Console, mavproxy
+from mavproxy_console import Console, mavproxy, stop
 
 from vehicle_sim.config import VehicleConfig
 from vehicle_sim.params import vehicle_param_specs
@@ -62,13 +61,7 @@ def console(tmp_path: Path) -> Iterator[Console]:
         with mavproxy(f"udpin:127.0.0.1:{port}", tmp_path / "mavproxy", env) as c:
             yield c
     finally:
-        if vehicle.poll() is None:
-            vehicle.send_signal(signal.SIGTERM)
-        try:
-            vehicle.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            vehicle.kill()
-            vehicle.wait(timeout=5)
+        stop(vehicle)
 
 
 def test_mavproxy_sees_a_vehicle(console: Console, tmp_path: Path) -> None:
