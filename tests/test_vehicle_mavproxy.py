@@ -1,6 +1,6 @@
 """MAVProxy, ArduPilot's ground station, sees a vehicle process as a vehicle: it detects it, downloads
-its parameters (after an FTP answer, not an FTP timeout), uploads and downloads a mission, arms and
-disarms it. Real MAVProxy (its console on a pipe) and a real vehicle over UDP on 127.0.0.1."""
+its parameters (after an FTP answer, not an FTP timeout) and sets one, uploads and downloads a mission,
+arms and disarms it. Real MAVProxy (its console on a pipe) and a real vehicle over UDP on 127.0.0.1."""
 
 from __future__ import annotations
 
@@ -74,6 +74,15 @@ def test_mavproxy_sees_a_vehicle(console: Console, tmp_path: Path) -> None:
     at = console.mark()
     console.send("param show HF_SIM_SPEED")
     assert float(console.expect(r"HF_SIM_SPEED\s+(\S+)", start=at).group(1)) == 1.0
+    # A parameter set (PARAM_SET, answered by the new PARAM_VALUE), and a read-only one refused.
+    at = console.mark()
+    console.send("param set HF_SP_TIMEOUT 1.5")
+    console.send("param set HF_SIM_SPEED 2")
+    console.expect(r"param HF_SIM_SPEED is read-only", start=at)
+    console.expect(r"Failed to set HF_SIM_SPEED", start=at)
+    at = console.mark()
+    console.send("param show HF_SP_TIMEOUT")
+    assert float(console.expect(r"HF_SP_TIMEOUT\s+(\S+)", start=at).group(1)) == 1.5
     # A mission up and down again over the mission protocol.
     (tmp_path / "wp3.txt").write_text(WAYPOINTS)
     at = console.mark()
