@@ -269,9 +269,11 @@ def _largest(rows: list[dict[str, float]]) -> str:
 
 
 def table(rows: list[dict[str, float]]) -> str:
-    cols = list(rows[0])
-    lines = ["  ".join(f"{c:>18}" for c in cols)]
-    lines += ["  ".join(f"{r[c]:>18.3g}" for c in cols) for r in rows]
+    """The sizes' figures, one line per figure (its JSON key) and one column per size: two dozen figures
+    across would not fit a terminal."""
+    keys = list(rows[0])
+    width = max(map(len, keys))
+    lines = [f"{k:<{width}}" + "".join(f"{r[k]:>10.3g}" for r in rows) for k in keys]
     ok = [int(r["helicopters"]) for r in rows if is_realtime(r)]
     lines.append(
         f"{_largest(rows)}: {max(ok) if ok else 0} helicopters (CPU % of one core per process "

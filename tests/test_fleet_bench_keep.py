@@ -235,3 +235,12 @@ def test_a_bench_flown_to_its_end_says_it_was_not_interrupted(
 ) -> None:
     monkeypatch.setattr(fleet_bench, "run_size", FakeFlights({4: (_row(4), _summary(GOOD))}))
     assert bench([4], 1.0, keep_runs=tmp_path)["interrupted"] is None
+
+
+def test_the_table_has_a_line_per_figure_and_a_column_per_size() -> None:
+    rows = [_row(4, misses_pct=0.05), _row(8, misses_pct=1.5, factor=0.98)]
+    lines = fleet_bench.table(rows).splitlines()
+    assert [ln.split()[0] for ln in lines[:3]] == ["helicopters", "realtime_factor_min", "deadline_miss_pct"]
+    assert lines[0].split()[1:] == ["4", "8"] and lines[2].split()[1:] == ["0.05", "1.5"]
+    assert len({len(ln) for ln in lines[:3]}) == 1  # the columns line up
+    assert lines[-1].startswith("largest real-time fleet: 4 helicopters")  # 8 missed 1.5 %
