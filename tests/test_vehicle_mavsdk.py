@@ -9,6 +9,7 @@ import pytest
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.ftp import FtpAsync, FtpError  # noqa: E402
 from mavsdk.asyncio.plugins.info import InfoAsync  # noqa: E402
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
@@ -78,6 +79,11 @@ async def _session(port: int) -> None:
         all_params = await par.get_all_params()
         assert {"HF_SYSID", "HF_FS_ACTION", "HF_MIS_ID"} <= {p.name for p in all_params.int_params}
         assert {"HF_SP_TIMEOUT", "HF_ODOM_HZ"} <= {p.name for p in all_params.float_params}
+
+        # MAVLink FTP: no files, said at once (NAK FileNotFound), not a timeout.
+        with pytest.raises(FtpError) as ftp_error:
+            await FtpAsync(s).list_directory("/")
+        assert "FILE_DOES_NOT_EXIST" in str(ftp_error.value)
 
         items = [
             MissionItem(
