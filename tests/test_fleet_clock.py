@@ -64,3 +64,6 @@ def test_line4_with_offset_clocks_flies_as_tight_as_with_one_clock(tmp_path: Pat
     for hid in "1234":
         vehicle = json.loads((tmp_path / f"agent-{hid}.json").read_text())["clock"]["vehicle"]
         assert vehicle["replies"] > 10 and vehicle["odometry_age_p50_ms"] is not None, vehicle
+        # The vehicle stamps its answers midway through its hold of the request, so the ages are not
+        # read ~a period short (before, every one was: clamped to 0).
+        assert vehicle["odometry_age_p50_ms"] > 0, vehicle

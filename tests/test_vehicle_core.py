@@ -522,3 +522,21 @@ def test_wake_period_follows_the_fastest_stream():
         0.0,
     )
     assert core.fastest_stream_s(1.0) == pytest.approx(0.0025)
+
+
+def test_timesync_is_answered_with_the_time_midway_between_arrival_and_reply():
+    """A request waits for the vehicle's next wake-up; the asker takes tc1 for the middle of its round
+    trip, so tc1 is the middle of the vehicle's hold: arrival at 1.000 s, answered at 1.006 s -> 1.003 s."""
+    v = FakeVehicle()
+    v.run(0.5)
+    request = wire(m.MAVLink_timesync_message(0, 777), 3, 191)
+    (out,) = v.core.handle(ONBOARD, PEER, request, v.now, 1.000, 1.006)
+    assert out.link == ONBOARD and out.peer == PEER
+    assert out.msg.get_type() == "TIMESYNC" and out.msg.ts1 == 777
+    assert out.msg.tc1 == pytest.approx(1.003e9, abs=1)  # [ns]
+    # Without the reply's time (a caller that does not know it): the arrival's.
+    (out,) = v.core.handle(ONBOARD, PEER, request, v.now, 1.000)
+    assert out.msg.tc1 == pytest.approx(1.000e9, abs=1)
+    # An answer (tc1 set) is not answered.
+    answer = wire(m.MAVLink_timesync_message(5, 777), 3, 191)
+    assert v.core.handle(ONBOARD, PEER, answer, v.now, 1.0, 1.0) == []

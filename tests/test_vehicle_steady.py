@@ -178,22 +178,24 @@ def _reference(
     the fast path, and where another stream is due, the general tick after it. Returns the frames it
     sends (GCS link, onboard link) with the links' sequence numbers ``seqs`` to start from."""
     runner = rig.runner
-    outs = [
-        out
-        for d in data
-        if d[7] == m.MAVLINK_MSG_ID_TIMESYNC
-        for out in ref.handle(1, rig.agent.getsockname(), m.MAVLink(None).decode(bytearray(d)), now, None)
-    ]
+
+    def arrival(rx_ns: int) -> float:
+        assert rx_ns > 0  # the kernel's receive time was read
+        return rig.clock.target(min(now, (rx_ns - runner._realtime_to_mono_ns) * 1e-9))
+
+    outs = []
+    for d in data:
+        if d[7] == m.MAVLINK_MSG_ID_TIMESYNC:  # at its arrival, answered at the wake-up's time
+            ts_rx_ns = int(runner._steady.iv[S.I_TIMESYNC_RX_NS])  # type: ignore[union-attr]
+            msg = m.MAVLink(None).decode(bytearray(d))
+            outs += ref.handle(1, rig.agent.getsockname(), msg, now, arrival(ts_rx_ns), rig.clock.target(now))
     setpoints = [d for d in data if d[7] != m.MAVLINK_MSG_ID_TIMESYNC]
     rx = np.zeros(65536, np.uint8)
     nrx, sim_arrival = 0, None
     if setpoints:
         nrx = len(setpoints[0])
         rx[:nrx] = np.frombuffer(setpoints[0], np.uint8)
-        rx_ns = int(runner._steady.iv[S.I_RX_NS])  # type: ignore[union-attr]
-        assert rx_ns > 0  # the kernel's receive time was read
-        wall = min(now, (rx_ns - runner._realtime_to_mono_ns) * 1e-9)
-        sim_arrival = rig.clock.target(wall)
+        sim_arrival = arrival(int(runner._steady.iv[S.I_RX_NS]))  # type: ignore[union-attr]
     n = ref.fast_tick(rx, nrx, sim_arrival, now, rig.clock.target(now), (seqs[1] + len(outs)) & 0xFF)
     assert n >= 0 or n == FAST_GENERAL
     if n == FAST_GENERAL:

@@ -461,13 +461,15 @@ class VehicleCore:
         msg: mavlink2.MAVLink_message | ActuatorTarget,
         wall_s: float,
         sim_s: float | None = None,
+        reply_sim_s: float | None = None,
     ) -> list[Outgoing]:
         """Route and process one received message; returns what to send.
 
         ``msg`` is a pymavlink message or, for setpoints the link decoded by hand, an
         :class:`~heliform_core.mavfast.ActuatorTarget` (routed and applied exactly the same way).
         ``sim_s``: the simulated time it arrived [s], if known and not yet simulated; a setpoint takes
-        effect then (else at the simulated time reached so far).
+        effect then (else at the simulated time reached so far). ``reply_sim_s``: the simulated time the
+        answers go out [s] (this wake-up's), if known: a TIMESYNC's ``tc1`` is midway between the two.
         """
         self.fast_ok = False  # until the next tick() decides again
         t_sim = self.sim.t_s
@@ -497,14 +499,21 @@ class VehicleCore:
         if not route.local:
             return out
         try:
-            out += self._dispatch(t, link, peer, msg, wall_s, t_sim)
+            out += self._dispatch(t, link, peer, msg, wall_s, t_sim, reply_sim_s)
         except Exception:  # a malformed but CRC-valid message must not take the vehicle down
             self.unhandled += 1
             log.exception("error handling %s from %s", t, peer)
         return out
 
     def _dispatch(
-        self, t: str, link: int, peer: Hashable, msg: mavlink2.MAVLink_message, wall_s: float, t_sim: float
+        self,
+        t: str,
+        link: int,
+        peer: Hashable,
+        msg: mavlink2.MAVLink_message,
+        wall_s: float,
+        t_sim: float,
+        reply_sim_s: float | None = None,
     ) -> list[Outgoing]:
         if t == "SET_ACTUATOR_CONTROL_TARGET":
             self.flight.setpoint(msg.group_mlx, msg.controls, t_sim)
@@ -531,9 +540,11 @@ class VehicleCore:
             return [Outgoing(link, ftp.reply(msg), peer)]
         if t == "TIMESYNC":
             if msg.tc1 == 0:
-                return [
-                    Outgoing(link, mavlink2.MAVLink_timesync_message(int(self.sim.t_s * 1e9), msg.ts1), peer)
-                ]
+                # Our clock midway between the request's arrival and the answer's departure: the asker takes
+                # tc1 for the middle of its round trip, and the request waits for our next wake-up (up to a
+                # period), so a stamp at either end would be off by half that wait.
+                tc1_s = t_sim if reply_sim_s is None else (t_sim + reply_sim_s) * 0.5
+                return [Outgoing(link, mavlink2.MAVLink_timesync_message(int(tc1_s * 1e9), msg.ts1), peer)]
             return []
         return []
 

@@ -572,13 +572,14 @@ class VehicleRunner:
             return False
         core, links, link_of_fd = self.core, self.links, self._link_of_fd
         realtime_to_mono_ns = self._realtime_to_mono_ns
+        reply_sim_s = clock.target(now_s)  # when what is answered goes out (TIMESYNC's tc1)
         if stash is not None:  # read by _fast_wake, before anything ready now
             self._stash = None
             data, sender, rx_ns = stash
             links[1].rx_realtime_ns = rx_ns
             sim_s = clock.target(min(now_s, (rx_ns - realtime_to_mono_ns) * 1e-9)) if rx_ns else None
             for addr, msg in links[1].accept(data, sender, now_s):
-                outs = core.handle(1, addr, msg, now_s, sim_s)
+                outs = core.handle(1, addr, msg, now_s, sim_s, reply_sim_s)
                 if outs:
                     self._send(outs, now_s)
         for _ in range(MAX_DATAGRAMS_PER_WAKE if ready else 0):
@@ -602,7 +603,7 @@ class VehicleRunner:
                     # The kernel's receive time, never later than now (the realtime clock may step).
                     sim_s = clock.target(min(now_s, (rx_ns - realtime_to_mono_ns) * 1e-9))
                 for addr, msg in got:
-                    outs = core.handle(idx, addr, msg, now_s, sim_s)
+                    outs = core.handle(idx, addr, msg, now_s, sim_s, reply_sim_s)
                     if outs:
                         self._send(outs, now_s)
             ready = self._poller.poll(0)

@@ -65,7 +65,8 @@ I_STASH_LEN, I_STASH_RX_NS, I_ODOM_MOVED = 19, 20, 21
 # (I_STREAMS_SENT: frames sent besides ODOMETRY, the TIMESYNC answers too)
 I_NSTREAMS, I_GCS_FD, I_GCS_NTARGETS, I_GCS_SEQ, I_STREAMS_SENT, I_GCS_SEND_ERRORS = range(22, 28)
 I_TIMESYNC_SENDER, I_TIMESYNC_PEER, I_TIMESYNCS = 28, 29, 30
-IV_SIZE = 31
+I_TIMESYNC_RX_NS = 31  # (the kernel receive time of the last TIMESYNC answered: for the tests' reference)
+IV_SIZE = 32
 # fv (float64)
 F_PERIOD, F_SIM0, F_WALL0, F_SPEED, F_PHYSICS_HZ, F_H, F_SP_TIMEOUT, F_ODOM_IV = range(8)
 F_FAST_UNTIL_SIM, F_FAST_UNTIL_WALL, F_TARGETS_UNTIL, F_LOAD_UNTIL, F_MAX_LAG = range(8, 13)
@@ -292,8 +293,8 @@ def steady_wakes(
         ts_sender = -1
         stop = False
         # Datagrams in arrival order. A TIMESYNC from a known peer (the agent's, 4 Hz, sent just before its
-        # setpoint) is answered here as VehicleCore.handle answers it (our simulated time before this
-        # wake-up's physics) and the next one read; anything else is the wake-up's setpoint, alone.
+        # setpoint) is answered here as VehicleCore.handle answers it and the next one read; anything else
+        # is the wake-up's setpoint, alone.
         while ready > 0:
             if ready != 1 or (pfd[1] >> 16) == 0:  # only the onboard link (the first) may have data
                 reason = R_WAKE
@@ -349,8 +350,9 @@ def steady_wakes(
                 break
             if asker < 0:
                 break  # the setpoint (or nothing the loop knows: offboard_wake refuses it)
-            if ask == 1:
-                m = _timesync_reply(np.int64(t_s * 1e9), ts1, sbuf, int(iv[I_SEQ]), sysid, compid, crc_table)
+            if ask == 1:  # tc1: midway between its arrival and our reply (VehicleCore's TIMESYNC answer)
+                tc1 = np.int64((t_arrival + target) * 0.5 * 1e9)
+                m = _timesync_reply(tc1, ts1, sbuf, int(iv[I_SEQ]), sysid, compid, crc_table)
                 if c_sendto(fd, sbuf.ctypes.data, m, 0, name.ctypes.data, SOCKADDR_IN_BYTES) < 0:
                     iv[I_SEND_ERRORS] += 1
                 iv[I_SEQ] = (iv[I_SEQ] + 1) & 0xFF
@@ -358,6 +360,7 @@ def steady_wakes(
             ts_sender = asker
             iv[I_TIMESYNC_SENDER] = asker
             iv[I_TIMESYNC_PEER] = peer
+            iv[I_TIMESYNC_RX_NS] = rx_ns
             iv[I_TIMESYNCS] += 1
             iv[I_DATAGRAMS] += 1  # (what UdpLink.accept records of any datagram)
             iv[I_RX_NS] = rx_ns
