@@ -72,12 +72,12 @@ MAX_LAG_S = 0.25
 STEADY_MAX_WAKES = 50
 """Wake-ups one compiled steady run does at most (0.5 s at 100 Hz: the stop flag is read between runs)."""
 MAX_DATAGRAMS_PER_WAKE = 512
+"""Datagrams read per link and wake-up at most (the rest waits for the next one)."""
 #: The GCS link (the runner's first, the steady loop's LINK_GCS) and the most bytes of frames it sends in
 #: one datagram: several whole frames below a typical MTU, so that a GCS on another host gets no IP
 #: fragments.
 GCS_LINK = steady.LINK_GCS
 GCS_DATAGRAM_BYTES = 1200
-"""Datagrams read per link and wake-up at most (the rest waits for the next one)."""
 PHASE_GUARD = 0.25
 """How close [fraction of a period] the onboard link's last arrival may fall to a wake-up, either side,
 before the wake-ups move half a period away from the arrivals (:func:`wake_phase_shift`)."""
@@ -271,9 +271,11 @@ class VehicleRunner:
         size = 0
 
         def flush() -> None:
+            nonlocal size
             gcs = links[GCS_LINK]
             gcs.send_bytes(b"".join(batch), gcs.stream_targets(now_s))
             batch.clear()
+            size = 0
 
         for lk, msg, peer, raw in outs:
             link = links[lk]
@@ -284,14 +286,12 @@ class VehicleRunner:
                 frame = link.pack(msg)
                 if size + len(frame) > GCS_DATAGRAM_BYTES and batch:
                     flush()
-                    size = 0
                 batch.append(frame)
                 size += len(frame)
                 self.messages_out += 1
                 continue
             if batch and lk == GCS_LINK:
                 flush()
-                size = 0
             link.send_bytes(raw if raw is not None else link.pack(msg), addrs)  # type: ignore[arg-type]
             self.messages_out += 1
         if batch:
