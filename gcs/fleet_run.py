@@ -18,7 +18,6 @@ gives commands (the time for a command to reach every agent) are wall seconds: t
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import math
@@ -51,6 +50,7 @@ from .forkserver import ForkedProcess, ForkServer, ForkServerError
 from .forward import Forwarder, parse_target
 from .overload import OverloadWatch, Sample, cpu_s_of, machine_times_s, process_cpu_s
 from .ports import free_port
+from .procstop import stop_process, stop_processes
 from .status import LiveTable, render_table, snapshot
 from .stuck import StuckAgents
 
@@ -427,13 +427,8 @@ class FleetRun:
         """Stop helicopter ``sysid``'s agent (SIGINT, so that it writes its figures; killed after
         ``timeout_s``) and start it again (:meth:`restart_agent`)."""
         p = self.members[sysid].agent
-        if p is not None and p.poll() is None:
-            p.send_signal(signal.SIGINT)
-            try:
-                await asyncio.wait_for(asyncio.to_thread(p.wait), timeout_s)
-            except TimeoutError:
-                p.kill()
-                await asyncio.to_thread(p.wait)
+        if p is not None:
+            await asyncio.to_thread(stop_process, p, signal.SIGINT, timeout_s)
         return self.restart_agent(sysid)
 
     def watch_processes(self) -> list[ProcessExit]:
@@ -531,17 +526,7 @@ class FleetRun:
                     fig["cpu_pct_flight"] = 100.0 * (fig["cpu_s"] - self.cpu_at_start[p.pid]) / flight_s
                 figures[m.sysid][kind] = fig
         for kind in ("agent", "vehicle"):
-            procs = [getattr(m, kind) for m in self.members.values() if getattr(m, kind) is not None]
-            for p in procs:
-                if p.poll() is None:
-                    p.send_signal(signal.SIGINT)
-            deadline = time.monotonic() + 10.0
-            for p in procs:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    p.wait(timeout=max(0.1, deadline - time.monotonic()))
-                if p.poll() is None:
-                    p.kill()
-                    p.wait(timeout=5)
+            stop_processes(getattr(m, kind) for m in self.members.values() if getattr(m, kind) is not None)
         return figures
 
     async def open_gcs(self, gcs_port: int = 0, forward: Sequence[str] = ()) -> int:

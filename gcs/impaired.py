@@ -26,8 +26,6 @@ import asyncio
 import json
 import logging
 import math
-import signal
-import subprocess
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -39,6 +37,7 @@ from mission.model import Mission
 
 from .clock_faults import ClockFaults
 from .fleet_run import START_LEAD_S, FleetRun, Member, Process, fly_and_summarise, free_tcp_port
+from .procstop import stop_processes
 
 log = logging.getLogger("heliform.fleet")
 
@@ -278,16 +277,8 @@ class ImpairedFleetRun(FleetRun):
 
     def close(self) -> dict[int, dict[str, dict[str, float]]]:
         figures = super().close()
-        for name, p in [*self.relays.items(), *([("router", self.router)] if self.router else [])]:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
-            if name == "router":
-                continue
+        stop_processes([*self.relays.values(), *([self.router] if self.router else [])])
+        for name in self.relays:
             stats = self.run_dir / f"relay-{name}.json"
             if stats.exists():
                 self.relay_counters[name] = json.loads(stats.read_text())

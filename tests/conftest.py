@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.overload import OverloadConfig
 from gcs.ports import SHARD_ENV
+from gcs.procstop import stop_process
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -275,13 +276,7 @@ class Vehicle:
 
 
 def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+    stop_process(proc, signal.SIGTERM, 5.0)
 
 
 def start_vehicle(tmp: Path, sysid: int, *extra: str, clients: list | None = None) -> Vehicle:

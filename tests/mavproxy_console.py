@@ -13,6 +13,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from gcs.procstop import stop_process
+
 
 class Console:
     """MAVProxy's console on pipes: commands in, every output line kept (read by a thread)."""
@@ -60,13 +62,7 @@ class Console:
 
 def stop(proc: subprocess.Popen[str] | subprocess.Popen[bytes]) -> None:
     """SIGTERM, then SIGKILL after 10 s: the process is gone when this returns."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
+    stop_process(proc, signal.SIGTERM, 10.0)
 
 
 @contextmanager

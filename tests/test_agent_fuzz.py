@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.procstop import stop_process
 from heliform_core import fleet_commands as fc
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -130,12 +131,7 @@ def test_agent_survives_garbage_and_refuses_absurd_values(tmp_path: Path) -> Non
             seqs += [m.get_seq() for m in msgs]
             acks += [m for m in msgs if m.get_type() == "COMMAND_ACK"]
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc, signal.SIGINT, 15.0)
         veh.close()
     assert proc.returncode == 0, proc.stderr.read().decode()[-2000:] if proc.stderr else ""
     doc = json.loads(stats.read_text())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from conftest import wait_until as _wait
 
 from agent.streams import StreamWatch
 from agent.zenoh_link import SLOW_EVERY, NeighbourLink, ZenohConfig
+from gcs.procstop import stop_process
 from heliform_core.neighbour import NeighbourState, NeighbourTable, decode, encode, stamp_of
 
 
@@ -309,13 +311,7 @@ class _Routers:
         return port
 
     def stop(self, port: int) -> None:
-        proc = self.procs.pop(port)
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(self.procs.pop(port), signal.SIGTERM, 10.0)
 
     def close(self) -> None:
         for port in list(self.procs):

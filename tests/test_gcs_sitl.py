@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from gcs import cli
+from gcs.procstop import stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
@@ -92,13 +94,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fleet]:
         zenoh = [h["agent"]["zenoh_listen"] for h in doc["helicopters"]]
         yield Fleet(proc, run_dir, port, mport, pport, zenoh)
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
+        stop_process(proc, signal.SIGTERM, 30.0)
         out.close()
 
 

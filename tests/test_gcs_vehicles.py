@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import common as m
 
 from gcs import cli
 from gcs.fleet import FleetClient, FleetError
+from gcs.procstop import stop_processes
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "tests" / "data" / "gcs-pair.yaml"
@@ -73,15 +74,7 @@ def _vehicles(tmp: Path, *specs: tuple[int, int, tuple[str, ...]]) -> Iterator[i
             time.sleep(0.05)  # polling files; the deadline bounds it
         yield port
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
+        stop_processes(procs, signal.SIGTERM, 10.0)
 
 
 @pytest.fixture(scope="module")

@@ -40,6 +40,7 @@ import pytest
 from conftest import LINE4_ONE_CHANGE_S
 
 from gcs.fleet_run import FleetRun
+from gcs.procstop import stop_processes
 from mission.load import load_file
 from mission.scenario import initial_velocity_mps
 
@@ -139,16 +140,7 @@ class Procs:
 
     def stop(self, *names: str) -> None:
         chosen = [self.procs[n] for n in names] if names else list(self.procs.values())
-        for p in chosen:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + 10
-        for p in chosen:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=5)
+        stop_processes(chosen, signal.SIGINT, 10.0)
 
     def wait_file(self, path: Path, name: str, timeout_s: float) -> dict:
         deadline = time.monotonic() + timeout_s

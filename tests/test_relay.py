@@ -16,6 +16,7 @@ import pytest
 from conftest import REPO, STARTUP_DEADLINE_S, MavClient
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.procstop import stop_process
 from heliform.relay import Relay, RelayError, parse_rule
 from heliform_core.impair import Impairment
 
@@ -201,13 +202,7 @@ def test_tcp_to_a_closed_target_closes_the_client() -> None:
 
 
 def _stop(p: subprocess.Popen[bytes]) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGINT)
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(timeout=5)
+    stop_process(p, signal.SIGINT, 10.0)
 
 
 def _wait_file(path: Path, proc: subprocess.Popen[bytes], timeout_s: float, what: str) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import secrets
+import signal
 import socket
 import subprocess
 import sys
@@ -15,6 +16,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.procstop import stop_process
 from heliform_core import signing
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -94,12 +96,7 @@ def signed_vehicle(tmp_path: Path) -> Iterator[tuple[bytes, Gcs, Gcs]]:
         json.loads(ready.read_text())
         yield key, good, plain
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc, signal.SIGTERM, 10.0)
         good.close()
         plain.close()
 
