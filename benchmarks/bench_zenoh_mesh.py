@@ -21,8 +21,9 @@ Variants (``--variants``): how the processes connect and what the runtime looks 
 and options appended with ``+``: ``+1t`` Zenoh's runtimes folded onto one thread (``ZENOH_RUNTIME``,
 :data:`agent.zenoh_link.RUNTIME_ONE_THREAD`), ``+ind`` callbacks on a Python thread per subscriber
 (zenoh-python's default; without it they run on Zenoh's receiving thread), ``+noex`` records
-batched (not ``express``), ``+ll`` Zenoh's low-latency transport. ``mesh+ind+noex`` is the link before
-this work.
+batched (not ``express``), ``+ll`` Zenoh's low-latency transport (the agent's default), ``+unix`` the
+peers' links over Unix-domain stream sockets (``unixsock-stream/PATH``) instead of TCP on loopback.
+``mesh+ind+noex`` is the link before this work.
 """
 
 from __future__ import annotations
@@ -138,7 +139,10 @@ def run_variant(variant: str, n: int, seconds: float, tmp: Path) -> dict[str, fl
     from gcs.fleet_run import free_tcp_port  # here, not at the top: a worker loads only the agent's link
     from gcs.overload import thread_cpu_s
 
-    eps = {s: f"tcp/127.0.0.1:{free_tcp_port()}" for s in range(1, n + 1)}
+    if "unix" in variant.split("+")[1:]:  # tmp is short: a socket's path has at most 107 bytes
+        eps = {s: f"unixsock-stream/{tmp}/{variant}-{s}.sock" for s in range(1, n + 1)}
+    else:
+        eps = {s: f"tcp/127.0.0.1:{free_tcp_port()}" for s in range(1, n + 1)}
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("ZENOH_RUNTIME", None)
     procs: dict[int, subprocess.Popen[bytes]] = {}
@@ -147,8 +151,10 @@ def run_variant(variant: str, n: int, seconds: float, tmp: Path) -> dict[str, fl
     logs: list[object] = []
     try:
         base, *opts = variant.split("+")
-        if base not in ("mesh", "neighbours", "router") or set(opts) - {"1t", "ind", "noex", "ll"}:
-            raise ValueError(f"unknown variant {variant!r}: mesh|neighbours|router[+1t][+ind][+noex][+ll]")
+        if base not in ("mesh", "neighbours", "router") or set(opts) - {"1t", "ind", "noex", "ll", "unix"}:
+            raise ValueError(
+                f"unknown variant {variant!r}: mesh|neighbours|router[+1t][+ind][+noex][+ll][+unix]"
+            )
         if base == "router":
             router = subprocess.Popen(
                 [sys.executable, "-m", "heliform", "router", "--listen", router_ep],
