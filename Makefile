@@ -1,5 +1,13 @@
 # Each target does its own set-up: a fresh machine needs only python3 (>= 3.11) and make.
-PYTHON ?= python3
+# .venv is made from the distribution's /usr/bin/python3 when that is 3.11 or newer and has venv, else
+# from python3 on PATH; `make PYTHON=...` chooses. Debian's interpreter has libpython linked in and is
+# built for speed, where a pyenv build calls into a shared libpython built without profile-guided
+# optimisation: an agent used ~11 % less CPU on Debian's (docs/scale.md, session 23).
+SYSTEM_PYTHON := /usr/bin/python3
+ifeq ($(origin PYTHON),undefined)
+PYTHON := $(shell $(SYSTEM_PYTHON) -c 'import sys, ensurepip, venv; sys.exit(sys.version_info < (3, 11))' \
+	>/dev/null 2>&1 && echo $(SYSTEM_PYTHON) || echo python3)
+endif
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
@@ -12,7 +20,7 @@ STAMP := $(VENV)/.installed
 MAVPROXY := MAVProxy==1.8.75
 
 $(STAMP): pyproject.toml Makefile
-	$(PYTHON) -m venv $(VENV)
+	$(PYTHON) -m venv --clear $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps '$(MAVPROXY)'
 	touch $(STAMP)
