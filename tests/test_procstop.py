@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import select
 import signal
 import subprocess
 import sys
 
 from gcs.procstop import stop_process, stop_processes
+
+#: Seconds a child may take to start (an interpreter's start on a loaded machine).
+READY_S = 30.0
 
 #: A child that says it is ready once its SIGINT handling is in place, then waits to be stopped.
 CHILD = """
@@ -18,38 +22,45 @@ time.sleep(120)
 """
 
 
-def _child(mode: str) -> subprocess.Popen[str]:
+def _child(mode: str, started: list[subprocess.Popen[str]]) -> subprocess.Popen[str]:
     p = subprocess.Popen(
         [sys.executable, "-c", CHILD, mode], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
     )
+    started.append(p)
     assert p.stdout is not None
-    assert p.stdout.readline().strip() == "ready"  # ends at the child's exit too: no wait unbounded
+    ready, _, _ = select.select([p.stdout], [], [], READY_S)
+    assert ready and p.stdout.readline().strip() == "ready", f"child ({mode}) not ready in {READY_S} s"
     return p
 
 
+def _reap(started: list[subprocess.Popen[str]]) -> None:
+    for p in started:
+        if p.poll() is None:
+            p.kill()
+        p.wait()
+        if p.stdout is not None:
+            p.stdout.close()
+
+
 def test_the_signal_then_sigkill_for_a_process_that_ignores_it() -> None:
-    polite, stubborn = _child("default"), _child("ignore")
+    started: list[subprocess.Popen[str]] = []
     try:
+        polite, stubborn = _child("default", started), _child("ignore", started)
         stop_processes([stubborn, polite], signal.SIGINT, timeout_s=0.5)
         # Python exits by SIGINT itself on an uncaught KeyboardInterrupt; SIG_IGN leaves SIGKILL.
         assert polite.returncode == -signal.SIGINT
         assert stubborn.returncode == -signal.SIGKILL
     finally:
-        for p in (polite, stubborn):
-            if p.poll() is None:
-                p.kill()
-            p.wait()
-            assert p.stdout is not None
-            p.stdout.close()
+        _reap(started)
 
 
 def test_a_process_that_has_exited_is_left_alone() -> None:
-    done = subprocess.Popen([sys.executable, "-c", "pass"])
+    started: list[subprocess.Popen[str]] = []
     try:
-        done.wait(timeout=30)
+        done = subprocess.Popen([sys.executable, "-c", "pass"], text=True)
+        started.append(done)
+        done.wait(timeout=READY_S)
         stop_process(done, signal.SIGTERM, timeout_s=0.5)
         assert done.returncode == 0
     finally:
-        if done.poll() is None:
-            done.kill()
-            done.wait()
+        _reap(started)
