@@ -22,13 +22,18 @@ and options appended with ``+``: ``+1t`` Zenoh's runtimes folded onto one thread
 :data:`agent.zenoh_link.RUNTIME_ONE_THREAD`), ``+ind`` callbacks on a Python thread per subscriber
 (zenoh-python's default; without it they run on Zenoh's receiving thread), ``+noex`` records
 batched (not ``express``), ``+ll`` Zenoh's low-latency transport (the agent's default), ``+unix`` the
-peers' links over Unix-domain stream sockets (``unixsock-stream/PATH``) instead of TCP on loopback.
+peers' links over Unix-domain stream sockets (``unixsock-stream/PATH``) instead of TCP on loopback,
+``+gil`` / ``+nogil`` a stand-in for the agent's own work on each tick before its put: :data:`WORK_S` of
+main-thread CPU in Python bytecode (holding the GIL, as the agent's tick does) or in hashing that
+releases the GIL — the same CPU, so that the two differ in whether the records' callbacks must wait for
+the main thread.
 ``mesh+ind+noex`` is the link before this work.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import signal
@@ -72,6 +77,23 @@ def neighbours(sysid: int, n: int) -> list[int]:
     return sorted(out)
 
 
+#: Main-thread CPU per tick of the ``+gil`` / ``+nogil`` work [s] (an agent's tick is ~0.3-0.5 ms).
+WORK_S = 300e-6
+
+
+def _work(seconds: float, hold_gil: bool, buf: bytes) -> None:
+    """Spend ``seconds`` of this thread's CPU: in bytecode, or in sha256 calls that release the GIL."""
+    end = time.thread_time() + seconds
+    if hold_gil:
+        x = 0
+        while time.thread_time() < end:
+            for i in range(200):
+                x += i * i
+    else:
+        while time.thread_time() < end:
+            hashlib.sha256(buf).digest()  # > 2 KiB: hashed with the GIL released
+
+
 # --- the worker: one agent's Zenoh side --------------------------------------------------------------
 def worker(args: argparse.Namespace) -> int:
     from agent import zenoh_link
@@ -107,6 +129,7 @@ def worker(args: argparse.Namespace) -> int:
     seq = 0
     lat: list[float] = []
     state = tuple(float(i) for i in range(18))
+    work_buf = bytes(16384)
     t = (time.time_ns() // period + 1) * period
     next_status = 0
     status = {"sysid": args.sysid, "status": "ok", "error": {"l12": 0.001, "z12": 0.0}}
@@ -120,6 +143,8 @@ def worker(args: argparse.Namespace) -> int:
             if rec.sysid == lead:
                 lat.append((rx_ns - rec.stamp_ns) * 1e-6)  # stamped at the put, on the one host clock
         link.status_inbox.clear()
+        if args.work is not None:
+            _work(WORK_S, args.work == "gil", work_buf)
         seq += 1
         now = time.time_ns()
         link.publish(encode(NeighbourState(args.sysid, seq, now, state)))
@@ -151,9 +176,11 @@ def run_variant(variant: str, n: int, seconds: float, tmp: Path) -> dict[str, fl
     logs: list[object] = []
     try:
         base, *opts = variant.split("+")
-        if base not in ("mesh", "neighbours", "router") or set(opts) - {"1t", "ind", "noex", "ll", "unix"}:
+        known = {"1t", "ind", "noex", "ll", "unix", "gil", "nogil"}
+        if base not in ("mesh", "neighbours", "router") or set(opts) - known or {"gil", "nogil"} <= set(opts):
             raise ValueError(
-                f"unknown variant {variant!r}: mesh|neighbours|router[+1t][+ind][+noex][+ll][+unix]"
+                f"unknown variant {variant!r}: "
+                "mesh|neighbours|router[+1t][+ind][+noex][+ll][+unix][+gil|+nogil]"
             )
         if base == "router":
             router = subprocess.Popen(
@@ -170,6 +197,7 @@ def run_variant(variant: str, n: int, seconds: float, tmp: Path) -> dict[str, fl
             cmd += ["--indirect"] if "ind" in opts else []
             cmd += ["--no-express"] if "noex" in opts else []
             cmd += ["--lowlatency"] if "ll" in opts else []
+            cmd += ["--work", "gil"] if "gil" in opts else ["--work", "nogil"] if "nogil" in opts else []
             if base == "router":
                 cmd += ["--mode", "client", "--connect", router_ep]
             elif base == "mesh":  # everyone connects to everyone before it (fleet up before this work)
@@ -265,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--indirect", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--no-express", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--lowlatency", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--work", choices=("gil", "nogil"), help=argparse.SUPPRESS)
     ap.add_argument("--ready", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
