@@ -181,7 +181,9 @@ def _reference(
 
     def arrival(rx_ns: int) -> float:
         assert rx_ns > 0  # the kernel's receive time was read
-        return rig.clock.target(min(now, (rx_ns - runner._realtime_to_mono_ns) * 1e-9))
+        sim_s = runner._arrival_sim_s(rx_ns, now, rig.clock)  # as the Python path takes it
+        assert sim_s is not None
+        return sim_s
 
     outs = []
     for d in data:

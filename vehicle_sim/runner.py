@@ -349,7 +349,7 @@ class VehicleRunner:
                 if level == _SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= TIMESPEC_SIZE:
                     sec, nsec = unpack_timespec(raw)
                     rx_ns = sec * 1_000_000_000 + nsec
-                    # as _receive_all: clock.target of the receive time, never later than now
+                    # as _arrival_sim_s: clock.target of the receive time, never later than now
                     wall = (rx_ns - self._realtime_to_mono_ns) * 1e-9
                     if wall > now_s:
                         wall = now_s
@@ -559,6 +559,14 @@ class VehicleRunner:
         now = float(fv[S.F_NOW]) if reason in (S.R_WAKE, S.R_STASH, S.R_GENERAL) else time.monotonic()
         return reason, now, float(fv[S.F_NEXT_WAKE]), float(fv[S.F_T_WORK])
 
+    def _arrival_sim_s(self, rx_ns: int, now_s: float, clock: SimClock) -> float | None:
+        """The simulated time of a datagram's kernel receive time ``rx_ns`` (realtime clock [ns]; 0: not
+        read, None), never later than now (the realtime clock may step). :meth:`_fast_wake` has it
+        inline."""
+        if not rx_ns:
+            return None
+        return clock.target(min(now_s, (rx_ns - self._realtime_to_mono_ns) * 1e-9))
+
     def _receive_all(self, now_s: float, clock: SimClock) -> bool:
         """Read and handle every waiting datagram; True if there was any.
 
@@ -571,13 +579,12 @@ class VehicleRunner:
         if not ready and stash is None:
             return False
         core, links, link_of_fd = self.core, self.links, self._link_of_fd
-        realtime_to_mono_ns = self._realtime_to_mono_ns
         reply_sim_s = clock.target(now_s)  # when what is answered goes out (TIMESYNC's tc1)
         if stash is not None:  # read by _fast_wake, before anything ready now
             self._stash = None
             data, sender, rx_ns = stash
             links[1].rx_realtime_ns = rx_ns
-            sim_s = clock.target(min(now_s, (rx_ns - realtime_to_mono_ns) * 1e-9)) if rx_ns else None
+            sim_s = self._arrival_sim_s(rx_ns, now_s, clock)
             for addr, msg in links[1].accept(data, sender, now_s):
                 outs = core.handle(1, addr, msg, now_s, sim_s, reply_sim_s)
                 if outs:
@@ -598,10 +605,7 @@ class VehicleRunner:
                 if len(batch) > 1:
                     batch.sort(key=_arrival)
             for rx_ns, idx, got in batch:
-                sim_s = None
-                if rx_ns:
-                    # The kernel's receive time, never later than now (the realtime clock may step).
-                    sim_s = clock.target(min(now_s, (rx_ns - realtime_to_mono_ns) * 1e-9))
+                sim_s = self._arrival_sim_s(rx_ns, now_s, clock)
                 for addr, msg in got:
                     outs = core.handle(idx, addr, msg, now_s, sim_s, reply_sim_s)
                     if outs:
